@@ -1,0 +1,85 @@
+"""The flight software of a swarm: one `VehicleAutopilot` (modes) per vehicle and one batched
+control cascade for all, stepped at the physics rate from sensor samples."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopilot.airframe import Airframe
+from autopilot.battery import Battery
+from autopilot.control import (
+    AirframeArrays,
+    CascadeState,
+    Targets,
+    cascade_step,
+    gains_from_params,
+)
+from autopilot.modes import VehicleAutopilot
+from autopilot.params import ParamTable
+from frames import quat_to_matrix_into
+
+
+class FlightController:
+    """Autopilots of N vehicles. `update(sample)` returns (N, 4) motor commands in [0, 1].
+
+    `sample` is any object with the fields of `sitl.sensors.SensorSample` (time_s, gyro_rad_s,
+    att_quat, pos_m, vel_m_s, pos_time_s); the autopilot never sees the simulator itself.
+    The mode logic runs at `mode_hz`, the cascade at every call.
+    """
+
+    def __init__(self, airframes: list[Airframe], params: list[ParamTable], batteries: list[Battery],
+                 loop_hz: float = 240.0, mode_hz: float = 50.0) -> None:
+        if not len(airframes) == len(params) == len(batteries):
+            raise ValueError("airframes, params and batteries must have one entry per vehicle")
+        self.n = len(airframes)
+        self.dt = 1.0 / loop_hz
+        self.mode_every = max(1, round(loop_hz / mode_hz))
+        self.targets = Targets(self.n)
+        self.state = CascadeState(self.n)
+        self.airframes = AirframeArrays(airframes)
+        self.params = params
+        self.vehicles = [VehicleAutopilot(i, self.targets, params[i], batteries[i]) for i in range(self.n)]
+        self._param_versions = [-1] * self.n
+        self.gains = np.zeros((self.n, gains_from_params(params[0]).size))
+        self._refresh_gains()
+        self.rot = np.zeros((self.n, 3, 3))
+        self.motor_cmd = np.zeros((self.n, 4))
+        self.pos_est = np.zeros((self.n, 3))
+        self.ticks = 0
+
+    def _refresh_gains(self) -> None:
+        for i, p in enumerate(self.params):
+            if p.version != self._param_versions[i]:
+                self.gains[i] = gains_from_params(p)
+                self._param_versions[i] = p.version
+
+    def update(self, sample) -> np.ndarray:
+        st, t, af = self.state, self.targets, self.airframes
+        quat_to_matrix_into(sample.att_quat, self.rot)
+        pos = sample.pos_m + sample.vel_m_s * (sample.time_s - sample.pos_time_s)
+        self.pos_est = pos
+        if self.ticks % self.mode_every == 0:
+            self._mode_tick(sample.time_s, pos, sample.vel_m_s)
+        self.ticks += 1
+        cascade_step(self.dt, pos, sample.vel_m_s, self.rot, sample.gyro_rad_s, t.motor_state, t.xy_mode, t.z_mode,
+                     t.yaw_mode, t.pos, t.vel, t.acc, t.yaw, t.yaw_rate, t.speed_xy, t.speed_up, t.speed_dn,
+                     self.gains, af.mass, af.inertia, af.kf, af.max_rpm, af.mixer_inv, af.rotor_max_n,
+                     st.vel_shaped, st.vel_i, st.vel_err_prev, st.rate_i, st.gyro_prev, st.yaw_cmd, st.saturated,
+                     st.thrust_ratio, st.att_target, st.acc_cmd, self.motor_cmd)
+        return self.motor_cmd
+
+    def _mode_tick(self, time_s: float, pos: np.ndarray, vel: np.ndarray) -> None:
+        self._refresh_gains()
+        rot = self.rot
+        yaw = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+        tilt = np.arccos(np.clip(rot[:, 2, 2], -1.0, 1.0))
+        # angle between the body z axis and the thrust direction the cascade asks for
+        a = self.state.acc_cmd + np.array([0.0, 0.0, 9.80665])
+        want = a / np.linalg.norm(a, axis=1, keepdims=True)
+        tilt_err = np.arccos(np.clip(np.einsum("ni,ni->n", want, rot[:, :, 2]), -1.0, 1.0))
+        dt = self.mode_every * self.dt
+        ratio = self.state.thrust_ratio
+        for i, v in enumerate(self.vehicles):
+            v.update(time_s, dt, pos[i], vel[i], float(yaw[i]), float(tilt[i]), float(ratio[i]), float(tilt_err[i]))
+
+

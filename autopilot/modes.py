@@ -1,0 +1,689 @@
+"""Flight modes of one vehicle as a protocol-free state machine.
+
+A `VehicleAutopilot` owns the mode, arming, landed state, failsafes and mission progress of one
+vehicle, and at every mode tick writes its row of the shared `Targets` that the batched cascade
+flies. Commands return `(ok, reason)`; reasons read like ArduCopter's STATUSTEXTs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from enum import IntEnum
+
+import numpy as np
+
+from autopilot import mission as m
+from autopilot.battery import Battery
+from autopilot.control import ACC, MOTORS_FLYING, MOTORS_IDLE, MOTORS_OFF, POS, VEL, YAW_ANGLE, YAW_RATE, Targets
+from autopilot.params import ParamTable
+
+Result = tuple[bool, str]
+
+
+class Mode(IntEnum):
+    """ArduCopter custom mode numbers."""
+
+    STABILIZE = 0
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    LAND = 9
+    POSHOLD = 16
+    BRAKE = 17
+
+
+class LandedState(IntEnum):
+    """MAV_LANDED_STATE."""
+
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+ARMABLE_MODES = {Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD, Mode.GUIDED}
+TAKEOFF_MODES = {Mode.GUIDED, Mode.LOITER, Mode.ALT_HOLD, Mode.POSHOLD}
+HOLD_MODES = {Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD, Mode.BRAKE}
+FORCE_ARM, FORCE_DISARM = 2989, 21196
+MAX_SETPOINT = 1000.0
+
+# severities as in MAV_SEVERITY
+EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = 0, 1, 2, 3, 4, 5, 6
+
+
+def _finite(values: Sequence[float] | np.ndarray | None) -> bool:
+    return values is None or bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
+
+
+class VehicleAutopilot:
+    """Mode logic of vehicle `index`; reads estimates, writes `targets` row `index`."""
+
+    def __init__(self, index: int, targets: Targets, params: ParamTable, battery: Battery) -> None:
+        self.i, self.t, self.params, self.battery = index, targets, params, battery
+        self.mode = Mode.STABILIZE
+        self.armed = False
+        self.landed_state = LandedState.ON_GROUND
+        self.home = np.zeros(3)
+        self.time_s = 0.0
+        self.pos = np.zeros(3)
+        self.vel = np.zeros(3)
+        self.yaw = 0.0
+        self.tilt_rad = 0.0
+        self.thrust_ratio = 0.0
+        self.has_position = False
+        self.events: list[tuple] = []          # ("text", severity, text), ("reached", seq), ("mode"|"armed",)
+        self.phase = ""                          # sub-state of the current mode
+        self.phase_t0 = 0.0
+        self.takeoff_alt = 0.0
+        self.armed_on_ground_since = 0.0
+        self.land_detect_since: float | None = None
+        self.crash_since: float | None = None
+        self.guided_kind = "hold"                # hold | pos | vel | acc
+        self.guided_last_s = 0.0
+        self.speed_override_m_s: float | None = None
+        self.mission: list[m.MissionItem] = []
+        self.mission_seq = 0
+        self.item_started_s: float | None = None
+        self.gcs_last_heartbeat_s: float | None = None
+        self.gcs_failsafe = False
+        self.batt_failsafe = 0                   # 0 none, 1 low, 2 critical
+        self.fence_breached = False
+        self.fence_box_center = np.zeros(2)
+        self._set_idle_targets()
+
+    # ---- helpers ----------------------------------------------------------------------------
+    def say(self, severity: int, text: str) -> None:
+        self.events.append(("text", severity, text))
+
+    @property
+    def landed(self) -> bool:
+        return self.landed_state == LandedState.ON_GROUND
+
+    @property
+    def flying(self) -> bool:
+        return self.armed and not self.landed
+
+    def _row(self, motor_state: int, xy_mode: int, z_mode: int) -> None:
+        t, i = self.t, self.i
+        t.motor_state[i], t.xy_mode[i], t.z_mode[i] = motor_state, xy_mode, z_mode
+        t.vel[i] = 0.0
+        t.acc[i] = 0.0
+
+    def _set_idle_targets(self) -> None:
+        self._row(MOTORS_IDLE if self.armed else MOTORS_OFF, POS, POS)
+        self.t.pos[self.i] = self.pos
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self.t.yaw[self.i] = self.yaw
+        self._speed_limits()
+
+    def _speed_limits(self, xy_m_s: float | None = None, dn_m_s: float | None = None) -> None:
+        p, t, i = self.params, self.t, self.i
+        default_xy = self.speed_override_m_s or p["WPNAV_SPEED"] / 100.0
+        t.speed_xy[i] = xy_m_s if xy_m_s is not None else default_xy
+        t.speed_up[i] = p["WPNAV_SPEED_UP"] / 100.0
+        t.speed_dn[i] = dn_m_s if dn_m_s is not None else p["WPNAV_SPEED_DN"] / 100.0
+
+    def stopping_point(self) -> np.ndarray:
+        """Where the vehicle can stop with the horizontal accel limit (ArduPilot's stopping point)."""
+        a = self.params["WPNAV_ACCEL"] / 100.0
+        v = self.vel.copy()
+        v[2] *= 0.5
+        return self.pos + v * np.linalg.norm(v) / (2 * a)
+
+    def _hold_here(self) -> None:
+        self._row(MOTORS_FLYING, POS, POS)
+        self.t.pos[self.i] = self.stopping_point()
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self.t.yaw[self.i] = self.yaw
+        self._speed_limits()
+
+    def _enter(self, mode: Mode) -> None:
+        changed = mode != self.mode
+        self.mode = mode
+        self.phase, self.phase_t0 = "", self.time_s
+        if changed:
+            self.events.append(("mode",))
+        if not self.flying:
+            self._set_idle_targets()
+            return
+        if mode == Mode.LAND:
+            self._start_land()
+        elif mode == Mode.RTL:
+            self._start_rtl()
+        elif mode == Mode.AUTO:
+            self._start_item(max(self.mission_seq, 1))
+        else:
+            self.guided_kind = "hold"
+            self._hold_here()
+
+    # ---- commands ---------------------------------------------------------------------------
+    def set_mode(self, mode: int) -> Result:
+        try:
+            new = Mode(int(mode))
+        except ValueError:
+            return False, f"Mode {mode} not supported"
+        if new == Mode.AUTO and len(self.mission) <= 1:
+            return False, "Mode change to AUTO failed: no mission"
+        if new == Mode.AUTO and self.landed and self.armed:
+            self._enter(new)
+            return self.mission_start()
+        self._enter(new)
+        return True, ""
+
+    def prearm_failure(self) -> str | None:
+        p = self.params
+        if self.mode not in ARMABLE_MODES:
+            return f"Mode {self.mode.name} not armable"
+        if not self.landed:
+            return "Vehicle not landed"
+        if not p["ARMING_CHECK"]:
+            return None
+        if not self.has_position:
+            return "Need Position Estimate"
+        if self.tilt_rad > math.radians(25):
+            return "Leaning"
+        if self.batt_failsafe or self.battery.voltage_v < p["BATT_LOW_VOLT"]:
+            return "Battery below minimum arming voltage"
+        if p["FENCE_ENABLE"] and self._fence_breach_reason(self.pos) is not None:
+            return "Vehicle outside fence"
+        return None
+
+    def arm(self, force: bool = False) -> Result:
+        if self.armed:
+            return True, ""
+        reason = None if force else self.prearm_failure()
+        if reason is not None:
+            self.say(CRITICAL, f"PreArm: {reason}")
+            return False, f"PreArm: {reason}"
+        self.armed = True
+        self.home = self.pos.copy()
+        self.armed_on_ground_since = self.time_s
+        self.events.append(("armed",))
+        self.say(INFO, "Arming motors")
+        self._set_idle_targets()
+        return True, ""
+
+    def disarm(self, force: bool = False, reason: str = "") -> Result:
+        if not self.armed:
+            return True, ""
+        if not self.landed and not force:
+            return False, "Disarm refused: vehicle is flying"
+        self.armed = False
+        self.landed_state = LandedState.ON_GROUND
+        self.events.append(("armed",))
+        self.say(INFO, f"Disarming motors{': ' + reason if reason else ''}")
+        self._set_idle_targets()
+        return True, ""
+
+    def takeoff(self, alt_m: float | None = None) -> Result:
+        """Climb to `alt_m` above home (PILOT_TKOFF_ALT when None), from the ground, armed, GUIDED-like."""
+        alt = self.params["PILOT_TKOFF_ALT"] / 100.0 if alt_m is None else float(alt_m)
+        if not self.armed:
+            return False, "Takeoff: vehicle not armed"
+        if not self.landed:
+            return False, "Takeoff: already flying"
+        if self.mode not in TAKEOFF_MODES:
+            return False, f"Takeoff: not supported in {self.mode.name}"
+        if not math.isfinite(alt) or alt <= 0.0 or alt > 1000.0:
+            return False, f"Takeoff: bad altitude {alt}"
+        self._start_takeoff(alt)
+        return True, ""
+
+    def _start_takeoff(self, alt_m: float) -> None:
+        self.landed_state = LandedState.TAKEOFF
+        self.takeoff_alt = self.home[2] + alt_m
+        self.phase, self.phase_t0 = "takeoff", self.time_s
+        self._row(MOTORS_FLYING, POS, VEL)
+        self.t.pos[self.i] = self.pos
+        self.t.vel[self.i, 2] = self.params["WPNAV_SPEED_UP"] / 100.0
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self.t.yaw[self.i] = self.yaw
+        self._speed_limits()
+        self.say(INFO, f"Takeoff to {alt_m:.1f} m")
+
+    def land(self) -> Result:
+        self._enter(Mode.LAND)
+        return True, ""
+
+    def rtl(self) -> Result:
+        self._enter(Mode.RTL)
+        return True, ""
+
+    def _guided_ready(self) -> str | None:
+        if self.mode != Mode.GUIDED:
+            return "not in GUIDED"
+        if not self.flying or self.phase == "takeoff":
+            return "not flying (take off first)" if not self.flying else "taking off"
+        return None
+
+    def _bad_setpoint(self, what: str) -> Result:
+        self.say(WARNING, f"Guided: bad {what} setpoint, stopping")
+        self.guided_kind = "hold"
+        self._hold_here()
+        return False, f"bad {what} setpoint (NaN or out of range): stopping"
+
+    def guided_position(self, pos_enu: Sequence[float], yaw: float | None = None,
+                        yaw_rate: float | None = None, vel_ff: Sequence[float] | None = None) -> Result:
+        if (why := self._guided_ready()) is not None:
+            return False, why
+        if not _finite(pos_enu) or not _finite(vel_ff) or np.max(np.abs(pos_enu)) > 1e6:
+            return self._bad_setpoint("position")
+        if vel_ff is not None and np.max(np.abs(vel_ff)) > MAX_SETPOINT:
+            return self._bad_setpoint("velocity")
+        self.guided_kind = "pos"
+        self._row(MOTORS_FLYING, POS, POS)
+        self.t.pos[self.i] = self.clamp_to_fence(np.asarray(pos_enu, dtype=float))
+        if vel_ff is not None:
+            self.t.vel[self.i] = vel_ff
+        self._set_yaw(yaw, yaw_rate)
+        self._speed_limits()
+        return True, ""
+
+    def guided_velocity(self, vel_enu: Sequence[float], yaw: float | None = None,
+                        yaw_rate: float | None = None) -> Result:
+        if (why := self._guided_ready()) is not None:
+            return False, why
+        if not _finite(vel_enu) or not _finite([yaw or 0.0, yaw_rate or 0.0]) or \
+                np.max(np.abs(vel_enu)) > MAX_SETPOINT:
+            return self._bad_setpoint("velocity")
+        self.guided_kind, self.guided_last_s = "vel", self.time_s
+        self._row(MOTORS_FLYING, VEL, VEL)
+        self.t.vel[self.i] = vel_enu
+        self._set_yaw(yaw, yaw_rate)
+        self._speed_limits()
+        return True, ""
+
+    def guided_accel(self, acc_enu: Sequence[float], yaw: float | None = None,
+                     yaw_rate: float | None = None) -> Result:
+        if (why := self._guided_ready()) is not None:
+            return False, why
+        if not _finite(acc_enu) or np.max(np.abs(acc_enu)) > MAX_SETPOINT:
+            return self._bad_setpoint("acceleration")
+        self.guided_kind, self.guided_last_s = "acc", self.time_s
+        self._row(MOTORS_FLYING, ACC, ACC)
+        self.t.acc[self.i] = np.clip(acc_enu, -20.0, 20.0)
+        self._set_yaw(yaw, yaw_rate)
+        return True, ""
+
+    def _set_yaw(self, yaw: float | None, yaw_rate: float | None) -> None:
+        t, i = self.t, self.i
+        if yaw_rate is not None:
+            t.yaw_mode[i], t.yaw_rate[i] = YAW_RATE, yaw_rate
+        else:
+            t.yaw_mode[i] = YAW_ANGLE
+            if yaw is not None:
+                t.yaw[i] = yaw
+
+    def set_yaw(self, yaw_rad: float, relative: bool = False) -> Result:
+        """CONDITION_YAW: turn to a heading (ENU yaw) while flying."""
+        if not self.flying:
+            return False, "not flying"
+        if not math.isfinite(yaw_rad):
+            return False, "bad yaw"
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self.t.yaw[self.i] = self.t.yaw[self.i] + yaw_rad if relative else yaw_rad
+        return True, ""
+
+    def change_speed(self, speed_m_s: float) -> Result:
+        if not math.isfinite(speed_m_s) or speed_m_s < 0 or speed_m_s > 50:
+            return False, f"bad speed {speed_m_s}"
+        self.speed_override_m_s = speed_m_s if speed_m_s > 0 else None
+        self.t.speed_xy[self.i] = speed_m_s if speed_m_s > 0 else self.params["WPNAV_SPEED"] / 100.0
+        return True, ""
+
+    # ---- missions ---------------------------------------------------------------------------
+    def set_mission(self, items: list[m.MissionItem]) -> Result:
+        reason = m.validate_mission(items)
+        if reason is not None:
+            return False, reason
+        self.mission = list(items)
+        self.mission_seq = 1 if len(items) > 1 else 0
+        if self.mode == Mode.AUTO and self.flying:
+            self._start_item(1)
+        return True, ""
+
+    def set_mission_current(self, seq: int) -> Result:
+        if not 0 < seq < len(self.mission):
+            return False, f"no mission item {seq}"
+        self.mission_seq = seq
+        if self.mode == Mode.AUTO and self.flying:
+            self._start_item(seq)
+        return True, ""
+
+    def mission_start(self) -> Result:
+        if len(self.mission) <= 1:
+            return False, "Mission: no mission"
+        if not self.armed:
+            return False, "Mission: vehicle not armed"
+        if self.mode != Mode.AUTO:
+            self.mode = Mode.AUTO
+            self.events.append(("mode",))
+        self.mission_seq = 1
+        if self.landed and self.mission[1].command != m.NAV_TAKEOFF:
+            return False, "Mission: first item must be TAKEOFF when on the ground"
+        self._start_item(1)
+        return True, ""
+
+    def _start_item(self, seq: int) -> None:
+        while True:
+            if seq >= len(self.mission):
+                self.say(INFO, "Mission complete")
+                self.phase = "done"
+                if self.flying:
+                    self._hold_here()
+                return
+            item = self.mission[seq]
+            self.mission_seq = seq
+            self.events.append(("current", seq))
+            if item.command == m.DO_CHANGE_SPEED:
+                self.change_speed(item.param2)
+                self.events.append(("reached", seq))
+                seq += 1
+                continue
+            break
+        self.item_started_s = None
+        self.phase, self.phase_t0 = f"item{seq}", self.time_s
+        self.say(INFO, f"Mission: {seq} {_command_name(item.command)}")
+        if item.command == m.NAV_TAKEOFF:
+            if self.landed:
+                self._start_takeoff(max(item.alt_m, 0.5))
+            else:
+                self._goto(np.array([self.pos[0], self.pos[1], self.home[2] + item.alt_m]))
+        elif item.command in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME, m.NAV_LOITER_UNLIM):
+            self._goto(item.target(self.pos, self.home))
+        elif item.command == m.NAV_LAND:
+            if item.pos_enu is not None:
+                target = item.target(self.pos, self.home)
+                self._goto(np.array([target[0], target[1], self.pos[2]]))
+                self.phase = f"item{seq}:approach"
+            else:
+                self._start_land()
+                self.phase = f"item{seq}:land"
+        elif item.command == m.NAV_RETURN_TO_LAUNCH:
+            self._start_rtl()
+            self.phase = f"item{seq}:rtl"
+
+    def _goto(self, target: np.ndarray) -> None:
+        self._row(MOTORS_FLYING, POS, POS)
+        self.t.pos[self.i] = self.clamp_to_fence(target)
+        d = target[:2] - self.pos[:2]
+        if np.linalg.norm(d) > 1.0:
+            self.t.yaw[self.i] = math.atan2(d[1], d[0])
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self._speed_limits()
+
+    def _update_auto(self) -> None:
+        if self.phase == "done" or not self.mission:
+            return
+        seq = self.mission_seq
+        item = self.mission[seq]
+        target = self.t.pos[self.i]
+        if item.command == m.NAV_TAKEOFF:
+            if self.phase != "takeoff" and self.landed_state != LandedState.TAKEOFF and \
+                    abs(self.pos[2] - target[2]) < 0.2:
+                self._item_done(seq)
+            return
+        if item.command == m.NAV_LAND:
+            if self.phase.endswith(":approach") and np.linalg.norm(self.pos[:2] - target[:2]) < 0.2:
+                self._start_land()
+                self.phase = f"item{seq}:land"
+            return   # completion comes from the land detector
+        if item.command == m.NAV_RETURN_TO_LAUNCH:
+            self._update_rtl()
+            return
+        radius = item.param2 if item.command == m.NAV_WAYPOINT and item.param2 > 0 else \
+            self.params["WPNAV_RADIUS"] / 100.0
+        if self.item_started_s is None:
+            if np.linalg.norm(self.pos - target) <= radius:
+                self.item_started_s = self.time_s
+                if item.command == m.NAV_WAYPOINT:
+                    self.events.append(("reached", seq))
+            return
+        if item.command == m.NAV_LOITER_UNLIM:
+            return
+        hold = item.param1 if item.command in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME) else 0.0
+        if self.time_s - self.item_started_s >= hold:
+            if item.command == m.NAV_WAYPOINT:
+                self._start_item(seq + 1)
+            else:
+                self._item_done(seq)
+
+    def _item_done(self, seq: int) -> None:
+        self.events.append(("reached", seq))
+        self._start_item(seq + 1)
+
+    # ---- land and RTL -----------------------------------------------------------------------
+    def _start_land(self) -> None:
+        if not self.flying:
+            return
+        self.landed_state = LandedState.LANDING
+        self._row(MOTORS_FLYING, POS, VEL)
+        sp = self.stopping_point()
+        self.t.pos[self.i] = [sp[0], sp[1], self.pos[2]]
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self.t.yaw[self.i] = self.yaw
+        self._land_speed()
+
+    def _land_speed(self) -> None:
+        high = self.pos[2] - self.home[2] > 10.0
+        speed = self.params["WPNAV_SPEED_DN"] / 100.0 if high else self.params["LAND_SPEED"] / 100.0
+        self.t.vel[self.i, 2] = -speed
+        self._speed_limits(dn_m_s=speed)
+
+    def _start_rtl(self) -> None:
+        if not self.flying:
+            return
+        rtl_alt = self.home[2] + self.params["RTL_ALT"] / 100.0
+        self.rtl_alt = max(rtl_alt, self.pos[2]) if self.params["RTL_ALT"] > 0 else self.pos[2]
+        self.rtl_phase = "climb"
+        self._row(MOTORS_FLYING, POS, POS)
+        sp = self.stopping_point()
+        self.t.pos[self.i] = [sp[0], sp[1], self.rtl_alt]
+        self._speed_limits()
+
+    def _update_rtl(self) -> None:
+        if self.rtl_phase == "climb" and self.pos[2] >= self.rtl_alt - 0.2:
+            self.rtl_phase = "return"
+            rtl_speed = self.params["RTL_SPEED"] / 100.0
+            self._goto(np.array([self.home[0], self.home[1], self.rtl_alt]))
+            self._speed_limits(xy_m_s=rtl_speed if rtl_speed > 0 else None)
+        elif self.rtl_phase == "return" and np.linalg.norm(self.pos[:2] - self.home[:2]) < 0.3 and \
+                np.linalg.norm(self.vel[:2]) < 0.3:
+            final = self.params["RTL_ALT_FINAL"] / 100.0
+            if final > 0:
+                self.rtl_phase = "final"
+                self.t.pos[self.i, 2] = self.home[2] + final
+            else:
+                self.rtl_phase = "land"
+                self._start_land()
+                self.t.pos[self.i, :2] = self.home[:2]
+
+    # ---- failsafes and fence ----------------------------------------------------------------
+    def gcs_heartbeat(self) -> None:
+        self.gcs_last_heartbeat_s = self.time_s
+
+    def _failsafe_action(self, action: str, what: str) -> None:
+        if not self.armed:
+            return
+        if self.landed:
+            self.disarm(reason=what)
+            return
+        if action == "RTL" and self.mode not in (Mode.RTL, Mode.LAND):
+            self._enter(Mode.RTL)
+        elif action == "LAND" and self.mode != Mode.LAND:
+            self._enter(Mode.LAND)
+        elif action == "BRAKE" and self.mode not in (Mode.BRAKE, Mode.LAND, Mode.RTL):
+            self._enter(Mode.BRAKE)
+
+    def _check_gcs(self) -> None:
+        p = self.params
+        if not p["FS_GCS_ENABLE"] or self.gcs_last_heartbeat_s is None:
+            return
+        lost = self.time_s - self.gcs_last_heartbeat_s > p["FS_GCS_TIMEOUT"]
+        if lost and not self.gcs_failsafe:
+            self.gcs_failsafe = True
+            self.say(CRITICAL, "GCS Failsafe")
+            self._failsafe_action("LAND" if p["FS_GCS_ENABLE"] == 5 else "RTL", "GCS failsafe")
+        elif not lost and self.gcs_failsafe:
+            self.gcs_failsafe = False
+            self.say(INFO, "GCS Failsafe Cleared")
+
+    def _check_battery(self) -> None:
+        p, v = self.params, self.battery.voltage_v
+        level = 2 if v < p["BATT_CRT_VOLT"] else 1 if v < p["BATT_LOW_VOLT"] else 0
+        if level > self.batt_failsafe:
+            self.batt_failsafe = level
+            name = "critical" if level == 2 else "low"
+            self.say(CRITICAL, f"Battery {name}: {v:.2f} V")
+            act = int(p["BATT_FS_CRT_ACT"] if level == 2 else p["BATT_FS_LOW_ACT"])
+            if act in (1, 2) and self.flying:
+                self._failsafe_action("LAND" if act == 1 else "RTL", f"battery {name}")
+
+    def _fence_breach_reason(self, pos: np.ndarray) -> str | None:
+        p = self.params
+        kind = int(p["FENCE_TYPE"])
+        rel = pos - self.fence_home()
+        if kind & 1 and rel[2] > p["FENCE_ALT_MAX"]:
+            return "altitude"
+        if kind & 2 and math.hypot(rel[0], rel[1]) > p["FENCE_RADIUS"]:
+            return "circle"
+        if kind & 16 and (abs(rel[0]) > p["FENCE_BOX_X"] or abs(rel[1]) > p["FENCE_BOX_Y"]):
+            return "box"
+        return None
+
+    def fence_home(self) -> np.ndarray:
+        return self.home if self.armed else self.pos
+
+    def clamp_to_fence(self, target: np.ndarray) -> np.ndarray:
+        """Pull a position target inside the enabled fence by FENCE_MARGIN."""
+        p = self.params
+        if not p["FENCE_ENABLE"]:
+            return target
+        kind, margin, home = int(p["FENCE_TYPE"]), p["FENCE_MARGIN"], self.fence_home()
+        out = np.array(target, dtype=float)
+        rel = out - home
+        if kind & 1:
+            out[2] = min(out[2], home[2] + p["FENCE_ALT_MAX"] - margin)
+        if kind & 2:
+            r = math.hypot(rel[0], rel[1])
+            limit = max(p["FENCE_RADIUS"] - margin, 0.0)
+            if r > limit:
+                out[:2] = home[:2] + rel[:2] * limit / r
+        if kind & 16:
+            out[0] = np.clip(out[0], home[0] - p["FENCE_BOX_X"] + margin, home[0] + p["FENCE_BOX_X"] - margin)
+            out[1] = np.clip(out[1], home[1] - p["FENCE_BOX_Y"] + margin, home[1] + p["FENCE_BOX_Y"] - margin)
+        return out
+
+    def _check_fence(self) -> None:
+        p = self.params
+        if not p["FENCE_ENABLE"] or not self.flying:
+            self.fence_breached = False
+            return
+        reason = self._fence_breach_reason(self.pos)
+        if reason and not self.fence_breached:
+            self.fence_breached = True
+            self.say(CRITICAL, f"Fence breach: {reason}")
+            action = {1: "RTL", 2: "LAND", 4: "BRAKE"}.get(int(p["FENCE_ACTION"]))
+            if action:
+                self._failsafe_action(action, "fence")
+        elif not reason and self.fence_breached:
+            self.fence_breached = False
+            self.say(INFO, "Fence breach cleared")
+
+    # ---- the mode tick ----------------------------------------------------------------------
+    def update(self, time_s: float, dt_s: float, pos: np.ndarray, vel: np.ndarray, yaw: float, tilt_rad: float,
+               thrust_ratio: float, tilt_error_rad: float) -> None:
+        self.time_s, self.pos, self.vel, self.yaw = time_s, pos, vel, yaw
+        self.tilt_rad, self.thrust_ratio, self.has_position = tilt_rad, thrust_ratio, True
+        self.battery.update(dt_s, thrust_ratio, self.armed and not self.landed, self.params["SIM_BATT_DRAIN"])
+        self._check_gcs()
+        self._check_battery()
+        self._check_fence()
+        if not self.armed:
+            return
+        if self.landed:
+            delay = self.params["DISARM_DELAY"]
+            if delay > 0 and time_s - self.armed_on_ground_since > delay:
+                self.disarm(reason="disarm delay")
+            return
+        self._check_crash(tilt_error_rad, dt_s)
+        if not self.armed:
+            return
+        if self.phase == "takeoff":
+            self._update_takeoff()
+        elif self.mode == Mode.GUIDED:
+            self._update_guided()
+        elif self.mode == Mode.RTL:
+            self._update_rtl()
+        elif self.mode == Mode.AUTO:
+            self._update_auto()
+        if self.landed_state == LandedState.LANDING:
+            self._land_speed()
+        self._detect_landing()
+
+    def _update_takeoff(self) -> None:
+        remaining = self.takeoff_alt - self.pos[2]
+        if remaining < 0.5 * self.params["WPNAV_SPEED_UP"] / 100.0:
+            self.t.z_mode[self.i] = POS
+            self.t.pos[self.i, 2] = self.takeoff_alt
+            self.t.vel[self.i, 2] = 0.0
+        if remaining < 0.1:
+            self.landed_state = LandedState.IN_AIR
+            self.phase = "" if self.mode != Mode.AUTO else f"item{self.mission_seq}"
+            self.guided_kind = "hold"
+
+    def _update_guided(self) -> None:
+        if self.guided_kind in ("vel", "acc") and \
+                self.time_s - self.guided_last_s > self.params["GUID_TIMEOUT"]:
+            self.guided_kind = "brake"
+            self._row(MOTORS_FLYING, VEL, VEL)
+            self.t.yaw_mode[self.i] = YAW_ANGLE
+            self.t.yaw[self.i] = self.yaw
+        elif self.guided_kind == "brake" and np.linalg.norm(self.vel) < 0.1:
+            self.guided_kind = "hold"
+            self._hold_here()
+
+    def _detect_landing(self) -> None:
+        """Touchdown: descent commanded, little thrust, no motion, for one second."""
+        descending = self.t.z_mode[self.i] == VEL and self.t.vel[self.i, 2] < 0
+        still = np.linalg.norm(self.vel) < 0.3
+        if descending and still and self.thrust_ratio < 0.8:
+            if self.land_detect_since is None:
+                self.land_detect_since = self.time_s
+            elif self.time_s - self.land_detect_since > 1.0:
+                self.land_detect_since = None
+                self._touchdown()
+        else:
+            self.land_detect_since = None
+
+    def _touchdown(self) -> None:
+        self.landed_state = LandedState.ON_GROUND
+        self.armed_on_ground_since = self.time_s
+        self.say(INFO, "Landed")
+        if self.mode == Mode.AUTO and self.mission:
+            self.events.append(("reached", self.mission_seq))
+            self.phase = "done"
+        if self.mode in (Mode.LAND, Mode.RTL, Mode.AUTO):
+            self.disarm(reason="landed")
+        else:
+            self._set_idle_targets()
+
+    def _check_crash(self, tilt_error_rad: float, dt_s: float) -> None:
+        if tilt_error_rad > math.radians(60):
+            if self.crash_since is None:
+                self.crash_since = self.time_s
+            elif self.time_s - self.crash_since > 1.0:
+                self.crash_since = None
+                self.say(EMERGENCY, "Crash: Disarming")
+                self.disarm(force=True, reason="crash")
+        else:
+            self.crash_since = None
+
+
+def _command_name(command: int) -> str:
+    return {m.NAV_WAYPOINT: "WAYPOINT", m.NAV_LOITER_UNLIM: "LOITER_UNLIM", m.NAV_LOITER_TIME: "LOITER_TIME",
+            m.NAV_RETURN_TO_LAUNCH: "RTL", m.NAV_LAND: "LAND", m.NAV_TAKEOFF: "TAKEOFF",
+            m.DO_CHANGE_SPEED: "CHANGE_SPEED"}.get(command, str(command))

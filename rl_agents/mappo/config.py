@@ -1,0 +1,72 @@
+"""MAPPO hyper-parameters (defaults after Yu et al. 2022 / marlbenchmark on-policy)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+SCHEDULES = ("linear", "constant")
+
+
+@dataclass
+class MAPPOConfig:
+    """Everything the trainer needs besides the env. Step counts are *agent* steps (env steps x agents)."""
+
+    lr_actor: float = 5e-4
+    lr_critic: float = 5e-4
+    lr_schedule: str = "linear"  # "linear" anneals to 0 at total_steps, "constant" keeps it
+    adam_eps: float = 1e-5
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    epochs: int = 5
+    num_minibatches: int = 4
+    rollout_steps: int = 128  # per env, per iteration
+    ent_coef_start: float = 0.005
+    ent_coef_end: float = 0.0
+    ent_schedule: str = "linear"  # "constant" keeps ent_coef_start
+    max_grad_norm: float = 0.5
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    critic_hidden_sizes: tuple[int, ...] | None = None  # None: same as hidden_sizes
+    layer_norm: bool = False
+    log_std_init: float = -0.5
+    value_norm: bool = True
+    value_norm_beta: float = 0.99999
+    adv_norm: bool = True
+    huber_delta: float | None = 10.0  # None: plain MSE value loss
+    target_kl: float | None = None  # stop the epochs of an iteration early once approx_kl exceeds it
+    total_steps: int = 1_000_000  # schedule horizon in agent steps; 0: use train()'s target
+    seed: int = 0
+    torch_threads: int = 1
+    extra: dict[str, Any] = field(default_factory=dict)  # free-form task settings, carried in checkpoints
+
+    def __post_init__(self) -> None:
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
+        if self.critic_hidden_sizes is not None:
+            self.critic_hidden_sizes = tuple(int(h) for h in self.critic_hidden_sizes)
+        for name in ("lr_schedule", "ent_schedule"):
+            if getattr(self, name) not in SCHEDULES:
+                raise ValueError(f"{name} must be one of {SCHEDULES}, got {getattr(self, name)!r}")
+        if self.rollout_steps < 1 or self.epochs < 1 or self.num_minibatches < 1:
+            raise ValueError("rollout_steps, epochs and num_minibatches must be >= 1")
+        if not 0.0 < self.clip < 1.0:
+            raise ValueError(f"clip must be in (0, 1), got {self.clip}")
+
+    @property
+    def critic_hidden(self) -> tuple[int, ...]:
+        """Hidden sizes of the critic."""
+        return self.hidden_sizes if self.critic_hidden_sizes is None else self.critic_hidden_sizes
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python dict (tuples kept), safe for torch.save(weights_only) and JSON."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MAPPOConfig:
+        """Inverse of to_dict; unknown keys are an error."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown MAPPOConfig keys: {sorted(unknown)}")
+        return cls(**data)

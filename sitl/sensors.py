@@ -1,0 +1,132 @@
+"""Seeded sensor models, batched over vehicles: IMU, attitude (AHRS), position/velocity, barometer,
+and six range finders (front, back, left, right, up, down, like the Crazyflie Multi-ranger)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from frames import euler_to_quat, quat_to_euler
+from sitl.vehicle_model import GRAVITY_M_S2
+
+# Range-finder directions in the body frame (FLU): front, back, left, right, up, down.
+RANGE_DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float)
+RANGE_NAMES = ("front", "back", "left", "right", "up", "down")
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """Noise (1-sigma), constant bias (1-sigma of the per-vehicle draw) and update rate of each sensor."""
+
+    gyro_noise_rad_s: float = 0.0
+    gyro_bias_rad_s: float = 0.0
+    accel_noise_m_s2: float = 0.0
+    accel_bias_m_s2: float = 0.0
+    attitude_noise_rad: float = 0.0
+    pos_noise_m: float = 0.0
+    pos_bias_m: float = 0.0
+    vel_noise_m_s: float = 0.0
+    pos_rate_hz: float = 240.0
+    baro_noise_m: float = 0.0
+    baro_rate_hz: float = 50.0
+    range_noise_m: float = 0.0
+    range_rate_hz: float = 20.0
+
+
+SENSOR_PRESETS: dict[str, SensorSpec] = {
+    "ideal": SensorSpec(),
+    # A small indoor drone with an IMU, an attitude estimator and a mocap/UWB-like position fix.
+    "realistic": SensorSpec(gyro_noise_rad_s=0.005, gyro_bias_rad_s=0.002, accel_noise_m_s2=0.05,
+                            accel_bias_m_s2=0.02, attitude_noise_rad=0.003, pos_noise_m=0.01, pos_bias_m=0.005,
+                            vel_noise_m_s=0.02, pos_rate_hz=50.0, baro_noise_m=0.05, baro_rate_hz=25.0,
+                            range_noise_m=0.005, range_rate_hz=20.0),
+}
+
+
+@dataclass
+class SensorSample:
+    """The latest reading of every sensor, arrays with leading axis N. Positions ENU, rates FLU."""
+
+    time_s: float
+    gyro_rad_s: np.ndarray
+    accel_m_s2: np.ndarray
+    att_quat: np.ndarray
+    pos_m: np.ndarray
+    vel_m_s: np.ndarray
+    pos_time_s: float
+    baro_alt_m: np.ndarray
+    ranges_m: np.ndarray       # (N, 6), the max range where nothing is within range
+    ranges_time_s: float
+
+
+@njit(cache=True)
+def specific_force_body(rot: np.ndarray, vel: np.ndarray, vel_prev: np.ndarray, inv_dt: float,
+                        out: np.ndarray) -> None:
+    """Accelerometer truth: R^T (dv/dt + g z), what an IMU at rest reads as +g up."""
+    for i in range(rot.shape[0]):
+        a0 = (vel[i, 0] - vel_prev[i, 0]) * inv_dt
+        a1 = (vel[i, 1] - vel_prev[i, 1]) * inv_dt
+        a2 = (vel[i, 2] - vel_prev[i, 2]) * inv_dt + GRAVITY_M_S2
+        for r in range(3):
+            out[i, r] = rot[i, 0, r] * a0 + rot[i, 1, r] * a1 + rot[i, 2, r] * a2
+
+
+class SensorSuite:
+    def __init__(self, n: int, spec: SensorSpec, physics_hz: float, range_max_m: np.ndarray,
+                 rng: np.random.Generator) -> None:
+        self.n, self.spec, self.dt = n, spec, 1.0 / physics_hz
+        self.range_max_m = np.asarray(range_max_m, dtype=float)
+        self.rng = rng
+        self.pos_every = max(1, round(physics_hz / spec.pos_rate_hz))
+        self.baro_every = max(1, round(physics_hz / spec.baro_rate_hz))
+        self.range_every = max(1, round(physics_hz / spec.range_rate_hz))
+        self.noisy = spec != SENSOR_PRESETS["ideal"]
+        self.gyro_bias = rng.normal(0, spec.gyro_bias_rad_s, (n, 3)) if spec.gyro_bias_rad_s else np.zeros((n, 3))
+        self.accel_bias = rng.normal(0, spec.accel_bias_m_s2, (n, 3)) if spec.accel_bias_m_s2 else np.zeros((n, 3))
+        self.pos_bias = rng.normal(0, spec.pos_bias_m, (n, 3)) if spec.pos_bias_m else np.zeros((n, 3))
+        self.sample: SensorSample | None = None
+
+    def _noise(self, sigma: float, shape: tuple[int, ...]) -> np.ndarray | float:
+        return self.rng.normal(0.0, sigma, shape) if sigma > 0 else 0.0
+
+    def update(self, tick: int, time_s: float, truth, vel_prev: np.ndarray, cast_ranges) -> SensorSample:
+        """Refresh the sensors due at this tick from the true state (`sitl.world.TrueState`).
+
+        `vel_prev` is the velocity one tick earlier (for the accelerometer); `cast_ranges()` returns
+        the true (N, 6) range-finder distances.
+        """
+        s, n = self.spec, self.n
+        pos, vel, quat = truth.pos_m, truth.vel_m_s, truth.quat
+        accel_body = np.empty((n, 3))
+        specific_force_body(truth.rot, vel, vel_prev, 1.0 / self.dt if tick else 0.0, accel_body)
+        gyro = truth.ang_vel_body_rad_s
+        att = quat
+        if self.noisy:
+            gyro = gyro + self.gyro_bias + self._noise(s.gyro_noise_rad_s, (n, 3))
+            accel_body = accel_body + self.accel_bias + self._noise(s.accel_noise_m_s2, (n, 3))
+            if s.attitude_noise_rad > 0:
+                rpy = quat_to_euler(quat) + self._noise(s.attitude_noise_rad, (n, 3))
+                att = euler_to_quat(rpy[:, 0], rpy[:, 1], rpy[:, 2])
+        prev = self.sample
+        if prev is None or tick % self.pos_every == 0:
+            pos_s = pos + self.pos_bias + self._noise(s.pos_noise_m, (n, 3))
+            vel_s = vel + self._noise(s.vel_noise_m_s, (n, 3))
+            pos_t = time_s
+        else:
+            pos_s, vel_s, pos_t = prev.pos_m, prev.vel_m_s, prev.pos_time_s
+        if prev is None or tick % self.baro_every == 0:
+            baro = pos[:, 2] + self._noise(s.baro_noise_m, (n,))
+        else:
+            baro = prev.baro_alt_m
+        if prev is None or tick % self.range_every == 0:
+            ranges = cast_ranges()
+            if s.range_noise_m > 0:
+                ranges = np.minimum(ranges + self._noise(s.range_noise_m, ranges.shape), self.range_max_m[:, None])
+            ranges = np.maximum(ranges, 0.0)
+            ranges_t = time_s
+        else:
+            ranges, ranges_t = prev.ranges_m, prev.ranges_time_s
+        self.sample = SensorSample(time_s, gyro, accel_body, att, pos_s, vel_s, pos_t, baro, ranges, ranges_t)
+        return self.sample

@@ -1,0 +1,118 @@
+"""Small helpers that check YAML data and raise errors naming the file, field and reason."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A data file (vehicle model, scenario, parameters) is invalid: names file, field and reason."""
+
+    def __init__(self, path: str | Path, field: str, reason: str) -> None:
+        self.path, self.field, self.reason = str(path), field, reason
+        super().__init__(f"{path}: {field}: {reason}")
+
+
+def load_yaml_mapping(path: Path) -> dict[str, Any]:
+    """Read a YAML file that must hold a mapping at the top level."""
+    if not path.is_file():
+        raise ConfigError(path, "<file>", "file not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(path, "<file>", f"not valid YAML ({exc.__class__.__name__}: {exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(path, "<file>", "top level must be a mapping of field: value")
+    return data
+
+
+class Fields:
+    """Reads typed fields out of one mapping, reporting errors with a dotted field path."""
+
+    def __init__(self, path: str | Path, data: dict[str, Any], prefix: str = "") -> None:
+        self.path, self.data, self.prefix = path, data, prefix
+
+    def name(self, key: str) -> str:
+        return f"{self.prefix}{key}"
+
+    def fail(self, key: str, reason: str) -> ConfigError:
+        return ConfigError(self.path, self.name(key), reason)
+
+    def number(self, key: str, default: float | None = None, lo: float | None = None,
+               hi: float | None = None, positive: bool = False) -> float:
+        if key not in self.data:
+            if default is None:
+                raise self.fail(key, "required field is missing")
+            return float(default)
+        value = self.data[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, f"must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.fail(key, f"must be finite, got {value!r}")
+        if positive and value <= 0:
+            raise self.fail(key, f"must be > 0, got {value!r}")
+        if lo is not None and value < lo:
+            raise self.fail(key, f"must be >= {lo}, got {value!r}")
+        if hi is not None and value > hi:
+            raise self.fail(key, f"must be <= {hi}, got {value!r}")
+        return value
+
+    def vector(self, key: str, length: int, default: list[float] | None = None) -> list[float]:
+        if key not in self.data:
+            if default is None:
+                raise self.fail(key, "required field is missing")
+            return list(default)
+        value = self.data[key]
+        if not isinstance(value, (list, tuple)) or len(value) != length:
+            raise self.fail(key, f"must be a list of {length} numbers, got {value!r}")
+        out = []
+        for item in value:
+            if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
+                raise self.fail(key, f"must be a list of {length} finite numbers, got {value!r}")
+            out.append(float(item))
+        return out
+
+    def string(self, key: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
+        if key not in self.data:
+            if default is None:
+                raise self.fail(key, "required field is missing")
+            return default
+        value = self.data[key]
+        if not isinstance(value, str) or not value:
+            raise self.fail(key, f"must be a non-empty string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise self.fail(key, f"must be one of {', '.join(choices)}; got {value!r}")
+        return value
+
+    def mapping(self, key: str, required: bool = False) -> Fields:
+        if key not in self.data:
+            if required:
+                raise self.fail(key, "required field is missing")
+            return Fields(self.path, {}, f"{self.name(key)}.")
+        value = self.data[key]
+        if not isinstance(value, dict):
+            raise self.fail(key, f"must be a mapping, got {value!r}")
+        return Fields(self.path, value, f"{self.name(key)}.")
+
+    def items(self, key: str) -> list[Fields]:
+        value = self.data.get(key, [])
+        if value is None:
+            return []
+        if not isinstance(value, list):
+            raise self.fail(key, f"must be a list, got {value!r}")
+        out = []
+        for i, item in enumerate(value):
+            if not isinstance(item, dict):
+                raise ConfigError(self.path, f"{self.name(key)}[{i}]", f"must be a mapping, got {item!r}")
+            out.append(Fields(self.path, item, f"{self.name(key)}[{i}]."))
+        return out
+
+    def reject_unknown(self, allowed: set[str]) -> None:
+        for key in self.data:
+            if key not in allowed:
+                raise self.fail(str(key), f"unknown field (allowed: {', '.join(sorted(allowed))})")

@@ -1,0 +1,224 @@
+"""The simulated world: one PyBullet client holding 1-64 quadrotors stepped in lockstep."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from frames import euler_to_quat
+from sitl.collisions import CollisionEvent, CollisionTracker
+from sitl.physics import SPIN, Effects, VehicleArrays, WindField, motor_lag_alpha, physics_step, state_from_raw
+from sitl.scenario import Scenario, load_scenario
+from sitl.sensors import RANGE_DIRECTIONS, SENSOR_PRESETS, SensorSample, SensorSpec, SensorSuite
+from sitl.vehicle_model import GRAVITY_M_S2, VehicleModel, load_vehicle_model
+
+MAX_VEHICLES = 64
+
+
+@dataclass
+class TrueState:
+    """Ground truth, arrays with leading axis N: ENU position/velocity, xyzw attitude, FLU body rates."""
+
+    pos_m: np.ndarray
+    quat: np.ndarray
+    vel_m_s: np.ndarray
+    ang_vel_body_rad_s: np.ndarray
+    rot: np.ndarray
+
+
+class World:
+    """Physics of N quadrotors in one scenario. `step(motor_cmd)` advances one physics tick.
+
+    motor_cmd is (N, 4) in [0, 1]: the commanded fraction of each rotor's max rpm, rotor order as in
+    `sitl.vehicle_model` (front-left, back-left, back-right, front-right).
+    """
+
+    def __init__(self, n_vehicles: int = 1, scenario: Scenario | str | Path = "empty",
+                 model: VehicleModel | str | Path = "crazyflie2x", seed: int = 0, physics_hz: float = 240.0,
+                 effects: Effects | None = None, sensor_preset: str | SensorSpec | None = None,
+                 gui: bool = False) -> None:
+        if not 1 <= n_vehicles <= MAX_VEHICLES:
+            raise ValueError(f"n_vehicles must be in 1..{MAX_VEHICLES}, got {n_vehicles}")
+        if not 50.0 <= physics_hz <= 2000.0:
+            raise ValueError(f"physics_hz must be in 50..2000, got {physics_hz}")
+        self.n = n_vehicles
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        base = model if isinstance(model, VehicleModel) else load_vehicle_model(model)
+        self.models = [base] * n_vehicles
+        self.physics_hz, self.dt = float(physics_hz), 1.0 / physics_hz
+        self.effects = effects or Effects()
+        preset = sensor_preset or self.scenario.sensor_preset
+        if isinstance(preset, str) and preset not in SENSOR_PRESETS:
+            raise ValueError(f"sensor_preset must be one of {', '.join(SENSOR_PRESETS)}, got {preset!r}")
+        self.sensor_spec = preset if isinstance(preset, SensorSpec) else SENSOR_PRESETS[preset]
+        self.seed = seed
+        self.cid = p.connect(p.GUI if gui else p.DIRECT)
+        self._build()
+        self.reset(seed)
+
+    # ---- construction -------------------------------------------------------------------------
+    def _build(self) -> None:
+        c = self.cid
+        p.setGravity(0, 0, -GRAVITY_M_S2, physicsClientId=c)
+        p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=0, numSolverIterations=10,
+                                    deterministicOverlappingPairs=1, physicsClientId=c)
+        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+        self.ground_body = p.createMultiBody(0, plane, physicsClientId=c)
+        self.obstacle_bodies = [self._add_obstacle(o) for o in self.scenario.obstacles]
+        self.bodies: list[int] = []
+        self.rest_height_m = np.zeros(self.n)
+        for i in range(self.n):
+            body = p.loadURDF(str(self.models[i].urdf_path), [0, 0, 1 + i], physicsClientId=c)
+            aabb_lo, aabb_hi = p.getAABB(body, physicsClientId=c)
+            self.rest_height_m[i] = (aabb_hi[2] - aabb_lo[2]) / 2 + 1e-3
+            self.bodies.append(body)
+        self._apply_models()
+        self.collisions_tracker = CollisionTracker({b: i for i, b in enumerate(self.bodies)},
+                                                   {b: i for i, b in enumerate(self.obstacle_bodies)},
+                                                   self.ground_body)
+
+    def _add_obstacle(self, o) -> int:
+        c = self.cid
+        if o.kind == "box":
+            half = [s / 2 for s in o.size_m]
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.6, 0.6, 0.6, 1], physicsClientId=c)
+        elif o.kind == "cylinder":
+            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=o.radius_m, height=o.height_m, physicsClientId=c)
+            vis = p.createVisualShape(p.GEOM_CYLINDER, radius=o.radius_m, length=o.height_m,
+                                      rgbaColor=[0.6, 0.6, 0.6, 1], physicsClientId=c)
+        else:
+            col = p.createCollisionShape(p.GEOM_SPHERE, radius=o.radius_m, physicsClientId=c)
+            vis = p.createVisualShape(p.GEOM_SPHERE, radius=o.radius_m, rgbaColor=[0.6, 0.6, 0.6, 1],
+                                      physicsClientId=c)
+        return p.createMultiBody(0, col, vis, basePosition=list(o.pos_m), physicsClientId=c)
+
+    def _apply_models(self) -> None:
+        for body, m in zip(self.bodies, self.models, strict=True):
+            p.changeDynamics(body, -1, mass=m.mass_kg, localInertiaDiagonal=list(m.inertia_kg_m2),
+                             linearDamping=0.0, angularDamping=0.0, physicsClientId=self.cid)
+        self.va = VehicleArrays.from_models(self.models)
+        self.lag_alpha = motor_lag_alpha(self.va.motor_tau_s, self.dt)
+        self.crash_speed = np.array([m.crash_speed_m_s for m in self.models])
+        self.range_max = np.array([m.rangefinder_max_m for m in self.models])
+        self.range_offset = np.array([m.collision_radius_m for m in self.models])
+        self.effect_flags = self.effects.flags()
+
+    def set_vehicle_models(self, models: list[VehicleModel]) -> None:
+        """Change per-vehicle constants (e.g. domain randomisation); takes effect at once."""
+        if len(models) != self.n:
+            raise ValueError(f"need {self.n} models, got {len(models)}")
+        self.models = list(models)
+        self._apply_models()
+
+    # ---- episode control ----------------------------------------------------------------------
+    def reset(self, seed: int | None = None, poses: np.ndarray | None = None) -> None:
+        """Put every vehicle at its start pose (x, y, z, yaw; z = 0 means resting on the ground)."""
+        if seed is not None:
+            self.seed = seed
+        self.rng = np.random.default_rng(self.seed)
+        if poses is None:
+            poses = np.array([self.scenario.start_pose(i, self.n) for i in range(self.n)], dtype=float)
+        poses = np.asarray(poses, dtype=float)
+        if poses.shape != (self.n, 4):
+            raise ValueError(f"poses must be shape ({self.n}, 4), got {poses.shape}")
+        for i, body in enumerate(self.bodies):
+            x, y, z, yaw = poses[i]
+            quat = euler_to_quat(0.0, 0.0, yaw).tolist()
+            p.resetBasePositionAndOrientation(body, [x, y, max(z, self.rest_height_m[i])], quat,
+                                              physicsClientId=self.cid)
+            p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.cid)
+        self.tick = 0
+        self.rpm = np.zeros((self.n, 4))
+        self.crashed = np.zeros(self.n, dtype=bool)
+        self.events: list[CollisionEvent] = []
+        self.collisions_tracker.reset()
+        s = self.scenario.wind
+        self.wind = WindField(s.steady_m_s, s.gust_std_m_s, s.gust_tau_s, np.random.default_rng([self.seed, 1]))
+        self.wind_m_s = self.wind.steady.copy()
+        self.sensors = SensorSuite(self.n, self.sensor_spec, self.physics_hz, self.range_max,
+                                   np.random.default_rng([self.seed, 2]))
+        self.force, self.torque = np.zeros((self.n, 3)), np.zeros((self.n, 3))
+        self._read_state()
+        self.vel_prev = self.state.vel_m_s.copy()
+        self.sensor_sample = self.sensors.update(0, 0.0, self.state, self.vel_prev, self.cast_ranges)
+
+    @property
+    def time_s(self) -> float:
+        return self.tick * self.dt
+
+    # ---- stepping -----------------------------------------------------------------------------
+    def step(self, motor_cmd: np.ndarray) -> SensorSample:
+        """Apply motor commands for one tick, step PyBullet, and refresh state, contacts and sensors."""
+        cmd = np.ascontiguousarray(motor_cmd, dtype=float)
+        if cmd.shape != (self.n, 4):
+            raise ValueError(f"motor_cmd must be shape ({self.n}, 4), got {cmd.shape}")
+        if self.effects.wind:
+            self.wind_m_s = self.wind.step(self.dt)
+        st, va = self.state, self.va
+        physics_step(cmd, self.rpm, self.lag_alpha, st.rot, st.pos_m, st.vel_m_s, self.wind_m_s, va.mass_kg, va.kf,
+                     va.km, va.max_rpm, va.drag_coeffs, va.prop_radius_m, va.ge_coeff, va.ge_clip_m, va.downwash,
+                     va.rotor_xy_m, SPIN, self.effect_flags, self.crashed, self.force, self.torque)
+        c, fl, tl, pl = self.cid, self.force.tolist(), self.torque.tolist(), st.pos_m.tolist()
+        wf = p.WORLD_FRAME
+        for i, body in enumerate(self.bodies):
+            p.applyExternalForce(body, -1, fl[i], pl[i], wf, physicsClientId=c)
+            p.applyExternalTorque(body, -1, tl[i], wf, physicsClientId=c)
+        p.stepSimulation(physicsClientId=c)
+        self.tick += 1
+        self.vel_prev = st.vel_m_s
+        self._read_state()
+        contacts = p.getContactPoints(physicsClientId=c)
+        if contacts or self.collisions_tracker.active:
+            self._record_contacts(contacts)
+        self.sensor_sample = self.sensors.update(self.tick, self.time_s, self.state, self.vel_prev, self.cast_ranges)
+        return self.sensor_sample
+
+    def _record_contacts(self, contacts) -> None:
+        new_events = self.collisions_tracker.update(contacts, self.time_s, self.vel_prev, self.crash_speed)
+        self.events.extend(new_events)
+        for e in new_events:
+            if e.crashed:
+                self.crashed[e.vehicle] = True
+                if e.kind == "vehicle" and e.other is not None:
+                    self.crashed[e.other] = True
+
+    def pop_events(self) -> list[CollisionEvent]:
+        """Collision events since the last call."""
+        out, self.events = self.events, []
+        return out
+
+    def _read_state(self) -> None:
+        c = self.cid
+        raw = [p.getBasePositionAndOrientation(b, physicsClientId=c) + p.getBaseVelocity(b, physicsClientId=c)
+               for b in self.bodies]
+        pq = np.array([pos + orn for pos, orn, _, _ in raw])
+        vw = np.array([lin + ang for _, _, lin, ang in raw])
+        rot, ang_body = np.empty((self.n, 3, 3)), np.empty((self.n, 3))
+        state_from_raw(pq, vw, rot, ang_body)
+        self.state = TrueState(pq[:, :3], pq[:, 3:], vw[:, :3], ang_body, rot)
+
+    def cast_ranges(self) -> np.ndarray:
+        """(N, 6) true distances along the body's range-finder axes; max range where nothing is hit."""
+        st = self.state
+        dirs = np.einsum("nij,kj->nki", st.rot, RANGE_DIRECTIONS)          # (N, 6, 3) world
+        start = st.pos_m[:, None, :] + dirs * self.range_offset[:, None, None]
+        end = st.pos_m[:, None, :] + dirs * self.range_max[:, None, None]
+        hits = p.rayTestBatch(start.reshape(-1, 3).tolist(), end.reshape(-1, 3).tolist(), physicsClientId=self.cid)
+        frac = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits]).reshape(self.n, 6)
+        span = (self.range_max - self.range_offset)[:, None]
+        return self.range_offset[:, None] + frac * span
+
+    def close(self) -> None:
+        if self.cid is not None and p.isConnected(self.cid):
+            p.disconnect(self.cid)
+        self.cid = None
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
