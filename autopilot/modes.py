@@ -8,6 +8,7 @@ flies. Commands return `(ok, reason)`; reasons read like ArduCopter's STATUSTEXT
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from enum import IntEnum
 
@@ -74,7 +75,9 @@ class VehicleAutopilot:
         self.tilt_rad = 0.0
         self.thrust_ratio = 0.0
         self.has_position = False
-        self.events: list[tuple] = []          # ("text", severity, text), ("reached", seq), ("mode"|"armed",)
+        # ("text", severity, text), ("reached", seq), ("current", seq), ("mode",), ("armed",): drained by the
+        # MAVLink endpoint; bounded so in-process users that never drain it do not grow it
+        self.events: deque[tuple] = deque(maxlen=512)
         self.phase = ""                          # sub-state of the current mode
         self.phase_t0 = 0.0
         self.takeoff_alt = 0.0

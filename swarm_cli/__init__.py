@@ -1,1 +1,1 @@
-"""swarm_cli package."""
+"""Command-line interface: `swarm SUBCOMMAND`."""

@@ -36,7 +36,7 @@ class MAPPOConfig:
     adv_norm: bool = True
     huber_delta: float | None = 10.0  # None: plain MSE value loss
     target_kl: float | None = None  # stop the epochs of an iteration early once approx_kl exceeds it
-    total_steps: int = 1_000_000  # schedule horizon in agent steps; 0: use train()'s target
+    total_steps: int = 0  # schedule horizon in agent steps; 0: the target passed to train()
     seed: int = 0
     torch_threads: int = 1
     extra: dict[str, Any] = field(default_factory=dict)  # free-form task settings, carried in checkpoints

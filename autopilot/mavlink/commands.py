@@ -1,0 +1,130 @@
+"""COMMAND_LONG / COMMAND_INT handling: exactly one COMMAND_ACK per command."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from autopilot.mavlink.streams import STREAMABLE
+from autopilot.modes import FORCE_ARM, FORCE_DISARM, Mode
+from frames import global_to_local_enu, yaw_ned_to_enu
+
+if TYPE_CHECKING:
+    from autopilot.mavlink.endpoint import VehicleEndpoint
+
+ACCEPTED, DENIED, UNSUPPORTED, FAILED = (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED,
+                                         mav.MAV_RESULT_UNSUPPORTED, mav.MAV_RESULT_FAILED)
+REQUESTABLE = STREAMABLE | {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mav.MAVLINK_MSG_ID_HOME_POSITION,
+                            }
+
+
+def _result(ok_reason: tuple[bool, str], ep: VehicleEndpoint, fail: int = FAILED) -> int:
+    ok, reason = ok_reason
+    if not ok and reason and not reason.startswith("PreArm"):
+        ep.say(4, reason)
+    return ACCEPTED if ok else fail
+
+
+def handle_command(ep: VehicleEndpoint, msg) -> int:
+    """Run one command; returns the MAV_RESULT to acknowledge with."""
+    ap, cmd = ep.ap, msg.command
+    p1, p2, p3, p4 = msg.param1, msg.param2, msg.param3, msg.param4
+    is_int = msg.get_type() == "COMMAND_INT"
+    x, y, z = (msg.x, msg.y, msg.z) if is_int else (msg.param5, msg.param6, msg.param7)
+    if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+        if p1 == 1:
+            return _result(ap.arm(force=int(p2) == FORCE_ARM), ep)
+        if p1 == 0:
+            return _result(ap.disarm(force=int(p2) == FORCE_DISARM), ep)
+        return DENIED
+    if cmd == mav.MAV_CMD_DO_SET_MODE:
+        if not int(p1) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return DENIED
+        return _result(ap.set_mode(int(p2)), ep)
+    if cmd == mav.MAV_CMD_NAV_TAKEOFF:
+        if is_int and msg.frame not in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            return DENIED
+        return _result(ap.takeoff(z if z > 0 else None), ep)
+    if cmd == mav.MAV_CMD_NAV_LAND:
+        return _result(ap.set_mode(Mode.LAND), ep)
+    if cmd == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        return _result(ap.set_mode(Mode.RTL), ep)
+    if cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:
+        return _result(ap.set_mode(Mode.LOITER), ep)
+    if cmd == mav.MAV_CMD_DO_REPOSITION:
+        return _reposition(ep, msg, is_int, p1, p2, p4, x, y, z)
+    if cmd == mav.MAV_CMD_DO_CHANGE_SPEED:
+        return _result(ap.change_speed(p2), ep)
+    if cmd == mav.MAV_CMD_CONDITION_YAW:
+        heading = math.radians(p1)
+        if p4:   # relative: p3 = -1 counter-clockwise, 1 clockwise (seen from above, NED)
+            return _result(ap.set_yaw(-heading * (1 if p3 >= 0 else -1), relative=True), ep)
+        return _result(ap.set_yaw(float(yaw_ned_to_enu(heading))), ep)
+    if cmd == mav.MAV_CMD_MISSION_START:
+        return _result(ap.mission_start(), ep)
+    if cmd == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
+        return _result(ap.set_mission_current(int(p1)), ep)
+    if cmd == mav.MAV_CMD_DO_PAUSE_CONTINUE:
+        if int(p1) == 0 and ap.flying:
+            ap.guided_kind = "hold"
+            ap._hold_here()
+            return ACCEPTED
+        if int(p1) == 1 and ap.mode == Mode.AUTO:
+            ap._start_item(ap.mission_seq)
+            return ACCEPTED
+        return FAILED
+    if cmd == mav.MAV_CMD_GET_HOME_POSITION:
+        ep.queue_message(mav.MAVLINK_MSG_ID_HOME_POSITION)
+        return ACCEPTED
+    if cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+        ep.queue_message(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        return ACCEPTED
+    if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+        if int(p1) not in STREAMABLE:
+            return DENIED
+        ep.streams.set_interval_us(int(p1), p2, ep.now_s)
+        return ACCEPTED
+    if cmd == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
+        ep.send(ep.m.message_interval_encode(int(p1), ep.streams.interval_us(int(p1))))
+        return ACCEPTED
+    if cmd == mav.MAV_CMD_REQUEST_MESSAGE:
+        if int(p1) not in REQUESTABLE:
+            return FAILED
+        ep.queue_message(int(p1))
+        return ACCEPTED
+    if cmd == mav.MAV_CMD_DO_SET_HOME:
+        if p1 == 1:
+            ap.home = ap.pos.copy()
+        else:
+            east, north, up = global_to_local_enu(x / 1e7 if is_int else x, y / 1e7 if is_int else y, z, *ep.origin)
+            ap.home = np.array([float(east), float(north), float(up)])
+        return ACCEPTED
+    return UNSUPPORTED
+
+
+def _reposition(ep: VehicleEndpoint, msg, is_int: bool, speed: float, flags: float, yaw_deg: float,
+                x: float, y: float, z: float) -> int:
+    """DO_REPOSITION: a GUIDED goto (switching to GUIDED if flag bit 0 asks for it)."""
+    ap = ep.ap
+    if not is_int:
+        return DENIED
+    if ap.mode != Mode.GUIDED:
+        if not int(flags) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+            return DENIED
+        ok, _ = ap.set_mode(Mode.GUIDED)
+        if not ok:
+            return FAILED
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        return DENIED
+    east, north, _ = global_to_local_enu(x / 1e7, y / 1e7, 0.0, *ep.origin)
+    if msg.frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
+        up = z - ep.origin[2]
+    else:
+        up = ap.home[2] + z
+    if speed > 0:
+        ap.change_speed(speed)
+    yaw = None if not math.isfinite(yaw_deg) else float(yaw_ned_to_enu(math.radians(yaw_deg)))
+    return _result(ap.guided_position([float(east), float(north), float(up)], yaw), ep)

@@ -1,0 +1,256 @@
+"""One vehicle's MAVLink endpoint: parses what arrives on its links, dispatches it to the
+autopilot, and sends heartbeats, streams, replies and STATUSTEXTs, all on the sim clock.
+
+Bad input never escapes: a malformed, unsigned, mistargeted or unknown packet is counted and
+dropped (SYS_STATUS.errors_comm and a log line) and the vehicle flies on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import struct
+import time
+from collections import Counter
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from autopilot.mavlink.commands import handle_command
+from autopilot.mavlink.mission_service import MissionService
+from autopilot.mavlink.param_service import ParamService
+from autopilot.mavlink.setpoints import apply_global_int, apply_local_ned
+from autopilot.mavlink.streams import StreamScheduler
+from autopilot.mavlink.telemetry import TelemetryBuilder, VehicleView
+from autopilot.modes import VehicleAutopilot
+
+log = logging.getLogger("swarm.mavlink")
+COMPONENT_ID = mav.MAV_COMP_ID_AUTOPILOT1
+SIGNING_EPOCH_UNIX_S = 1420070400      # MAVLink 2 signing timestamps count 10 us units from 2015-01-01
+FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 128, 129, 10
+FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS = 1, 2
+
+
+class SigningKeyError(ValueError):
+    pass
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """A key file holds 64 hex characters (the raw 32-byte key) or a passphrase (SHA-256 of it, as
+    MAVProxy's `signing setup` does)."""
+    path = Path(path)
+    if not path.is_file():
+        raise SigningKeyError(f"{path}: signing key file not found")
+    text = path.read_text().strip()
+    if not text:
+        raise SigningKeyError(f"{path}: signing key file is empty")
+    try:
+        if len(text) == 64:
+            return bytes.fromhex(text)
+    except ValueError:
+        pass
+    return hashlib.sha256(text.encode()).digest()
+
+
+class _Sink:
+    """pymavlink writes packed frames to a file object; ours fans them out to the links."""
+
+    def __init__(self, endpoint: VehicleEndpoint) -> None:
+        self.endpoint = endpoint
+
+    def write(self, frame: bytes) -> None:
+        self.endpoint.tx_frames += 1
+        for link in self.endpoint.links:
+            link.send(bytes(frame))
+
+
+def _signing_timestamp() -> int:
+    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
+
+
+class VehicleEndpoint:
+    def __init__(self, ap: VehicleAutopilot, sysid: int, origin: tuple[float, float, float],
+                 boot_unix_s: float | None = None, signing_key: bytes | None = None) -> None:
+        self.ap, self.sysid, self.origin = ap, sysid, origin
+        self.links: list = []
+        self.tx_frames = 0
+        self.m = mav.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=COMPONENT_ID)
+        self.parsers: dict[str, mav.MAVLink] = {}
+        self.drops: Counter[str] = Counter()
+        self.rx_messages = 0
+        self.signing_key: bytes | None = None
+        if signing_key is not None:
+            self.set_signing_key(signing_key)
+        self.streams = StreamScheduler()
+        self.telemetry = TelemetryBuilder(self.m, ap, *origin, boot_unix_s if boot_unix_s is not None else time.time())
+        self.params = ParamService(self.m, ap.params, self.say)
+        self.missions = MissionService(self.m, ap, origin, self.say)
+        self.queued: list[int] = []
+        self.now_s = 0.0
+        self.next_heartbeat_s = 0.0
+        self.view: VehicleView | None = None
+        self._last_drop_log_s = -1e9
+
+    # ---- outgoing ---------------------------------------------------------------------------
+    def send(self, msg: mav.MAVLink_message) -> None:
+        self.m.send(msg)
+
+    def say(self, severity: int, text: str) -> None:
+        self.send(self.m.statustext_encode(severity, text[:50].encode()))
+
+    def queue_message(self, msg_id: int) -> None:
+        self.queued.append(msg_id)
+
+    def _build(self, msg_id: int) -> list[mav.MAVLink_message]:
+        if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return [self.telemetry.autopilot_version(self.sysid)]
+        if self.view is None:
+            return []
+        return self.telemetry.build(msg_id, self.view)
+
+    # ---- signing ----------------------------------------------------------------------------
+    def set_signing_key(self, key: bytes) -> None:
+        if len(key) != 32:
+            raise SigningKeyError(f"signing key must be 32 bytes, got {len(key)}")
+        self.signing_key = key
+        self.m.signing.secret_key = key
+        self.m.signing.sign_outgoing = True
+        self.m.signing.timestamp = _signing_timestamp()
+        for parser in self.parsers.values():
+            self._configure_parser(parser)
+
+    def _configure_parser(self, parser: mav.MAVLink) -> None:
+        if self.signing_key is not None:
+            parser.signing.secret_key = self.signing_key
+            parser.signing.timestamp = _signing_timestamp()
+            parser.signing.allow_unsigned_callback = lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS
+
+    # ---- incoming ---------------------------------------------------------------------------
+    def _drop(self, reason: str) -> None:
+        self.drops[reason] += 1
+        self.telemetry.errors_comm = sum(self.drops.values())
+        if self.now_s - self._last_drop_log_s >= 1.0:
+            self._last_drop_log_s = self.now_s
+            log.warning("vehicle %d: dropped packets so far: %s", self.sysid, dict(self.drops))
+
+    def handle_bytes(self, data: bytes, source: str) -> None:
+        """Feed raw bytes from one link/peer; never raises for bad input."""
+        parser = self.parsers.get(source)
+        if parser is None:
+            parser = mav.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPONENT_ID)
+            parser.robust_parsing = True
+            self._configure_parser(parser)
+            self.parsers[source] = parser
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:                      # pymavlink raises on some corruptions even in robust mode
+            parser.buf, parser.buf_index = bytearray(), 0
+            self._drop("unparseable")
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                reason = str(getattr(msg, "reason", ""))
+                self._drop("unsigned" if "signature" in reason.lower() else
+                           "unknown_id" if "unknown" in reason.lower() else "bad_frame")
+                continue
+            self.rx_messages += 1
+            try:
+                self.dispatch(msg)
+            except Exception as exc:           # a handler bug must not take the vehicle down
+                self._drop("handler_error")
+                log.exception("vehicle %d: error handling %s: %s", self.sysid, msg.get_type(), exc)
+
+    def _for_us(self, msg) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, self.sysid) and tc in (0, COMPONENT_ID)
+
+    def dispatch(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            if msg.get_srcSystem() == int(self.ap.params["MAV_GCS_SYSID"]):
+                self.ap.gcs_heartbeat()
+            return
+        if not self._for_us(msg):
+            self._drop("wrong_target")
+            return
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            result = handle_command(self, msg)
+            self.send(self.m.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                msg.get_srcComponent()))
+        elif kind == "SET_MODE":
+            if msg.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                ok, why = self.ap.set_mode(msg.custom_mode)
+                if not ok:
+                    self.say(4, why)
+        elif kind.startswith("PARAM_"):
+            for reply in self.params.handle(msg):
+                self.send(reply)
+        elif kind.startswith("MISSION_"):
+            for reply in self.missions.handle(msg, self.now_s):
+                self.send(reply)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._setpoint_result(apply_local_ned(self.ap, msg))
+        elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
+            self._setpoint_result(apply_global_int(self.ap, msg, self.origin))
+        elif kind == "REQUEST_DATA_STREAM":
+            self.streams.set_group(msg.req_stream_id, float(msg.req_message_rate), bool(msg.start_stop), self.now_s)
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self.send(self.m.timesync_encode(int(self.now_s * 1e9), msg.ts1))
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            self._ftp_nak(msg)
+        elif kind == "SETUP_SIGNING":
+            if self.ap.armed:
+                self.say(4, "Signing: refused while armed")
+            else:
+                self.set_signing_key(bytes(msg.secret_key))
+                self.say(6, "Signing: key set")
+
+    def _setpoint_result(self, result: tuple[bool, str]) -> None:
+        if not result[0]:
+            self._drop("setpoint_ignored")
+
+    def _ftp_nak(self, msg) -> None:
+        """Answer every MAVFTP request FileNotFound so MAVProxy and QGC fall back to the PARAM protocol."""
+        payload = bytes(msg.payload)
+        seq, session, opcode = struct.unpack_from("<HBB", payload)
+        if opcode in (FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS):
+            reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_ACK, 0, opcode, 0, 0, 0)
+        else:
+            reply = struct.pack("<HBBBBBBIB", (seq + 1) & 0xFFFF, session, FTP_NAK, 1, opcode, 0, 0, 0,
+                                FTP_ERR_FILE_NOT_FOUND)
+        body = list(reply) + [0] * (251 - len(reply))
+        self.send(self.m.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), body))
+
+    # ---- the endpoint tick --------------------------------------------------------------------
+    def update(self, view: VehicleView) -> None:
+        """Called by the runner on the sim clock: events, heartbeat, due streams, paced replies."""
+        self.now_s, self.view = view.time_s, view
+        heartbeat_now = False
+        events = self.ap.events
+        while events:
+            ev = events.popleft()
+            if ev[0] == "text":
+                self.say(ev[1], ev[2])
+            elif ev[0] in ("mode", "armed"):
+                heartbeat_now = True
+            elif ev[0] == "reached":
+                self.send(self.m.mission_item_reached_encode(ev[1]))
+            elif ev[0] == "current":
+                self.queued.append(mav.MAVLINK_MSG_ID_MISSION_CURRENT)
+        if heartbeat_now or self.now_s >= self.next_heartbeat_s:
+            self.send(self.telemetry.heartbeat())
+            self.next_heartbeat_s = self.now_s + 1.0
+        for msg_id in self.streams.due(self.now_s):
+            for msg in self.telemetry.build(msg_id, view):
+                self.send(msg)
+        if self.queued:
+            queued, self.queued = self.queued, []
+            for msg_id in dict.fromkeys(queued):
+                for msg in self._build(msg_id):
+                    self.send(msg)
+        for msg in self.params.next_batch():
+            self.send(msg)
+        for msg in self.missions.tick(self.now_s):
+            self.send(msg)

@@ -1,0 +1,121 @@
+"""Sockets a vehicle endpoint talks through: one UDP socket (push target + every sender) and a TCP
+server with any number of clients. Non-blocking; the runner polls them with one selector."""
+
+from __future__ import annotations
+
+import errno
+import socket
+from collections.abc import Callable
+
+Address = tuple[str, int]
+
+
+class UdpLink:
+    """UDP socket bound to an ephemeral (or given) port. Sends every frame to the push targets and to
+    every address that has sent us something (replies go to the sender)."""
+
+    def __init__(self, bind_host: str, push_targets: list[Address], bind_port: int = 0) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((bind_host, bind_port))
+        self.sock.setblocking(False)
+        self.peers: list[Address] = list(dict.fromkeys(push_targets))
+        self.send_errors = 0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def send(self, frame: bytes) -> None:
+        for peer in self.peers:
+            try:
+                self.sock.sendto(frame, peer)
+            except OSError:
+                self.send_errors += 1   # e.g. ECONNREFUSED from an ICMP port-unreachable: nobody listening yet
+
+    def receive(self, on_data: Callable[[bytes, str], None], max_packets: int = 256) -> int:
+        n = 0
+        while n < max_packets:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except BlockingIOError:
+                break
+            except OSError as exc:
+                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                    continue
+                break
+            n += 1
+            if addr not in self.peers:
+                self.peers.append(addr)
+            on_data(data, f"udp:{addr[0]}:{addr[1]}")
+        return n
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class TcpServerLink:
+    """A TCP server (like ArduPilot SITL's SERIAL0 on 5760+10 i); each client gets every frame."""
+
+    def __init__(self, bind_host: str, port: int) -> None:
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind((bind_host, port))
+        self.server.listen(4)
+        self.server.setblocking(False)
+        self.clients: list[socket.socket] = []
+        self.port = self.server.getsockname()[1]
+        self.on_accept: Callable[[socket.socket], None] | None = None   # e.g. register with a selector
+        self.on_close: Callable[[socket.socket], None] | None = None
+
+    def sockets(self) -> list[socket.socket]:
+        return [self.server, *self.clients]
+
+    def send(self, frame: bytes) -> None:
+        for client in list(self.clients):
+            try:
+                client.sendall(frame)
+            except (BlockingIOError, InterruptedError):
+                pass               # a slow client drops frames rather than stalling the sim
+            except OSError:
+                self._drop(client)
+
+    def _drop(self, client: socket.socket) -> None:
+        if client in self.clients:
+            self.clients.remove(client)
+            if self.on_close is not None:
+                self.on_close(client)
+        client.close()
+
+    def receive(self, on_data: Callable[[bytes, str], None]) -> int:
+        n = 0
+        while True:
+            try:
+                client, _ = self.server.accept()
+            except (BlockingIOError, InterruptedError):
+                break
+            client.setblocking(False)
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.clients.append(client)
+            if self.on_accept is not None:
+                self.on_accept(client)
+        for client in list(self.clients):
+            while True:
+                try:
+                    data = client.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    self._drop(client)
+                    break
+                if not data:
+                    self._drop(client)
+                    break
+                n += 1
+                on_data(data, f"tcp:{client.fileno()}")
+        return n
+
+    def close(self) -> None:
+        for client in list(self.clients):
+            self._drop(client)
+        self.server.close()

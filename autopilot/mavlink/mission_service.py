@@ -1,0 +1,206 @@
+"""The MISSION_* protocol of one vehicle: upload (MISSION_REQUEST_INT per item, re-requests after
+1 s, cancel after 8 s), download, clear, set current; missions, fences and rally points.
+Timeouts run on the sim clock."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from autopilot.mission import MissionItem
+from autopilot.modes import VehicleAutopilot
+from frames import global_to_local_enu, local_enu_to_global, ned_to_enu
+
+REREQUEST_S = 1.0
+CANCEL_S = 8.0
+MAX_ITEMS = 700
+GLOBAL_FRAMES = {mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT}
+RELATIVE_FRAMES = {mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                   mav.MAV_FRAME_GLOBAL_TERRAIN_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
+LOCAL_FRAMES = {mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED}
+
+
+@dataclass
+class StoredItem:
+    """A mission item as it came over the wire (x, y in degE7 for global frames), for download."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    params: tuple[float, float, float, float]
+    x: int
+    y: int
+    z: float
+
+
+@dataclass
+class Upload:
+    mission_type: int
+    count: int
+    peer: tuple[int, int]
+    items: list[StoredItem | None] = field(default_factory=list)
+    last_progress_s: float = 0.0   # when the last expected item arrived (or the upload began)
+    last_sent_s: float = 0.0       # when we last sent a MISSION_REQUEST_INT
+    next_seq: int = 0
+
+
+class MissionService:
+    def __init__(self, m: mav.MAVLink, ap: VehicleAutopilot, origin: tuple[float, float, float], say) -> None:
+        self.m, self.ap, self.origin, self.say = m, ap, origin, say
+        self.stored: dict[int, list[StoredItem]] = {mav.MAV_MISSION_TYPE_MISSION: [], mav.MAV_MISSION_TYPE_FENCE: [],
+                                                    mav.MAV_MISSION_TYPE_RALLY: []}
+        self.upload: Upload | None = None
+
+    # ---- conversions ------------------------------------------------------------------------
+    def to_autopilot(self, it: StoredItem) -> MissionItem:
+        p1, p2, p3, p4 = it.params
+        if it.frame in LOCAL_FRAMES:
+            pos = ned_to_enu(np.array([it.x / 1e4, it.y / 1e4, it.z]))
+            if it.frame == mav.MAV_FRAME_LOCAL_OFFSET_NED:
+                pos = pos + self.ap.home
+            return MissionItem(it.command, p1, p2, p3, p4, tuple(map(float, pos)), float(pos[2] - self.ap.home[2]))
+        if it.frame in GLOBAL_FRAMES | RELATIVE_FRAMES:
+            alt_rel = it.z if it.frame in RELATIVE_FRAMES else it.z - (self.origin[2] + self.ap.home[2])
+            if it.x == 0 and it.y == 0:
+                return MissionItem(it.command, p1, p2, p3, p4, None, float(alt_rel))
+            east, north, _ = global_to_local_enu(it.x / 1e7, it.y / 1e7, 0.0, *self.origin)
+            pos = (float(east), float(north), float(self.ap.home[2] + alt_rel))
+            return MissionItem(it.command, p1, p2, p3, p4, pos, float(alt_rel))
+        return MissionItem(it.command, p1, p2, p3, p4, None, float(it.z))
+
+    def home_item(self) -> StoredItem:
+        lat, lon, _ = self._home_global()
+        return StoredItem(0, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT, 0, 1, (0.0, 0.0, 0.0, 0.0),
+                          int(lat * 1e7), int(lon * 1e7), float(self.origin[2] + self.ap.home[2]))
+
+    def _home_global(self) -> tuple[float, float, float]:
+        lat, lon, alt = local_enu_to_global(self.ap.home, *self.origin)
+        return float(lat), float(lon), float(alt)
+
+    # ---- messages ---------------------------------------------------------------------------
+    def handle(self, msg, now_s: float) -> list[mav.MAVLink_message]:
+        kind = msg.get_type()
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype = getattr(msg, "mission_type", mav.MAV_MISSION_TYPE_MISSION)
+        if kind == "MISSION_COUNT":
+            return self._start_upload(msg.count, mtype, peer, now_s)
+        if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            return self._receive_item(msg, kind == "MISSION_ITEM_INT", now_s)
+        if kind == "MISSION_REQUEST_LIST":
+            items = self._download_list(mtype)
+            return [self.m.mission_count_encode(peer[0], peer[1], len(items), mtype, 0)]
+        if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            return self._send_item(msg.seq, mtype, peer, kind == "MISSION_REQUEST_INT")
+        if kind == "MISSION_CLEAR_ALL":
+            self.clear(mtype)
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_ACCEPTED, mtype, 0)]
+        if kind == "MISSION_SET_CURRENT":
+            ok, why = self.ap.set_mission_current(msg.seq)
+            if not ok:
+                self.say(4, why)
+            return []
+        if kind == "MISSION_ACK":
+            return []
+        return []
+
+    def _download_list(self, mtype: int) -> list[StoredItem]:
+        items = self.stored.get(mtype, [])
+        if mtype == mav.MAV_MISSION_TYPE_MISSION:
+            return [self.home_item(), *items[1:]] if items else [self.home_item()]
+        return items
+
+    def _send_item(self, seq: int, mtype: int, peer: tuple[int, int], as_int: bool) -> list:
+        items = self._download_list(mtype)
+        if not 0 <= seq < len(items):
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_INVALID_SEQUENCE, mtype, 0)]
+        it = items[seq]
+        current = int(seq == self.ap.mission_seq and mtype == mav.MAV_MISSION_TYPE_MISSION)
+        if as_int:
+            return [self.m.mission_item_int_encode(peer[0], peer[1], seq, it.frame, it.command, current,
+                                                   it.autocontinue, *it.params, it.x, it.y, it.z, mtype)]
+        x, y = (it.x / 1e7, it.y / 1e7) if it.frame not in LOCAL_FRAMES else (it.x / 1e4, it.y / 1e4)
+        return [self.m.mission_item_encode(peer[0], peer[1], seq, it.frame, it.command, current, it.autocontinue,
+                                           *it.params, x, y, it.z, mtype)]
+
+    def _start_upload(self, count: int, mtype: int, peer: tuple[int, int], now_s: float) -> list:
+        if mtype not in self.stored:
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_UNSUPPORTED, mtype, 0)]
+        if count > MAX_ITEMS:
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_NO_SPACE, mtype, 0)]
+        if count == 0:
+            self.clear(mtype)
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_ACCEPTED, mtype, 0)]
+        self.upload = Upload(mtype, count, peer, [None] * count, now_s, now_s)
+        return [self._request(0)]
+
+    def _request(self, seq: int) -> mav.MAVLink_message:
+        up = self.upload
+        assert up is not None
+        return self.m.mission_request_int_encode(up.peer[0], up.peer[1], seq, up.mission_type)
+
+    def _receive_item(self, msg, is_int: bool, now_s: float) -> list:
+        up = self.upload
+        mtype = getattr(msg, "mission_type", mav.MAV_MISSION_TYPE_MISSION)
+        if up is None or mtype != up.mission_type:
+            return []
+        if msg.seq != up.next_seq:
+            return [self._request(up.next_seq)]              # out of order: ask again for the one we need
+        if is_int or msg.frame in LOCAL_FRAMES:
+            x, y = (int(msg.x), int(msg.y)) if is_int else (int(round(msg.x * 1e4)), int(round(msg.y * 1e4)))
+        else:
+            x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
+        up.items[msg.seq] = StoredItem(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
+                                       (msg.param1, msg.param2, msg.param3, msg.param4), x, y, float(msg.z))
+        up.next_seq += 1
+        up.last_progress_s = up.last_sent_s = now_s
+        if up.next_seq < up.count:
+            return [self._request(up.next_seq)]
+        return [self._finish_upload()]
+
+    def _finish_upload(self) -> mav.MAVLink_message:
+        up = self.upload
+        assert up is not None
+        self.upload = None
+        items = [it for it in up.items if it is not None]
+        result = mav.MAV_MISSION_ACCEPTED
+        if up.mission_type == mav.MAV_MISSION_TYPE_MISSION:
+            ok, why = self.ap.set_mission([self.to_autopilot(it) for it in items])
+            if not ok:
+                self.say(3, why)
+                result = mav.MAV_MISSION_UNSUPPORTED
+        elif up.mission_type == mav.MAV_MISSION_TYPE_FENCE:
+            self._apply_fence(items)
+        if result == mav.MAV_MISSION_ACCEPTED:
+            self.stored[up.mission_type] = items
+        return self.m.mission_ack_encode(up.peer[0], up.peer[1], result, up.mission_type, 0)
+
+    def _apply_fence(self, items: list[StoredItem]) -> None:
+        """An inclusion circle sets the circular fence radius (centred on home)."""
+        for it in items:
+            if it.command == mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION and it.params[0] > 0:
+                self.ap.params.set("FENCE_RADIUS", it.params[0])
+                self.ap.params.set("FENCE_TYPE", int(self.ap.params["FENCE_TYPE"]) | 2)
+
+    def clear(self, mtype: int) -> None:
+        self.stored[mtype] = []
+        if mtype == mav.MAV_MISSION_TYPE_MISSION:
+            self.ap.set_mission([])
+
+    def tick(self, now_s: float) -> list[mav.MAVLink_message]:
+        """Re-request a missing item after 1 s; cancel an upload idle for 8 s."""
+        up = self.upload
+        if up is None:
+            return []
+        if now_s - up.last_progress_s > CANCEL_S:
+            self.upload = None
+            self.say(4, "Mission upload timed out")
+            return [self.m.mission_ack_encode(up.peer[0], up.peer[1], mav.MAV_MISSION_OPERATION_CANCELLED,
+                                              up.mission_type, 0)]
+        if now_s - up.last_sent_s >= REREQUEST_S:
+            up.last_sent_s = now_s
+            return [self._request(up.next_seq)]
+        return []

@@ -1,0 +1,89 @@
+"""Telemetry stream rates: per-message intervals on the sim clock, set by REQUEST_DATA_STREAM groups
+or MAV_CMD_SET_MESSAGE_INTERVAL, with non-zero defaults so plain pymavlink scripts see telemetry."""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+# REQUEST_DATA_STREAM groups, as ArduCopter fills them.
+STREAM_GROUPS: dict[int, tuple[int, ...]] = {
+    mav.MAV_DATA_STREAM_EXTENDED_STATUS: (mav.MAVLINK_MSG_ID_SYS_STATUS, mav.MAVLINK_MSG_ID_MISSION_CURRENT,
+                                          mav.MAVLINK_MSG_ID_GPS_RAW_INT,
+                                          mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED),
+    mav.MAV_DATA_STREAM_POSITION: (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+    mav.MAV_DATA_STREAM_EXTRA1: (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_SIMSTATE,
+                                 mav.MAVLINK_MSG_ID_SIM_STATE),
+    mav.MAV_DATA_STREAM_EXTRA2: (mav.MAVLINK_MSG_ID_VFR_HUD,),
+    mav.MAV_DATA_STREAM_EXTRA3: (mav.MAVLINK_MSG_ID_SYSTEM_TIME, mav.MAVLINK_MSG_ID_BATTERY_STATUS,
+                                 mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT, mav.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+                                 mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),
+    mav.MAV_DATA_STREAM_RC_CHANNELS: (mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
+    mav.MAV_DATA_STREAM_RAW_SENSORS: (mav.MAVLINK_MSG_ID_RAW_IMU, mav.MAVLINK_MSG_ID_SCALED_PRESSURE),
+}
+
+DEFAULT_RATE_HZ = 4.0
+# Messages we stream by default and at what rate (Hz). Everything in STREAM_GROUPS can be streamed.
+DEFAULT_RATES_HZ: dict[int, float] = {
+    **{mid: DEFAULT_RATE_HZ for group in STREAM_GROUPS.values() for mid in group},
+    mav.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mav.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    mav.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0,
+    mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 0.0,
+    mav.MAVLINK_MSG_ID_RAW_IMU: 0.0,
+    mav.MAVLINK_MSG_ID_SCALED_PRESSURE: 0.0,
+}
+STREAMABLE = frozenset(DEFAULT_RATES_HZ) | {mav.MAVLINK_MSG_ID_HEARTBEAT}
+MAX_RATE_HZ = 100.0
+
+
+class StreamScheduler:
+    """Which streamed messages are due at a given sim time."""
+
+    def __init__(self) -> None:
+        self.interval_s: dict[int, float] = {}
+        self.next_due_s: dict[int, float] = {}
+        for mid in DEFAULT_RATES_HZ:
+            self.set_rate(mid, None)
+
+    def set_rate(self, msg_id: int, rate_hz: float | None, now_s: float = 0.0) -> None:
+        """rate None = default, 0 = off."""
+        rate = DEFAULT_RATES_HZ.get(msg_id, 0.0) if rate_hz is None else min(rate_hz, MAX_RATE_HZ)
+        if rate <= 0:
+            self.interval_s.pop(msg_id, None)
+            self.next_due_s.pop(msg_id, None)
+            return
+        self.interval_s[msg_id] = 1.0 / rate
+        self.next_due_s[msg_id] = now_s
+
+    def set_interval_us(self, msg_id: int, interval_us: float, now_s: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: 0 default, -1 off, else the interval."""
+        if interval_us == 0:
+            self.set_rate(msg_id, None, now_s)
+        elif interval_us < 0:
+            self.set_rate(msg_id, 0.0, now_s)
+        else:
+            self.set_rate(msg_id, 1e6 / interval_us, now_s)
+
+    def set_group(self, stream_id: int, rate_hz: float, start: bool, now_s: float) -> None:
+        groups = STREAM_GROUPS.values() if stream_id == mav.MAV_DATA_STREAM_ALL else \
+            [STREAM_GROUPS.get(stream_id, ())]
+        for group in groups:
+            for mid in group:
+                self.set_rate(mid, rate_hz if start else 0.0, now_s)
+
+    def interval_us(self, msg_id: int) -> int:
+        """For MESSAGE_INTERVAL: -1 off, else microseconds."""
+        interval = self.interval_s.get(msg_id)
+        return -1 if interval is None else int(round(interval * 1e6))
+
+    def due(self, now_s: float) -> list[int]:
+        out = []
+        for mid, t in self.next_due_s.items():
+            if now_s + 1e-9 >= t:
+                out.append(mid)
+                interval = self.interval_s[mid]
+                nxt = t + interval
+                self.next_due_s[mid] = nxt if nxt > now_s else now_s + interval
+        return out

@@ -1,0 +1,260 @@
+"""Telemetry messages built from one vehicle's estimates and autopilot state (ENU/FLU inside,
+NED/FRD and MAVLink's integer units here, at the edge)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from autopilot.control import POS, VEL, YAW_ANGLE
+from autopilot.modes import LandedState, Mode, VehicleAutopilot
+from frames import enu_to_ned, flu_to_frd, local_enu_to_global, quat_enu_flu_to_ned_frd, quat_to_euler
+
+FIRMWARE_VERSION = (4, 6, 0)
+# MAV_SYS_STATUS_SENSOR bits we simulate: gyro, accel, mag, baro, GPS, AHRS, motors, battery, prearm
+SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_AHRS
+           | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_SENSOR_BATTERY
+           | mav.MAV_SYS_STATUS_SENSOR_PROXIMITY | mav.MAV_SYS_STATUS_PREARM_CHECK)
+EKF_FLAGS_OK = (mav.EKF_ATTITUDE | mav.EKF_VELOCITY_HORIZ | mav.EKF_VELOCITY_VERT | mav.EKF_POS_HORIZ_REL
+                | mav.EKF_POS_HORIZ_ABS | mav.EKF_POS_VERT_ABS | mav.EKF_POS_VERT_AGL | mav.EKF_PRED_POS_HORIZ_REL
+                | mav.EKF_PRED_POS_HORIZ_ABS)
+# DISTANCE_SENSOR orientation of front, back, left, right, up, down (MAV_SENSOR_ORIENTATION)
+RANGE_ORIENTATIONS = (mav.MAV_SENSOR_ROTATION_NONE, mav.MAV_SENSOR_ROTATION_YAW_180, mav.MAV_SENSOR_ROTATION_YAW_270,
+                      mav.MAV_SENSOR_ROTATION_YAW_90, mav.MAV_SENSOR_ROTATION_PITCH_90,
+                      mav.MAV_SENSOR_ROTATION_PITCH_270)
+CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mav.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+
+
+@dataclass
+class VehicleView:
+    """One vehicle at one instant, as the flight software sees it (plus truth for SIMSTATE)."""
+
+    time_s: float
+    pos_enu: np.ndarray
+    vel_enu: np.ndarray
+    quat: np.ndarray            # xyzw, FLU body in ENU
+    gyro_flu: np.ndarray
+    accel_flu: np.ndarray
+    baro_alt_m: float
+    ranges_m: np.ndarray        # (6,)
+    range_max_m: float
+    motor_cmd: np.ndarray       # (4,) in [0, 1]
+    thrust_ratio: float
+    truth_pos_enu: np.ndarray
+    truth_vel_enu: np.ndarray
+    truth_quat: np.ndarray
+    truth_gyro_flu: np.ndarray
+
+
+class TelemetryBuilder:
+    """Builds each telemetry message for one vehicle."""
+
+    def __init__(self, m: mav.MAVLink, ap: VehicleAutopilot, origin_lat: float, origin_lon: float,
+                 origin_alt_m: float, boot_unix_s: float) -> None:
+        self.m, self.ap = m, ap
+        self.origin = (origin_lat, origin_lon, origin_alt_m)
+        self.boot_unix_s = boot_unix_s
+        self.errors_comm = 0      # set by the endpoint: packets dropped
+
+    def global_of(self, pos_enu: np.ndarray) -> tuple[float, float, float]:
+        lat, lon, alt = local_enu_to_global(pos_enu, *self.origin)
+        return float(lat), float(lon), float(alt)
+
+    def home_global(self) -> tuple[float, float, float]:
+        return self.global_of(self.ap.home)
+
+    @staticmethod
+    def time_boot_ms(v: VehicleView) -> int:
+        return int(v.time_s * 1000) & 0xFFFFFFFF
+
+    # ---- identity ---------------------------------------------------------------------------
+    def base_mode(self) -> int:
+        bits = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED | \
+            mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if self.ap.mode in (Mode.GUIDED, Mode.AUTO, Mode.RTL, Mode.LOITER, Mode.LAND, Mode.POSHOLD, Mode.BRAKE):
+            bits |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.ap.armed:
+            bits |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+        return bits
+
+    def system_status(self) -> int:
+        ap = self.ap
+        if ap.gcs_failsafe or ap.batt_failsafe or ap.fence_breached:
+            return mav.MAV_STATE_CRITICAL
+        return mav.MAV_STATE_ACTIVE if ap.flying else mav.MAV_STATE_STANDBY
+
+    def heartbeat(self) -> mav.MAVLink_message:
+        return self.m.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, self.base_mode(),
+                                       int(self.ap.mode), self.system_status())
+
+    def autopilot_version(self, sysid: int) -> mav.MAVLink_message:
+        major, minor, patch = FIRMWARE_VERSION
+        sw = major << 24 | minor << 16 | patch << 8 | mav.FIRMWARE_VERSION_TYPE_OFFICIAL
+        return self.m.autopilot_version_encode(CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5740,
+                                               0x5357_4152_4D00 + sysid, [0] * 18)
+
+    # ---- streamed ---------------------------------------------------------------------------
+    def build(self, msg_id: int, v: VehicleView) -> list[mav.MAVLink_message]:
+        method = BUILDERS.get(msg_id)
+        return method(self, v) if method else []
+
+    def sys_status(self, v: VehicleView) -> list:
+        ready = self.ap.armed or self.ap.prearm_failure() is None
+        healthy = SENSORS if ready else SENSORS & ~mav.MAV_SYS_STATUS_PREARM_CHECK
+        b = self.ap.battery
+        load = int(min(1000, v.thrust_ratio * 300))
+        return [self.m.sys_status_encode(SENSORS, SENSORS, healthy, load, int(b.voltage_v * 1000),
+                                         int(b.current_a * 100), int(b.remaining_frac * 100), 0,
+                                         min(self.errors_comm, 65535), 0, 0, 0, 0)]
+
+    def gps_raw_int(self, v: VehicleView) -> list:
+        lat, lon, alt = self.global_of(v.pos_enu)
+        ned = enu_to_ned(v.vel_enu)
+        cog = (math.degrees(math.atan2(ned[1], ned[0])) % 360) * 100
+        return [self.m.gps_raw_int_encode(int(v.time_s * 1e6), mav.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7),
+                                          int(lon * 1e7), int(alt * 1000), 70, 90,
+                                          int(math.hypot(ned[0], ned[1]) * 100), int(cog), 16)]
+
+    def global_position_int(self, v: VehicleView) -> list:
+        lat, lon, alt = self.global_of(v.pos_enu)
+        ned = enu_to_ned(v.vel_enu) * 100
+        heading = (math.degrees(float(quat_to_euler(quat_enu_flu_to_ned_frd(v.quat))[2])) % 360) * 100
+        rel = (v.pos_enu[2] - self.ap.home[2]) * 1000
+        return [self.m.global_position_int_encode(self.time_boot_ms(v), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+                                                  int(rel), int(ned[0]), int(ned[1]), int(ned[2]), int(heading))]
+
+    def local_position_ned(self, v: VehicleView) -> list:
+        p, vel = enu_to_ned(v.pos_enu), enu_to_ned(v.vel_enu)
+        return [self.m.local_position_ned_encode(self.time_boot_ms(v), *map(float, p), *map(float, vel))]
+
+    def attitude(self, v: VehicleView) -> list:
+        rpy = quat_to_euler(quat_enu_flu_to_ned_frd(v.quat))
+        rates = flu_to_frd(v.gyro_flu)
+        return [self.m.attitude_encode(self.time_boot_ms(v), *map(float, rpy), *map(float, rates))]
+
+    def vfr_hud(self, v: VehicleView) -> list:
+        ned_v = enu_to_ned(v.vel_enu)
+        heading = int(math.degrees(float(quat_to_euler(quat_enu_flu_to_ned_frd(v.quat))[2])) % 360)
+        ground = float(math.hypot(ned_v[0], ned_v[1]))
+        alt = self.global_of(v.pos_enu)[2]
+        throttle = int(round(100 * float(np.mean(v.motor_cmd))))
+        return [self.m.vfr_hud_encode(ground, ground, heading, throttle, alt, float(v.vel_enu[2]))]
+
+    def home_position(self, v: VehicleView) -> list:
+        lat, lon, alt = self.home_global()
+        h = enu_to_ned(self.ap.home)
+        return [self.m.home_position_encode(int(lat * 1e7), int(lon * 1e7), int(alt * 1000), *map(float, h),
+                                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(v.time_s * 1e6))]
+
+    def extended_sys_state(self, v: VehicleView) -> list:
+        return [self.m.extended_sys_state_encode(mav.MAV_VTOL_STATE_UNDEFINED, int(self.ap.landed_state))]
+
+    def system_time(self, v: VehicleView) -> list:
+        return [self.m.system_time_encode(int((self.boot_unix_s + v.time_s) * 1e6), self.time_boot_ms(v))]
+
+    def battery_status(self, v: VehicleView) -> list:
+        b = self.ap.battery
+        cells = [int(b.voltage_v / b.cells * 1000)] * b.cells + [65535] * (10 - b.cells)
+        return [self.m.battery_status_encode(0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, 32767,
+                                             cells, int(b.current_a * 100), int(b.used_mah), -1,
+                                             int(b.remaining_frac * 100))]
+
+    def ekf_status_report(self, v: VehicleView) -> list:
+        return [self.m.ekf_status_report_encode(EKF_FLAGS_OK, 0.02, 0.02, 0.02, 0.0, 0.0)]
+
+    def mission_current(self, v: VehicleView) -> list:
+        total = max(len(self.ap.mission) - 1, 0)
+        if total == 0:
+            state = mav.MISSION_STATE_NO_MISSION
+        elif self.ap.mode == Mode.AUTO and self.ap.phase == "done":
+            state = mav.MISSION_STATE_COMPLETE
+        elif self.ap.mode == Mode.AUTO and self.ap.armed:
+            state = mav.MISSION_STATE_ACTIVE
+        else:
+            state = mav.MISSION_STATE_NOT_STARTED
+        return [self.m.mission_current_encode(self.ap.mission_seq, total, state, int(self.ap.mode == Mode.AUTO))]
+
+    def position_target_local_ned(self, v: VehicleView) -> list:
+        t, i = self.ap.t, self.ap.i
+        mode = t.xy_mode[i]
+        mask = 0b111000000 if mode == POS else 0b111000111 if mode == VEL else 0b000111111
+        mask |= 2048 if t.yaw_mode[i] == YAW_ANGLE else 1024
+        p, vel, acc = enu_to_ned(t.pos[i]), enu_to_ned(t.vel[i]), enu_to_ned(t.acc[i])
+        yaw = float(math.pi / 2 - t.yaw[i])
+        return [self.m.position_target_local_ned_encode(self.time_boot_ms(v), mav.MAV_FRAME_LOCAL_NED, mask,
+                                                        *map(float, p), *map(float, vel), *map(float, acc),
+                                                        yaw, float(-t.yaw_rate[i]))]
+
+    def distance_sensor(self, v: VehicleView) -> list:
+        max_cm = int(v.range_max_m * 100)
+        out = []
+        for k, orientation in enumerate(RANGE_ORIENTATIONS):
+            d = float(v.ranges_m[k])
+            cm = int(d * 100) if d < v.range_max_m - 1e-3 else max_cm + 1
+            out.append(self.m.distance_sensor_encode(self.time_boot_ms(v), 2, max_cm, cm,
+                                                     mav.MAV_DISTANCE_SENSOR_LASER, k, orientation, 0))
+        return out
+
+    def simstate(self, v: VehicleView) -> list:
+        rpy = quat_to_euler(quat_enu_flu_to_ned_frd(v.truth_quat))
+        lat, lon, _ = self.global_of(v.truth_pos_enu)
+        acc, gyro = flu_to_frd(v.accel_flu), flu_to_frd(v.truth_gyro_flu)
+        return [self.m.simstate_encode(*map(float, rpy), *map(float, acc), *map(float, gyro),
+                                       int(lat * 1e7), int(lon * 1e7))]
+
+    def sim_state(self, v: VehicleView) -> list:
+        q_ned = quat_enu_flu_to_ned_frd(v.truth_quat)
+        rpy = quat_to_euler(q_ned)
+        lat, lon, alt = self.global_of(v.truth_pos_enu)
+        acc, gyro, vel = flu_to_frd(v.accel_flu), flu_to_frd(v.truth_gyro_flu), enu_to_ned(v.truth_vel_enu)
+        q_wxyz = [float(q_ned[3]), float(q_ned[0]), float(q_ned[1]), float(q_ned[2])]
+        return [self.m.sim_state_encode(*q_wxyz, *map(float, rpy), *map(float, acc), *map(float, gyro), lat, lon,
+                                        alt, 0.0, 0.0, *map(float, vel), int(lat * 1e7), int(lon * 1e7))]
+
+    def servo_output_raw(self, v: VehicleView) -> list:
+        pwm = [int(1000 + 1000 * c) for c in v.motor_cmd] + [0] * 12
+        return [self.m.servo_output_raw_encode(int(v.time_s * 1e6) & 0xFFFFFFFF, 0, *pwm[:16])]
+
+    def raw_imu(self, v: VehicleView) -> list:
+        acc = flu_to_frd(v.accel_flu) / 9.80665 * 1000
+        gyro = flu_to_frd(v.gyro_flu) * 1000
+        return [self.m.raw_imu_encode(int(v.time_s * 1e6), *map(int, acc), *map(int, gyro), 0, 0, 0)]
+
+    def scaled_pressure(self, v: VehicleView) -> list:
+        alt_amsl = self.origin[2] + v.baro_alt_m
+        press_hpa = 1013.25 * (1 - 2.25577e-5 * alt_amsl) ** 5.25588
+        return [self.m.scaled_pressure_encode(self.time_boot_ms(v), press_hpa, 0.0, 2000)]
+
+
+BUILDERS = {
+    mav.MAVLINK_MSG_ID_HEARTBEAT: lambda b, v: [b.heartbeat()],
+    mav.MAVLINK_MSG_ID_SYS_STATUS: TelemetryBuilder.sys_status,
+    mav.MAVLINK_MSG_ID_GPS_RAW_INT: TelemetryBuilder.gps_raw_int,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: TelemetryBuilder.global_position_int,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: TelemetryBuilder.local_position_ned,
+    mav.MAVLINK_MSG_ID_ATTITUDE: TelemetryBuilder.attitude,
+    mav.MAVLINK_MSG_ID_VFR_HUD: TelemetryBuilder.vfr_hud,
+    mav.MAVLINK_MSG_ID_HOME_POSITION: TelemetryBuilder.home_position,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: TelemetryBuilder.extended_sys_state,
+    mav.MAVLINK_MSG_ID_SYSTEM_TIME: TelemetryBuilder.system_time,
+    mav.MAVLINK_MSG_ID_BATTERY_STATUS: TelemetryBuilder.battery_status,
+    mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: TelemetryBuilder.ekf_status_report,
+    mav.MAVLINK_MSG_ID_MISSION_CURRENT: TelemetryBuilder.mission_current,
+    mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: TelemetryBuilder.position_target_local_ned,
+    mav.MAVLINK_MSG_ID_DISTANCE_SENSOR: TelemetryBuilder.distance_sensor,
+    mav.MAVLINK_MSG_ID_SIMSTATE: TelemetryBuilder.simstate,
+    mav.MAVLINK_MSG_ID_SIM_STATE: TelemetryBuilder.sim_state,
+    mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: TelemetryBuilder.servo_output_raw,
+    mav.MAVLINK_MSG_ID_RAW_IMU: TelemetryBuilder.raw_imu,
+    mav.MAVLINK_MSG_ID_SCALED_PRESSURE: TelemetryBuilder.scaled_pressure,
+}
+
+__all__ = ["BUILDERS", "TelemetryBuilder", "VehicleView", "LandedState"]

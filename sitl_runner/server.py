@@ -1,0 +1,195 @@
+"""`swarm sim`: every simulated quadrotor served as an ArduCopter-compatible MAVLink vehicle.
+
+One process, one lockstep loop: physics and autopilots step on the sim clock; between ticks the
+loop waits on all sockets (so commands are answered at once) until the tick's wall-clock deadline
+(`speedup` = sim seconds per wall second; 0 = as fast as possible).
+"""
+
+from __future__ import annotations
+
+import logging
+import selectors
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from autopilot.mavlink.endpoint import VehicleEndpoint
+from autopilot.mavlink.links import TcpServerLink, UdpLink
+from autopilot.mavlink.telemetry import VehicleView
+from autopilot.params import ParamError, ParamTable
+from sitl_runner.swarm import SimSwarm, default_params
+
+log = logging.getLogger("swarm.sim")
+UDP_BASE_PORT, TCP_BASE_PORT, PORT_STRIDE = 14550, 5760, 10
+
+
+@dataclass
+class SimConfig:
+    vehicles: int = 1
+    scenario: str = "empty"
+    model: str = "crazyflie2x"
+    seed: int = 0
+    speedup: float = 1.0
+    outs: list[tuple[str, int]] = field(default_factory=list)
+    sysid_base: int = 1
+    params_file: str | None = None
+    param_dir: str | None = "params"
+    bind: str = "127.0.0.1"
+    udp_base: int = UDP_BASE_PORT
+    tcp_base: int = TCP_BASE_PORT
+    signing_key: bytes | None = None
+    physics_hz: float = 240.0
+    telemetry_hz: float = 60.0
+    sensor_preset: str | None = None
+
+
+@dataclass
+class LoopStats:
+    ticks: int = 0
+    deadline_misses: int = 0
+    max_lateness_s: float = 0.0
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+
+    @property
+    def achieved_speedup(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
+
+
+class SwarmServer:
+    def __init__(self, cfg: SimConfig) -> None:
+        self.cfg = cfg
+        params = [self._initial_params(i) for i in range(cfg.vehicles)]
+        self.swarm = SimSwarm(cfg.vehicles, cfg.scenario, cfg.model, cfg.seed, cfg.physics_hz, params=params,
+                              sysid_base=cfg.sysid_base, sensor_preset=cfg.sensor_preset)
+        home = self.swarm.world.scenario.home
+        origin = (home.lat_deg, home.lon_deg, home.alt_m)
+        boot = time.time()
+        self.selector = selectors.DefaultSelector()
+        self.endpoints: list[VehicleEndpoint] = []
+        self.udp: list[UdpLink] = []
+        self.tcp: list[TcpServerLink] = []
+        try:
+            for i, ap in enumerate(self.swarm.vehicles):
+                ep = VehicleEndpoint(ap, self.sysid(i), origin, boot, cfg.signing_key)
+                udp = UdpLink(cfg.bind, [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i), *cfg.outs])
+                tcp = TcpServerLink(cfg.bind, cfg.tcp_base + PORT_STRIDE * i if cfg.tcp_base else 0)
+                ep.links = [udp, tcp]
+                self.selector.register(udp.sock, selectors.EVENT_READ, (udp, ep))
+                self.selector.register(tcp.server, selectors.EVENT_READ, (tcp, ep))
+                tcp.on_accept = lambda c, link=tcp, e=ep: self.selector.register(c, selectors.EVENT_READ, (link, e))
+                tcp.on_close = self.selector.unregister
+                self.endpoints.append(ep)
+                self.udp.append(udp)
+                self.tcp.append(tcp)
+        except OSError:
+            self.close()
+            raise
+        self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
+        self.stats = LoopStats()
+        self.running = False
+
+    def sysid(self, i: int) -> int:
+        return self.cfg.sysid_base + i
+
+    def _param_path(self, i: int) -> Path | None:
+        return Path(self.cfg.param_dir) / f"vehicle{self.sysid(i)}.parm" if self.cfg.param_dir else None
+
+    def _initial_params(self, i: int) -> ParamTable:
+        from sitl.vehicle_model import load_vehicle_model
+        table = default_params(load_vehicle_model(self.cfg.model), self.sysid(i))
+        saved = self._param_path(i)
+        if saved is not None and saved.is_file():
+            table.load(saved)
+        if self.cfg.params_file:
+            table.load(self.cfg.params_file)
+        table.set("MAV_SYSID", self.sysid(i))
+        return table
+
+    def vehicle_table(self) -> str:
+        rows = ["sysid  udp push target        udp local          tcp server"]
+        for i, (udp, tcp) in enumerate(zip(self.udp, self.tcp, strict=True)):
+            host, port = udp.sock.getsockname()
+            rows.append(f"{self.sysid(i):<6} 127.0.0.1:{self.cfg.udp_base + PORT_STRIDE * i:<12} "
+                        f"{host}:{port:<10} {self.cfg.bind}:{tcp.port}")
+        return "\n".join(rows)
+
+    # ---- io ---------------------------------------------------------------------------------
+    def _service_io(self, timeout_s: float) -> None:
+        for key, _ in self.selector.select(timeout_s):
+            link, ep = key.data
+            link.receive(ep.handle_bytes)
+
+    def _views(self) -> list[VehicleView]:
+        w, fc = self.swarm.world, self.swarm.fc
+        s, st = w.sensor_sample, w.state
+        views = []
+        for i in range(self.swarm.n):
+            views.append(VehicleView(
+                s.time_s, fc.pos_est[i], s.vel_m_s[i], s.att_quat[i], s.gyro_rad_s[i], s.accel_m_s2[i],
+                float(s.baro_alt_m[i]), s.ranges_m[i], float(w.range_max[i]), fc.motor_cmd[i],
+                float(fc.state.thrust_ratio[i]), st.pos_m[i], st.vel_m_s[i], st.quat[i], st.ang_vel_body_rad_s[i]))
+        return views
+
+    def _update_endpoints(self) -> None:
+        for ep, view in zip(self.endpoints, self._views(), strict=True):
+            ep.update(view)
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None, install_signals: bool = True) -> LoopStats:
+        """Run until stopped (SIGINT/SIGTERM or `stop()`) or for `duration_s` of sim time."""
+        if install_signals:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: self.stop())
+        self.running = True
+        dt = self.swarm.world.dt
+        period = dt / self.cfg.speedup if self.cfg.speedup > 0 else 0.0
+        end_tick = None if duration_s is None else self.stats.ticks + int(round(duration_s / dt))
+        start_wall, start_sim = time.perf_counter(), self.swarm.time_s
+        first_tick = self.stats.ticks
+        self._update_endpoints()
+        while self.running and (end_tick is None or self.stats.ticks < end_tick):
+            k = self.stats.ticks - first_tick + 1
+            deadline = start_wall + k * period
+            now = time.perf_counter()
+            if period > 0 and now < deadline:
+                while now < deadline:
+                    self._service_io(deadline - now)
+                    now = time.perf_counter()
+            else:
+                self._service_io(0.0)
+            self.swarm.step()
+            self.stats.ticks += 1
+            if self.stats.ticks % self.telemetry_every == 0:
+                self._update_endpoints()
+            if period > 0:
+                lateness = time.perf_counter() - deadline
+                if lateness > period:
+                    self.stats.deadline_misses += 1
+                self.stats.max_lateness_s = max(self.stats.max_lateness_s, lateness)
+        self.stats.wall_s += time.perf_counter() - start_wall
+        self.stats.sim_s += self.swarm.time_s - start_sim
+        return self.stats
+
+    def stop(self) -> None:
+        self.running = False
+
+    def save_params(self) -> None:
+        for i, ep in enumerate(self.endpoints):
+            path = self._param_path(i)
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                ep.ap.params.save(path)
+
+    def close(self) -> None:
+        try:
+            self.save_params()
+        finally:
+            for link in [*self.udp, *self.tcp]:
+                link.close()
+            self.selector.close()
+            self.swarm.close()
+
+
+__all__ = ["SimConfig", "SwarmServer", "LoopStats", "ParamError"]

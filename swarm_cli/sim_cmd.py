@@ -1,0 +1,58 @@
+"""`swarm sim`: serve N simulated vehicles over MAVLink (see sitl_runner.server)."""
+
+from __future__ import annotations
+
+import argparse
+
+from autopilot.mavlink.endpoint import load_signing_key
+from sitl_runner.server import SimConfig, SwarmServer
+
+
+def _udp_target(text: str) -> tuple[str, int]:
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit():
+        raise argparse.ArgumentTypeError(f"--out must look like udp:HOST:PORT, got {text!r}")
+    return parts[1], int(parts[2])
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicles", type=int, default=1, help="number of vehicles (1-64)")
+    p.add_argument("--scenario", default="empty", help="scenario name (empty, room, obstacle_course) or YAML file")
+    p.add_argument("--frame", default="crazyflie2x", help="vehicle model name (crazyflie2x, quad_x500) or YAML file")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speedup", type=float, default=1.0, help="sim seconds per wall second; 0 = as fast as possible")
+    p.add_argument("--out", type=_udp_target, action="append", default=[], metavar="udp:HOST:PORT",
+                   help="extra UDP push target for every vehicle (repeatable)")
+    p.add_argument("--sysid-base", type=int, default=1, help="sysid of the first vehicle")
+    p.add_argument("--params", default=None, metavar="FILE", help=".parm file applied to every vehicle")
+    p.add_argument("--param-dir", default="params", help="where parameters persist per vehicle ('' = nowhere)")
+    p.add_argument("--bind", default="127.0.0.1", help="address to bind sockets to (default loopback only)")
+    p.add_argument("--udp-base", type=int, default=14550, help="UDP push port of vehicle 0 (+10 per vehicle)")
+    p.add_argument("--tcp-base", type=int, default=5760, help="TCP server port of vehicle 0 (+10 per vehicle)")
+    p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
+    p.add_argument("--sensors", default=None, choices=["ideal", "realistic"], help="override the scenario's preset")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 1 <= args.vehicles <= 64:
+        raise ValueError(f"--vehicles must be 1..64, got {args.vehicles}")
+    if not 1 <= args.sysid_base <= 255 - args.vehicles + 1:
+        raise ValueError(f"--sysid-base {args.sysid_base} leaves no room for {args.vehicles} vehicles (max sysid 255)")
+    if args.speedup < 0:
+        raise ValueError(f"--speedup must be >= 0, got {args.speedup}")
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    cfg = SimConfig(vehicles=args.vehicles, scenario=args.scenario, model=args.frame, seed=args.seed,
+                    speedup=args.speedup, outs=args.out, sysid_base=args.sysid_base, params_file=args.params,
+                    param_dir=args.param_dir or None, bind=args.bind, udp_base=args.udp_base, tcp_base=args.tcp_base,
+                    signing_key=key, sensor_preset=args.sensors)
+    server = SwarmServer(cfg)
+    try:
+        print(f"swarm sim: {cfg.vehicles} x {cfg.model} in '{cfg.scenario}', seed {cfg.seed}, speedup {cfg.speedup}")
+        print(server.vehicle_table(), flush=True)
+        stats = server.run(args.duration)
+        print(f"swarm sim: stopped after {stats.sim_s:.1f} sim s in {stats.wall_s:.1f} wall s "
+              f"({stats.achieved_speedup:.2f}x), deadline misses {stats.deadline_misses}/{stats.ticks}", flush=True)
+    finally:
+        server.close()
+    return 0
