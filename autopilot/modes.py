@@ -256,10 +256,14 @@ class VehicleAutopilot:
         return True, ""
 
     def _guided_ready(self) -> str | None:
+        """None if GUIDED setpoints are accepted now; a setpoint during takeoff ends the takeoff."""
         if self.mode != Mode.GUIDED:
             return "not in GUIDED"
-        if not self.flying or self.phase == "takeoff":
-            return "not flying (take off first)" if not self.flying else "taking off"
+        if not self.flying:
+            return "not flying (take off first)"
+        if self.phase == "takeoff":
+            self.phase = ""
+            self.landed_state = LandedState.IN_AIR
         return None
 
     def _bad_setpoint(self, what: str) -> Result:
@@ -652,8 +656,7 @@ class VehicleAutopilot:
     def _detect_landing(self) -> None:
         """Touchdown: descent commanded, little thrust, no motion, for one second."""
         descending = self.t.z_mode[self.i] == VEL and self.t.vel[self.i, 2] < 0
-        still = np.linalg.norm(self.vel) < 0.3
-        if descending and still and self.thrust_ratio < 0.8:
+        if descending and self.thrust_ratio < 0.8 and np.linalg.norm(self.vel) < 0.3:
             if self.land_detect_since is None:
                 self.land_detect_since = self.time_s
             elif self.time_s - self.land_detect_since > 1.0:

@@ -7,12 +7,21 @@ import logging
 import sys
 from collections.abc import Callable, Sequence
 
-from swarm_cli import sim_cmd
+from ground_station.flightlog import LogError
+from ground_station.link import LinkError
+from ground_station.missions import MissionFileError
+from ground_station.vehicle import CommandError
+from sitl.validation import ConfigError
+from swarm_cli import fly_cmd, log_cmd, sim_cmd
 
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
     "sim": ("serve simulated quadrotors as ArduCopter-compatible MAVLink vehicles", sim_cmd.add_arguments,
             sim_cmd.run),
+    "fly": ("run a scripted multi-vehicle mission (YAML) over MAVLink, logged to MCAP", fly_cmd.add_arguments,
+            fly_cmd.run),
+    "log": ("inspect, plot, export or recover an MCAP flight log", log_cmd.add_arguments, log_cmd.run),
 }
+USER_ERRORS = (ValueError, OSError, ConfigError, MissionFileError, LogError, LinkError, CommandError, TimeoutError)
 
 
 class UserError(Exception):
@@ -35,7 +44,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         return COMMANDS[args.command][2](args)
-    except (UserError, ValueError, OSError) as exc:
+    except (UserError, *USER_ERRORS) as exc:
         print(f"swarm {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -500,10 +500,13 @@ def test_log_errors_name_file_and_reason(tmp_path: Path) -> None:
 
 
 def test_cli_main(flight: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from ground_station.flightlog.tools import main
+    from swarm_cli.main import main
 
-    assert main(["info", str(flight)]) == 0
+    assert main(["log", "info", str(flight)]) == 0
     assert "vehicles    1, 2" in capsys.readouterr().out
-    assert main(["tlog", str(flight), str(tmp_path / "f.tlog")]) == 0
-    assert main(["info", str(tmp_path / "missing.mcap")]) == 2
+    assert main(["log", "export-tlog", str(flight), str(tmp_path / "f.tlog")]) == 0
+    assert (tmp_path / "f.tlog").stat().st_size > 0
+    assert main(["log", "plot", str(flight), str(tmp_path / "f.png")]) == 0
+    assert (tmp_path / "f.png").stat().st_size > 0
+    assert main(["log", "info", str(tmp_path / "missing.mcap")]) == 2
     assert "file does not exist" in capsys.readouterr().err

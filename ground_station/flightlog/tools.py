@@ -3,21 +3,18 @@
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import itertools
 import math
 import re
 import struct
-import sys
 from collections import Counter, defaultdict
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .reader import FlightLog, LogError, LogMessage, recover
+from .reader import FlightLog, LogError, LogMessage
 
 _VEHICLE_RE = re.compile(r"^/vehicle(\d+)/")
 _RAW_RE = re.compile(r"^/vehicle(\d+)/mavlink/(in|out)$")
@@ -378,28 +375,3 @@ def plot(mcap_path: str | Path, png_path: str | Path, max_vehicle_panels: int = 
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=80)
     return out
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line entry point; returns the exit code (2 on LogError)."""
-    ap = argparse.ArgumentParser(prog="flightlog", description="MCAP flight-log tools")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("info").add_argument("log")
-    for name in ("recover", "tlog", "plot"):
-        p = sub.add_parser(name)
-        p.add_argument("log")
-        p.add_argument("out")
-    args = ap.parse_args(argv)
-    try:
-        if args.cmd == "info":
-            print(format_info(info(args.log)))
-        elif args.cmd == "recover":
-            print(recover(args.log, args.out))
-        elif args.cmd == "tlog":
-            print(f"wrote {export_tlog(args.log, args.out)} frames to {args.out}")
-        else:
-            print(f"wrote {plot(args.log, args.out)}")
-    except LogError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0

@@ -1,0 +1,237 @@
+"""The YAML mission format run by `swarm fly`: validated completely before anything is sent.
+
+    name: square-demo
+    vehicles: 3                 # swarm sim layout (udp_base + 10 i), or `urls: {1: "udpin:..."}`
+    on_failure: abort_all       # or land_that_one
+    steps:
+      - wait_ready: {timeout: 30}
+      - arm: {}
+      - takeoff: {alt: 2.0}
+      - goto: {formation: line, spacing: 1.5, center: [0, 0, 2]}
+      - velocity: {vel: [0.5, 0, 0], duration: 4}
+      - hold: {seconds: 2}
+      - auto_mission: {file: square.waypoints, vehicles: [1]}
+      - land: {}
+
+Every step accepts `vehicles: [sysid, ...]` (default all) and `timeout` (sim seconds).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ground_station.missions import MissionFileError, WireItem, load_wpl
+
+FORMATIONS = ("line", "column", "circle", "grid")
+FAILURE_POLICIES = ("abort_all", "land_that_one")
+# step type -> {option: (kind, required)}; kinds: number, vec3, int_list, str, formation, mapping, any
+STEP_OPTIONS: dict[str, dict[str, tuple[str, bool]]] = {
+    "wait_ready": {},
+    "arm": {"force": ("bool", False)},
+    "disarm": {"force": ("bool", False)},
+    "set_mode": {"mode": ("str", True)},
+    "takeoff": {"alt": ("number", True)},
+    "goto": {"formation": ("formation", False), "spacing": ("number", False), "center": ("vec3", False),
+             "positions": ("positions", False), "tolerance": ("number", False)},
+    "velocity": {"vel": ("vec3", True), "duration": ("number", True), "rate_hz": ("number", False)},
+    "hold": {"seconds": ("number", True)},
+    "auto_mission": {"file": ("str", True)},
+    "set_param": {"name": ("str", True), "value": ("number", True)},
+    "land": {},
+    "rtl": {},
+    "run_policy": {"task": ("str", True), "checkpoint": ("str", True), "goals": ("any", False),
+                   "duration": ("number", False), "until_success": ("bool", False), "seed": ("number", False),
+                   "max_speed": ("number", False)},
+}
+COMMON_OPTIONS = {"vehicles": ("int_list", False), "timeout": ("number", False)}
+DEFAULT_TIMEOUT_S = {"wait_ready": 60, "takeoff": 60, "goto": 90, "land": 120, "rtl": 180, "auto_mission": 600,
+                     "run_policy": 300}
+
+
+@dataclass
+class Step:
+    kind: str
+    options: dict[str, Any]
+    vehicles: list[int] | None
+    timeout_s: float
+    index: int
+    line: int
+    wpl: list[WireItem] | None = None
+
+    def where(self) -> str:
+        return f"step {self.index + 1} ({self.kind}, line {self.line})"
+
+
+@dataclass
+class MissionFile:
+    path: Path
+    name: str
+    urls: dict[int, str]
+    on_failure: str
+    steps: list[Step] = field(default_factory=list)
+    scenario: str | None = None
+    log: str | None = None
+
+
+def _fail(path: Path, where: str, reason: str) -> MissionFileError:
+    return MissionFileError(f"{path}: {where}: {reason}")
+
+
+def _check_value(path: Path, where: str, name: str, kind: str, value: Any) -> Any:
+    def bad(expect: str) -> MissionFileError:
+        return _fail(path, where, f"{name}: must be {expect}, got {value!r}")
+    if kind == "number":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise bad("a finite number")
+        return float(value)
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise bad("true or false")
+        return value
+    if kind == "str":
+        if not isinstance(value, str) or not value:
+            raise bad("a non-empty string")
+        return value
+    if kind == "vec3":
+        if not isinstance(value, list) or len(value) != 3 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+            raise bad("a list of 3 finite numbers")
+        return [float(v) for v in value]
+    if kind == "int_list":
+        if not isinstance(value, list) or not value or not all(isinstance(v, int) and 1 <= v <= 255 for v in value):
+            raise bad("a non-empty list of sysids (1..255)")
+        return value
+    if kind == "formation":
+        if value not in FORMATIONS:
+            raise bad(f"one of {', '.join(FORMATIONS)}")
+        return value
+    if kind == "positions":
+        if not isinstance(value, dict) or not value:
+            raise bad("a mapping of sysid: [x, y, z]")
+        return {int(k): _check_value(path, where, f"{name}.{k}", "vec3", v) for k, v in value.items()}
+    return value
+
+
+def _step_lines(text: str) -> list[int]:
+    """1-based line numbers of each entry of the top-level `steps` list."""
+    try:
+        root = yaml.compose(text)
+    except yaml.YAMLError:
+        return []
+    if not isinstance(root, yaml.MappingNode):
+        return []
+    for key, value in root.value:
+        if key.value == "steps" and isinstance(value, yaml.SequenceNode):
+            return [item.start_mark.line + 1 for item in value.value]
+    return []
+
+
+def load_mission_file(path: str | Path) -> MissionFile:
+    """Parse and validate a mission YAML file (and every WPL file it names) before anything flies."""
+    path = Path(path)
+    if not path.is_file():
+        raise MissionFileError(f"{path}: file not found")
+    text = path.read_text()
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise MissionFileError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise MissionFileError(f"{path}: top level must be a mapping")
+    allowed = {"name", "vehicles", "urls", "udp_base", "on_failure", "steps", "scenario", "log"}
+    for key in data:
+        if key not in allowed:
+            raise _fail(path, str(key), f"unknown field (allowed: {', '.join(sorted(allowed))})")
+    urls: dict[int, str]
+    if "urls" in data:
+        raw = data["urls"]
+        if not isinstance(raw, dict) or not raw:
+            raise _fail(path, "urls", "must be a mapping of sysid: URL")
+        urls = {}
+        for k, v in raw.items():
+            if not isinstance(k, int) or not isinstance(v, str) or v.split(":")[0] not in ("udpin", "udpout", "tcp"):
+                raise _fail(path, f"urls.{k}", f"must map a sysid to udpin:/udpout:/tcp: URL, got {v!r}")
+            urls[k] = v
+    else:
+        n = data.get("vehicles", 1)
+        if not isinstance(n, int) or not 1 <= n <= 64:
+            raise _fail(path, "vehicles", f"must be an integer 1..64, got {n!r}")
+        base = data.get("udp_base", 14550)
+        if not isinstance(base, int) or not 1024 <= base <= 65000:
+            raise _fail(path, "udp_base", f"must be a port number, got {base!r}")
+        urls = {i + 1: f"udpin:127.0.0.1:{base + 10 * i}" for i in range(n)}
+    on_failure = data.get("on_failure", "abort_all")
+    if on_failure not in FAILURE_POLICIES:
+        raise _fail(path, "on_failure", f"must be one of {', '.join(FAILURE_POLICIES)}, got {on_failure!r}")
+    raw_steps = data.get("steps")
+    if not isinstance(raw_steps, list) or not raw_steps:
+        raise _fail(path, "steps", "must be a non-empty list")
+    lines = _step_lines(text)
+    mission = MissionFile(path, str(data.get("name", path.stem)), urls, on_failure,
+                          scenario=data.get("scenario"), log=data.get("log"))
+    for i, raw in enumerate(raw_steps):
+        line = lines[i] if i < len(lines) else 0
+        where = f"step {i + 1} (line {line})"
+        if isinstance(raw, str):
+            raw = {raw: {}}
+        if not isinstance(raw, dict) or len(raw) != 1:
+            raise _fail(path, where, "must be a mapping with exactly one step type, e.g. `- takeoff: {alt: 2}`")
+        kind, opts = next(iter(raw.items()))
+        if kind not in STEP_OPTIONS:
+            raise _fail(path, where, f"unknown step {kind!r} (valid: {', '.join(STEP_OPTIONS)})")
+        where = f"step {i + 1} ({kind}, line {line})"
+        opts = opts or {}
+        if not isinstance(opts, dict):
+            raise _fail(path, where, f"options must be a mapping, got {opts!r}")
+        spec = {**STEP_OPTIONS[kind], **COMMON_OPTIONS}
+        checked: dict[str, Any] = {}
+        for name, value in opts.items():
+            if name not in spec:
+                raise _fail(path, where, f"{name}: unknown option (valid: {', '.join(spec)})")
+            checked[name] = _check_value(path, where, name, spec[name][0], value)
+        for name, (_, required) in spec.items():
+            if required and name not in checked:
+                raise _fail(path, where, f"{name}: required option is missing")
+        vehicles = checked.pop("vehicles", None)
+        for sysid in vehicles or []:
+            if sysid not in urls:
+                raise _fail(path, where, f"vehicles: sysid {sysid} is not one of the mission's {sorted(urls)}")
+        step = Step(kind, checked, vehicles, checked.pop("timeout", DEFAULT_TIMEOUT_S.get(kind, 30.0)), i, line)
+        if kind == "takeoff" and not 0 < checked["alt"] <= 100:
+            raise _fail(path, where, f"alt: must be in (0, 100] m, got {checked['alt']}")
+        if kind == "goto" and "formation" not in checked and "positions" not in checked:
+            raise _fail(path, where, "needs `formation` or `positions`")
+        if kind in ("velocity", "hold") and checked.get("duration", checked.get("seconds", 1)) <= 0:
+            raise _fail(path, where, "duration must be > 0")
+        if kind == "auto_mission":
+            wpl_path = (path.parent / checked["file"]) if not Path(checked["file"]).is_absolute() else \
+                Path(checked["file"])
+            try:
+                step.wpl = load_wpl(wpl_path)
+            except MissionFileError as exc:
+                raise _fail(path, where, f"file: {exc}") from None
+        mission.steps.append(step)
+    return mission
+
+
+def formation_positions(kind: str, n: int, spacing_m: float, center: list[float]) -> list[list[float]]:
+    """Target ENU positions of n vehicles in a formation around `center`."""
+    cx, cy, cz = center
+    if kind == "line":         # along y (north), facing east
+        return [[cx, cy + (i - (n - 1) / 2) * spacing_m, cz] for i in range(n)]
+    if kind == "column":
+        return [[cx + (i - (n - 1) / 2) * spacing_m, cy, cz] for i in range(n)]
+    if kind == "circle":
+        r = spacing_m * n / (2 * math.pi) if n > 1 else 0.0
+        r = max(r, spacing_m / 2 if n > 1 else 0.0)
+        return [[cx + r * math.cos(2 * math.pi * i / n), cy + r * math.sin(2 * math.pi * i / n), cz]
+                for i in range(n)]
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    return [[cx + (i % cols - (cols - 1) / 2) * spacing_m, cy + (i // cols - (rows - 1) / 2) * spacing_m, cz]
+            for i in range(n)]

@@ -1,0 +1,210 @@
+"""Runs a validated `MissionFile` over a `GroundStation`: each step on its vehicles in parallel,
+step transitions and the result logged, failures handled as the mission says."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ground_station.link import LinkError
+from ground_station.mission_file import MissionFile, Step, formation_positions
+from ground_station.missions import upload_mission
+from ground_station.station import GroundStation
+from ground_station.vehicle import CommandError, Vehicle
+
+log = logging.getLogger("swarm.fly")
+VehicleStep = Callable[[Vehicle, Step, "MissionRunner"], None]
+FAILURES = (LinkError, CommandError, TimeoutError)
+
+
+@dataclass
+class MissionResult:
+    name: str
+    success: bool
+    steps_done: int
+    steps_total: int
+    failed: dict[int, str] = field(default_factory=dict)
+    duration_wall_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        status = "SUCCESS" if self.success else "FAILED"
+        lines = [f"mission '{self.name}': {status} ({self.steps_done}/{self.steps_total} steps, "
+                 f"{self.duration_wall_s:.1f} s wall)"]
+        lines += [f"  vehicle {sysid}: {reason}" for sysid, reason in sorted(self.failed.items())]
+        lines += [f"  {note}" for note in self.notes]
+        return "\n".join(lines)
+
+
+class MissionRunner:
+    def __init__(self, gs: GroundStation, mission: MissionFile) -> None:
+        self.gs, self.mission = gs, mission
+        self.active: list[Vehicle] = list(gs.vehicles)
+        self.failed: dict[int, str] = {}
+        self.handlers: dict[str, VehicleStep] = {
+            "wait_ready": lambda v, s, r: v.wait_ready(s.timeout_s),
+            "arm": lambda v, s, r: v.arm(force=s.options.get("force", False)),
+            "disarm": lambda v, s, r: v.disarm(force=s.options.get("force", False)),
+            "set_mode": lambda v, s, r: v.set_mode(s.options["mode"]),
+            "takeoff": _takeoff,
+            "goto": _goto,
+            "velocity": _velocity,
+            "auto_mission": _auto_mission,
+            "set_param": lambda v, s, r: v.set_param(s.options["name"], s.options["value"]),
+            "land": lambda v, s, r: v.land(timeout_sim_s=s.timeout_s),
+            "rtl": lambda v, s, r: v.rtl(timeout_sim_s=s.timeout_s),
+        }
+        self.swarm_handlers: dict[str, Callable[[Step, MissionRunner], None]] = {"hold": _hold}
+
+    def targets(self, step: Step) -> list[Vehicle]:
+        return [v for v in self.active if step.vehicles is None or v.sysid in step.vehicles]
+
+    def mission_vehicles(self, step: Step) -> list[Vehicle]:
+        """Vehicles a formation is laid out over: the step's (or all the mission's), failed ones included."""
+        return [v for v in self.gs.vehicles if step.vehicles is None or v.sysid in step.vehicles]
+
+    def sim_time_s(self) -> float:
+        return max((v.state.sim_time_s for v in self.active), default=0.0)
+
+    def run(self) -> MissionResult:
+        t0 = time.monotonic()
+        done = 0
+        for step in self.mission.steps:
+            if not self.active:
+                break
+            self.gs.event("mission/step", {"index": step.index, "kind": step.kind, "line": step.line,
+                                           "vehicles": [v.sysid for v in self.targets(step)]}, level="info")
+            log.info("%s on %s", step.where(), [v.sysid for v in self.targets(step)])
+            failures = self._run_step(step)
+            if failures:
+                for sysid, reason in failures.items():
+                    self.failed[sysid] = f"{step.where()}: {reason}"
+                    self.gs.event("mission/failure", {"sysid": sysid, "step": step.index, "reason": reason},
+                                  level="error")
+                if self.mission.on_failure == "abort_all":
+                    self._abort_all()
+                    break
+                self._land_failed(failures)
+            done += 1
+        success = not self.failed and done == len(self.mission.steps)
+        result = MissionResult(self.mission.name, success, done, len(self.mission.steps), dict(self.failed),
+                               time.monotonic() - t0)
+        self.gs.event("mission/result", {"name": result.name, "success": success, "steps_done": done,
+                                         "steps_total": result.steps_total,
+                                         "failed": {str(k): v for k, v in self.failed.items()}},
+                      level="info" if success else "error")
+        return result
+
+    def _run_step(self, step: Step) -> dict[int, str]:
+        if step.kind in self.swarm_handlers:
+            try:
+                self.swarm_handlers[step.kind](step, self)
+            except FAILURES as exc:
+                return {v.sysid: str(exc) for v in self.targets(step)}
+            return {}
+        handler = self.handlers[step.kind]
+        failures: dict[int, str] = {}
+        lock = threading.Lock()
+
+        def work(v: Vehicle) -> None:
+            try:
+                handler(v, step, self)
+            except FAILURES as exc:
+                with lock:
+                    failures[v.sysid] = str(exc)
+            except Exception as exc:         # a bug of ours: still a failure of this vehicle, not a silent pass
+                log.exception("vehicle %d: %s failed", v.sysid, step.where())
+                with lock:
+                    failures[v.sysid] = f"internal error: {exc.__class__.__name__}: {exc}"
+        threads = [threading.Thread(target=work, args=(v,), daemon=True) for v in self.targets(step)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        return failures
+
+    def _land_failed(self, failures: dict[int, str]) -> None:
+        for v in [v for v in self.active if v.sysid in failures]:
+            self.active.remove(v)
+            _try_land(v)
+
+    def _abort_all(self) -> None:
+        for v in self.active:
+            _try_land(v)
+        self.active = []
+
+
+def _try_land(v: Vehicle) -> None:
+    v.stream_velocity(None)
+    try:
+        v.command(21, retries=1, check=False)    # MAV_CMD_NAV_LAND, best effort
+    except FAILURES as exc:
+        log.warning("vehicle %d: could not command LAND: %s", v.sysid, exc)
+
+
+def _takeoff(v: Vehicle, step: Step, runner: MissionRunner) -> None:
+    if v.state.mode != "GUIDED":
+        v.set_mode("GUIDED")
+    v.takeoff(step.options["alt"], timeout_sim_s=step.timeout_s)
+
+
+def _goto(v: Vehicle, step: Step, runner: MissionRunner) -> None:
+    opts = step.options
+    if "positions" in opts:
+        if v.sysid not in opts["positions"]:
+            return
+        target = opts["positions"][v.sysid]
+    else:
+        order = sorted(x.sysid for x in runner.mission_vehicles(step))
+        targets = formation_positions(opts["formation"], len(order), opts.get("spacing", 1.5),
+                                      opts.get("center", [0.0, 0.0, 2.0]))
+        target = targets[order.index(v.sysid)]
+    runner.gs.event("planner/goto", {"sysid": v.sysid, "target": target})
+    v.goto(target, tolerance_m=opts.get("tolerance", 0.25), timeout_sim_s=step.timeout_s)
+
+
+def _velocity(v: Vehicle, step: Step, runner: MissionRunner) -> None:
+    vel = step.options["vel"]
+    runner.gs.event("planner/setpoint", {"sysid": v.sysid, "vx": vel[0], "vy": vel[1], "vz": vel[2]})
+    v.stream_velocity(vel, step.options.get("rate_hz", 10.0))
+    try:
+        start = v.state.sim_time_s
+        v.wait_until(lambda s: s.sim_time_s - start >= step.options["duration"], step.options["duration"] + 5,
+                     "the end of the velocity leg")
+    finally:
+        v.stream_velocity(None)
+        if v.state.has_position:
+            v.send_position(v.state.pos_enu_m + np.asarray(v.state.vel_enu_m_s) * 0.3)
+
+
+def _auto_mission(v: Vehicle, step: Step, runner: MissionRunner) -> None:
+    items = step.wpl or []
+    upload_mission(v, items)
+    runner.gs.event("mission/upload", {"sysid": v.sysid, "items": len(items)})
+    last = len(items) - 1
+    reached_before = len(v.state.items_reached)
+    if v.state.armed and v.state.landed_state in ("ON_GROUND", "UNDEFINED"):
+        v.set_mode("AUTO")
+        v.command(300, [0, 0])                     # MAV_CMD_MISSION_START
+    else:
+        v.set_mode("AUTO")
+
+    def finished(s) -> bool:
+        return (not s.armed) or last in s.items_reached[reached_before:]
+    v.wait_until(finished, step.timeout_s, f"the end of the {last}-item mission")
+
+
+def _hold(step: Step, runner: MissionRunner) -> None:
+    vehicles = runner.targets(step)
+    start = runner.sim_time_s()
+    seconds = step.options["seconds"]
+    while runner.sim_time_s() - start < seconds:
+        for v in vehicles:
+            v.check_alive()
+        time.sleep(0.02)
+

@@ -1,0 +1,133 @@
+"""`GroundStation`: links to N vehicles, our GCS heartbeat at 1 Hz, stream requests, and one MCAP
+log of the session (raw frames in/out, decoded JSON, poses, fixes, STATUSTEXT, events)."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from pymavlink import mavutil
+
+from frames import euler_to_quat
+from ground_station.flightlog import FlightLogWriter
+from ground_station.link import LinkError, VehicleLink
+from ground_station.vehicle import Vehicle
+
+log = logging.getLogger("swarm.gcs")
+mavlink = mavutil.mavlink
+SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
+STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0, mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+                   mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+                   mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 2.0}
+
+
+def sitl_urls(n_vehicles: int, udp_base: int = 14550, sysid_base: int = 1) -> dict[int, str]:
+    """The `swarm sim` / ArduPilot SITL layout: vehicle i pushes to UDP udp_base + 10 i."""
+    return {sysid_base + i: f"udpin:127.0.0.1:{udp_base + 10 * i}" for i in range(n_vehicles)}
+
+
+class GroundStation:
+    def __init__(self, urls: Mapping[int, str], log_path: str | Path | None = None,
+                 metadata: Mapping[str, object] | None = None, request_streams: bool = True) -> None:
+        self.writer = FlightLogWriter(log_path, {k: str(v) for k, v in (metadata or {}).items()}) \
+            if log_path else None
+        self.log_path = Path(log_path) if log_path else None
+        self.vehicles: list[Vehicle] = []
+        self._poses_logged: dict[int, float] = {}
+        try:
+            for sysid, url in urls.items():
+                self.vehicles.append(Vehicle(VehicleLink(url, sysid, self._record if self.writer else None)))
+        except LinkError:
+            self.close()
+            raise
+        self.by_sysid = {v.sysid: v for v in self.vehicles}
+        self._stop = threading.Event()
+        self._heartbeat = threading.Thread(target=self._heartbeat_loop, name="gcs-heartbeat", daemon=True)
+        self._heartbeat.start()
+        self.request_streams = request_streams
+
+    # ---- logging ----------------------------------------------------------------------------
+    def _record(self, sysid: int, direction: str, frame: bytes, msg) -> None:
+        w = self.writer
+        if w is None or w.closed:
+            return
+        w.add_mavlink(sysid, direction, frame, msg)   # type: ignore[arg-type]
+        if direction != "in":
+            return
+        kind = msg.get_type()
+        now = time.time_ns()
+        if kind == "LOCAL_POSITION_NED":
+            state = self.by_sysid[sysid].state if hasattr(self, "by_sysid") else None
+            rpy = state.rpy_rad if state is not None and np.all(np.isfinite(state.rpy_rad)) else np.zeros(3)
+            quat = euler_to_quat(*rpy)
+            w.add_pose(sysid, now, [msg.y, msg.x, -msg.z], quat.tolist())
+            if state is not None:
+                w.add_state(sysid, now, state.snapshot())
+        elif kind == "GLOBAL_POSITION_INT":
+            w.add_fix(sysid, now, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            w.add_log(now, SEVERITY_LEVEL.get(msg.severity, "info"), text.rstrip("\x00"), f"vehicle{sysid}")
+
+    def event(self, topic: str, payload: Mapping[str, object], level: str | None = None) -> None:
+        """A planner/mission decision into the log (and a foxglove Log line when `level` is given)."""
+        if self.writer is not None and not self.writer.closed:
+            now = time.time_ns()
+            self.writer.add_event(now, topic, payload)
+            if level is not None:
+                self.writer.add_log(now, level, f"{topic}: {payload}", "ground_station")
+
+    def add_scene(self, obstacles: Sequence[Mapping[str, object]], goals: Sequence[Sequence[float]] = ()) -> None:
+        if self.writer is not None and not self.writer.closed:
+            vehicles = {v.sysid: v.state.pos_enu_m.tolist() for v in self.vehicles if v.state.has_position}
+            self.writer.add_scene(time.time_ns(), obstacles, goals, vehicles)
+
+    # ---- link housekeeping ------------------------------------------------------------------
+    def _heartbeat_loop(self) -> None:
+        while not self._stop.is_set():
+            for v in self.vehicles:
+                try:
+                    v.link.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                              mavlink.MAV_STATE_ACTIVE)
+                except OSError:
+                    pass       # nobody listening yet (udpout) or the socket is closing
+            if self.writer is not None:
+                try:
+                    self.writer.flush() if not self.writer.closed else None
+                except Exception:
+                    log.exception("flushing the flight log failed")
+            self._stop.wait(1.0)
+
+    def wait_connected(self, timeout_wall_s: float = 15.0) -> None:
+        """Every vehicle has sent a heartbeat; then ask for the streams the ground station uses."""
+        deadline = time.monotonic() + timeout_wall_s
+        for v in self.vehicles:
+            v.wait_heartbeat(max(0.1, deadline - time.monotonic()))
+        if self.request_streams:
+            for v in self.vehicles:
+                for msg_id, rate in STREAM_RATES_HZ.items():
+                    v.request_interval(msg_id, rate)
+
+    def wait_ready(self, timeout_sim_s: float = 30.0) -> None:
+        self.wait_connected()
+        for v in self.vehicles:
+            v.wait_ready(timeout_sim_s)
+
+    def close(self) -> None:
+        if hasattr(self, "_stop"):
+            self._stop.set()
+        for v in self.vehicles:
+            v.close()
+            v.link.close()
+        if self.writer is not None and not self.writer.closed:
+            self.writer.close()
+
+    def __enter__(self) -> GroundStation:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

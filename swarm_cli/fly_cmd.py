@@ -1,0 +1,39 @@
+"""`swarm fly MISSION.yaml`: run a scripted multi-vehicle mission over MAVLink, logged to MCAP."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from ground_station.mission_file import load_mission_file
+from ground_station.mission_runner import MissionRunner
+from ground_station.station import GroundStation
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("mission", help="mission YAML file (see missions/)")
+    p.add_argument("--log", default=None, help="MCAP output (default logs/<mission>-<time>.mcap)")
+    p.add_argument("--udp-base", type=int, default=None, help="override the mission's UDP base port")
+
+
+def default_log_path(name: str) -> Path:
+    return Path("logs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = load_mission_file(args.mission)            # refused here, before anything is sent
+    if args.udp_base is not None:
+        mission.urls = {sysid: f"udpin:127.0.0.1:{args.udp_base + 10 * i}" for i, sysid in enumerate(mission.urls)}
+    log_path = Path(args.log or mission.log or default_log_path(mission.name))
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"mission_file": str(Path(args.mission).resolve()), "mission": mission.name,
+            "vehicles": ",".join(map(str, mission.urls)), "scenario": mission.scenario or ""}
+    with GroundStation(mission.urls, log_path, meta) as gs:
+        if mission.scenario:
+            from sitl.scenario import load_scenario  # obstacles for the log's scene only
+            gs.add_scene([o.as_dict() for o in load_scenario(mission.scenario).obstacles])
+        result = MissionRunner(gs, mission).run()
+    print(result.summary())
+    print(f"log: {log_path}")
+    return 0 if result.success else 1
