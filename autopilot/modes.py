@@ -170,10 +170,7 @@ class VehicleAutopilot:
             return False, f"Mode {mode} not supported"
         if new == Mode.AUTO and len(self.mission) <= 1:
             return False, "Mode change to AUTO failed: no mission"
-        if new == Mode.AUTO and self.landed and self.armed:
-            self._enter(new)
-            return self.mission_start()
-        self._enter(new)
+        self._enter(new)   # AUTO on the ground waits for MISSION_START, as ArduCopter waits for throttle
         return True, ""
 
     def prearm_failure(self) -> str | None:
@@ -395,7 +392,7 @@ class VehicleAutopilot:
         self.phase, self.phase_t0 = f"item{seq}", self.time_s
         self.say(INFO, f"Mission: {seq} {_command_name(item.command)}")
         if item.command == m.NAV_TAKEOFF:
-            if self.landed:
+            if self.landed or self.landed_state == LandedState.TAKEOFF:
                 self._start_takeoff(max(item.alt_m, 0.5))
             else:
                 self._goto(np.array([self.pos[0], self.pos[1], self.home[2] + item.alt_m]))

@@ -18,11 +18,13 @@ Every step accepts `vehicles: [sysid, ...]` (default all) and `timeout` (sim sec
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from ground_station.missions import MissionFileError, WireItem, load_wpl
@@ -235,3 +237,23 @@ def formation_positions(kind: str, n: int, spacing_m: float, center: list[float]
     rows = math.ceil(n / cols)
     return [[cx + (i % cols - (cols - 1) / 2) * spacing_m, cy + (i // cols - (rows - 1) / 2) * spacing_m, cz]
             for i in range(n)]
+
+
+def assign_targets(starts: list[list[float]], targets: list[list[float]]) -> list[int]:
+    """For each start, the index of its target, minimising the total distance (so straight paths do not
+    cross in the plane): exhaustive for up to 7 vehicles, greedy nearest pairs beyond."""
+    a, b = np.asarray(starts, dtype=float), np.asarray(targets, dtype=float)
+    cost = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
+    n = len(starts)
+    if n <= 7:
+        best = min(itertools.permutations(range(n)), key=lambda p: sum(cost[i, p[i]] for i in range(n)))
+        return list(best)
+    out = [-1] * n
+    free_s, free_t = set(range(n)), set(range(n))
+    for flat in np.argsort(cost, axis=None):
+        i, j = divmod(int(flat), n)
+        if i in free_s and j in free_t:
+            out[i] = j
+            free_s.discard(i)
+            free_t.discard(j)
+    return out

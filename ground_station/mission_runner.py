@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ground_station.link import LinkError
-from ground_station.mission_file import MissionFile, Step, formation_positions
+from ground_station.mission_file import MissionFile, Step, assign_targets, formation_positions
 from ground_station.missions import upload_mission
 from ground_station.station import GroundStation
 from ground_station.vehicle import CommandError, Vehicle
@@ -60,9 +60,25 @@ class MissionRunner:
             "rtl": lambda v, s, r: v.rtl(timeout_sim_s=s.timeout_s),
         }
         self.swarm_handlers: dict[str, Callable[[Step, MissionRunner], None]] = {"hold": _hold}
+        self._lock = threading.Lock()
+        self._formations: dict[int, dict[int, list[float]]] = {}
 
     def targets(self, step: Step) -> list[Vehicle]:
         return [v for v in self.active if step.vehicles is None or v.sysid in step.vehicles]
+
+    def formation_target(self, step: Step, vehicle: Vehicle) -> list[float]:
+        """This vehicle's slot in the step's formation, slots assigned once per step by shortest paths."""
+        with self._lock:
+            if step.index not in self._formations:
+                members = self.mission_vehicles(step)
+                opts = step.options
+                slots = formation_positions(opts["formation"], len(members), opts.get("spacing", 1.5),
+                                            opts.get("center", [0.0, 0.0, 2.0]))
+                starts = [m.state.pos_enu_m.tolist() if m.state.has_position else slots[k]
+                          for k, m in enumerate(members)]
+                order = assign_targets(starts, slots)
+                self._formations[step.index] = {m.sysid: slots[order[k]] for k, m in enumerate(members)}
+            return self._formations[step.index][vehicle.sysid]
 
     def mission_vehicles(self, step: Step) -> list[Vehicle]:
         """Vehicles a formation is laid out over: the step's (or all the mission's), failed ones included."""
@@ -160,10 +176,7 @@ def _goto(v: Vehicle, step: Step, runner: MissionRunner) -> None:
             return
         target = opts["positions"][v.sysid]
     else:
-        order = sorted(x.sysid for x in runner.mission_vehicles(step))
-        targets = formation_positions(opts["formation"], len(order), opts.get("spacing", 1.5),
-                                      opts.get("center", [0.0, 0.0, 2.0]))
-        target = targets[order.index(v.sysid)]
+        target = runner.formation_target(step, v)
     runner.gs.event("planner/goto", {"sysid": v.sysid, "target": target})
     v.goto(target, tolerance_m=opts.get("tolerance", 0.25), timeout_sim_s=step.timeout_s)
 

@@ -4,6 +4,7 @@ Timeouts run on the sim clock."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,15 +90,17 @@ class MissionService:
         if kind == "MISSION_COUNT":
             return self._start_upload(msg.count, mtype, peer, now_s)
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            if msg.current in (2, 3) and mtype == mav.MAV_MISSION_TYPE_MISSION:
+                return [self._guided_item(msg, kind == "MISSION_ITEM_INT", peer)]
             return self._receive_item(msg, kind == "MISSION_ITEM_INT", now_s)
         if kind == "MISSION_REQUEST_LIST":
             items = self._download_list(mtype)
-            return [self.m.mission_count_encode(peer[0], peer[1], len(items), mtype, 0)]
+            return [self.m.mission_count_encode(peer[0], peer[1], len(items), mtype)]
         if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             return self._send_item(msg.seq, mtype, peer, kind == "MISSION_REQUEST_INT")
         if kind == "MISSION_CLEAR_ALL":
             self.clear(mtype)
-            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_ACCEPTED, mtype, 0)]
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_ACCEPTED, mtype)]
         if kind == "MISSION_SET_CURRENT":
             ok, why = self.ap.set_mission_current(msg.seq)
             if not ok:
@@ -106,6 +109,34 @@ class MissionService:
         if kind == "MISSION_ACK":
             return []
         return []
+
+    @staticmethod
+    def _stored(msg, is_int: bool) -> StoredItem:
+        """The item as received; float MISSION_ITEM x/y scaled like MISSION_ITEM_INT (NaN/inf -> 0)."""
+        def scaled(v: float, scale: float) -> int:
+            return int(round(v * scale)) if math.isfinite(v) and abs(v * scale) < 2**31 else 0
+        if is_int:
+            x, y = int(msg.x), int(msg.y)
+        elif msg.frame in LOCAL_FRAMES:
+            x, y = scaled(msg.x, 1e4), scaled(msg.y, 1e4)
+        else:
+            x, y = scaled(msg.x, 1e7), scaled(msg.y, 1e7)
+        return StoredItem(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
+                          (msg.param1, msg.param2, msg.param3, msg.param4), x, y, float(msg.z))
+
+    def _guided_item(self, msg, is_int: bool, peer: tuple[int, int]) -> mav.MAVLink_message:
+        """MISSION_ITEM(_INT) with current = 2 is a GUIDED goto, current = 3 an altitude change (MAVProxy's
+        `guided` command, older GCSs); answered with MISSION_ACK as ArduPilot does."""
+        item = self.to_autopilot(self._stored(msg, is_int))
+        if msg.current == 2:
+            ok, _ = self.ap.guided_position(item.target(self.ap.pos, self.ap.home)) if \
+                np.all(np.isfinite(item.target(self.ap.pos, self.ap.home))) else (False, "")
+        else:
+            target = np.array(self.ap.t.pos[self.ap.i], dtype=float)
+            target[2] = self.ap.home[2] + item.alt_m
+            ok, _ = self.ap.guided_position(target) if np.isfinite(target[2]) else (False, "")
+        result = mav.MAV_MISSION_ACCEPTED if ok else mav.MAV_MISSION_ERROR
+        return self.m.mission_ack_encode(peer[0], peer[1], result, mav.MAV_MISSION_TYPE_MISSION)
 
     def _download_list(self, mtype: int) -> list[StoredItem]:
         items = self.stored.get(mtype, [])
@@ -116,7 +147,7 @@ class MissionService:
     def _send_item(self, seq: int, mtype: int, peer: tuple[int, int], as_int: bool) -> list:
         items = self._download_list(mtype)
         if not 0 <= seq < len(items):
-            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_INVALID_SEQUENCE, mtype, 0)]
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_INVALID_SEQUENCE, mtype)]
         it = items[seq]
         current = int(seq == self.ap.mission_seq and mtype == mav.MAV_MISSION_TYPE_MISSION)
         if as_int:
@@ -128,12 +159,12 @@ class MissionService:
 
     def _start_upload(self, count: int, mtype: int, peer: tuple[int, int], now_s: float) -> list:
         if mtype not in self.stored:
-            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_UNSUPPORTED, mtype, 0)]
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_UNSUPPORTED, mtype)]
         if count > MAX_ITEMS:
-            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_NO_SPACE, mtype, 0)]
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_NO_SPACE, mtype)]
         if count == 0:
             self.clear(mtype)
-            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_ACCEPTED, mtype, 0)]
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_ACCEPTED, mtype)]
         self.upload = Upload(mtype, count, peer, [None] * count, now_s, now_s)
         return [self._request(0)]
 
@@ -149,12 +180,7 @@ class MissionService:
             return []
         if msg.seq != up.next_seq:
             return [self._request(up.next_seq)]              # out of order: ask again for the one we need
-        if is_int or msg.frame in LOCAL_FRAMES:
-            x, y = (int(msg.x), int(msg.y)) if is_int else (int(round(msg.x * 1e4)), int(round(msg.y * 1e4)))
-        else:
-            x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
-        up.items[msg.seq] = StoredItem(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
-                                       (msg.param1, msg.param2, msg.param3, msg.param4), x, y, float(msg.z))
+        up.items[msg.seq] = self._stored(msg, is_int)
         up.next_seq += 1
         up.last_progress_s = up.last_sent_s = now_s
         if up.next_seq < up.count:
@@ -176,7 +202,7 @@ class MissionService:
             self._apply_fence(items)
         if result == mav.MAV_MISSION_ACCEPTED:
             self.stored[up.mission_type] = items
-        return self.m.mission_ack_encode(up.peer[0], up.peer[1], result, up.mission_type, 0)
+        return self.m.mission_ack_encode(up.peer[0], up.peer[1], result, up.mission_type)
 
     def _apply_fence(self, items: list[StoredItem]) -> None:
         """An inclusion circle sets the circular fence radius (centred on home)."""
@@ -199,7 +225,7 @@ class MissionService:
             self.upload = None
             self.say(4, "Mission upload timed out")
             return [self.m.mission_ack_encode(up.peer[0], up.peer[1], mav.MAV_MISSION_OPERATION_CANCELLED,
-                                              up.mission_type, 0)]
+                                              up.mission_type)]
         if now_s - up.last_sent_s >= REREQUEST_S:
             up.last_sent_s = now_s
             return [self._request(up.next_seq)]
