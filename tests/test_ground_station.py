@@ -1,0 +1,277 @@
+"""Ground station against a real `swarm sim` on loopback: scripted missions, a WPL mission in AUTO,
+a vehicle that stops answering, refused commands and bad mission files; each checks the flight and
+the MCAP log."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import free_ports
+from mcap.reader import make_reader
+from pymavlink import mavutil
+from udp_relay import UdpRelay
+
+from ground_station.flightlog import export_tlog, info, recover
+from ground_station.link import LinkError
+from ground_station.mission_file import load_mission_file
+from ground_station.missions import MissionFileError, load_wpl
+from ground_station.station import GroundStation, sitl_urls
+from ground_station.vehicle import CommandError
+from swarm_cli.main import main as swarm_main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _events(log: Path, topic: str) -> list[dict]:
+    with open(log, "rb") as f:
+        return [json.loads(m.data) for _, _ch, m in make_reader(f).iter_messages(topics=[topic])]
+
+
+def _poses(log: Path, sysid: int) -> np.ndarray:
+    with open(log, "rb") as f:
+        out = [json.loads(m.data)["pose"]["position"]
+               for _, _ch, m in make_reader(f).iter_messages(topics=[f"/vehicle{sysid}/pose"])]
+    return np.array([[p["x"], p["y"], p["z"]] for p in out])
+
+
+def _raw_types(log: Path, sysid: int) -> list:
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    msgs = []
+    with open(log, "rb") as f:
+        for _, _ch, m in make_reader(f).iter_messages(topics=[f"/vehicle{sysid}/mavlink/in"]):
+            msgs.extend(parser.parse_buffer(m.data) or [])
+    return msgs
+
+
+def _write_mission(tmp_path: Path, body: str) -> Path:
+    path = tmp_path / "mission.yaml"
+    path.write_text(body)
+    return path
+
+
+def test_three_vehicles_formation_hold_land(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(3, speedup=5)
+    mission = _write_mission(tmp_path, f"""
+name: formation-test
+vehicles: 3
+udp_base: {sim.udp_base}
+steps:
+  - wait_ready: {{timeout: 30}}
+  - arm: {{}}
+  - takeoff: {{alt: 1.5}}
+  - goto: {{formation: line, spacing: 1.5, center: [1.0, 0.0, 1.5], tolerance: 0.2}}
+  - hold: {{seconds: 2}}
+  - land: {{}}
+""")
+    log = tmp_path / "flight.mcap"
+    assert swarm_main(["fly", str(mission), "--log", str(log)]) == 0
+    result = _events(log, "/mission/result")[-1]
+    assert result["success"] and result["steps_done"] == 6
+    gotos = {e["sysid"]: e["target"] for e in _events(log, "/planner/goto")}
+    assert sorted(gotos) == [1, 2, 3]
+    assert sorted(round(t[1], 2) for t in gotos.values()) == [-1.5, 0.0, 1.5]
+    for sysid, target in gotos.items():
+        poses = _poses(log, sysid)
+        assert np.min(np.linalg.norm(poses - target, axis=1)) < 0.2, f"vehicle {sysid} never reached {target}"
+        assert poses[-1, 2] < 0.1, f"vehicle {sysid} did not land"
+        heartbeats = [m for m in _raw_types(log, sysid) if m.get_type() == "HEARTBEAT"]
+        assert heartbeats and not heartbeats[-1].base_mode & 128, f"vehicle {sysid} still armed"
+    summary = info(log)
+    assert summary["vehicles"] == [1, 2, 3]
+    assert summary["separation"]["min_3d_m"] > 0.5
+    tlog = tmp_path / "flight.tlog"
+    frames = export_tlog(log, tlog)
+    raw = sum(n for topic, n in summary["channels"].items() if "/mavlink/" in topic)
+    assert frames == raw
+    conn = mavutil.mavlink_connection(str(tlog))
+    parsed = 0
+    while conn.recv_match() is not None:
+        parsed += 1
+    assert parsed == raw
+
+
+def test_killed_fly_process_log_recovers(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(1, speedup=2)
+    mission = _write_mission(tmp_path, f"""
+vehicles: 1
+udp_base: {sim.udp_base}
+steps:
+  - wait_ready: {{}}
+  - arm: {{}}
+  - takeoff: {{alt: 1.0}}
+  - hold: {{seconds: 60}}
+""")
+    log = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm_cli.main", "fly", str(mission), "--log", str(log)],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 200_000):
+            time.sleep(0.1)
+        time.sleep(1.0)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    killed_at_ns = time.time_ns()
+    report = recover(log, tmp_path / "recovered.mcap")
+    assert report.messages > 1000
+    summary = info(tmp_path / "recovered.mcap")
+    assert summary["vehicles"] == [1]
+    assert (killed_at_ns - summary["end_ns"]) / 1e9 < 1.5      # at most about a second lost
+
+
+def test_wpl_mission_in_auto(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(1, speedup=5)
+    mission = _write_mission(tmp_path, f"""
+name: auto-test
+vehicles: 1
+udp_base: {sim.udp_base}
+steps:
+  - wait_ready: {{}}
+  - set_mode: {{mode: GUIDED}}
+  - arm: {{}}
+  - auto_mission: {{file: {REPO / 'missions' / 'square.waypoints'}, timeout: 120}}
+""")
+    log = tmp_path / "auto.mcap"
+    assert swarm_main(["fly", str(mission), "--log", str(log)]) == 0
+    reached = sorted({m.seq for m in _raw_types(log, 1) if m.get_type() == "MISSION_ITEM_REACHED"})
+    assert reached == [1, 2, 3, 4, 5]
+    poses = _poses(log, 1)
+    for corner in ([0.0, 1.0], [1.0, 1.0], [1.0, 0.0]):
+        assert np.min(np.linalg.norm(poses[:, :2] - corner, axis=1)) < 0.35, f"corner {corner} not visited"
+    assert poses[:, 2].max() == pytest.approx(1.5, abs=0.15)
+    assert poses[-1, 2] < 0.1
+
+
+def test_vehicle_that_stops_answering_is_landed_and_named(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(2, speedup=4)
+    gcs_port, _ = free_ports(1)
+    relay = UdpRelay(sim.udp_base + 10, gcs_port)       # vehicle 2 reaches us only through the relay
+    try:
+        urls = {1: f"udpin:127.0.0.1:{sim.udp_base + 10}", 2: f"udpin:127.0.0.1:{gcs_port}"}
+        with GroundStation({1: sim.udp(0), 2: urls[2]}, tmp_path / "lost.mcap") as gs:
+            gs.wait_ready()
+            for v in gs.vehicles:
+                v.set_mode("GUIDED")
+                v.arm()
+                v.takeoff(1.0)
+            relay.cut.set()                              # vehicle 2's radio dies
+            with pytest.raises(LinkError, match=rf"vehicle 2 at udpin:127\.0\.0\.1:{gcs_port}"):
+                gs.vehicles[1].goto([0.5, 0.5, 1.0], timeout_sim_s=60)
+            gs.vehicles[0].land()                       # the other one flies on and lands
+            assert not gs.vehicles[0].state.armed
+    finally:
+        relay.close()
+    assert relay.dropped > 0
+
+
+def test_mission_runner_lands_the_lost_vehicle_and_reports(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(2, speedup=4)
+    gcs_port, _ = free_ports(1)
+    relay = UdpRelay(sim.udp_base + 10, gcs_port)
+    mission = _write_mission(tmp_path, f"""
+name: lost-link
+urls: {{1: "udpin:127.0.0.1:{sim.udp_base}", 2: "udpin:127.0.0.1:{gcs_port}"}}
+on_failure: land_that_one
+steps:
+  - wait_ready: {{}}
+  - arm: {{}}
+  - takeoff: {{alt: 1.0}}
+  - hold: {{seconds: 1, vehicles: [1]}}
+  - goto: {{positions: {{1: [-0.5, 1.0, 1.0], 2: [0.5, -1.0, 1.0]}}}}
+  - land: {{}}
+""")
+    from ground_station.mission_runner import MissionRunner
+    m = load_mission_file(mission)
+    try:
+        with GroundStation(m.urls, tmp_path / "lost2.mcap") as gs:
+            runner = MissionRunner(gs, m)
+            original = runner.handlers["goto"]
+
+            def goto_then_cut(v, step, r):
+                if v.sysid == 2:
+                    relay.cut.set()
+                original(v, step, r)
+            runner.handlers["goto"] = goto_then_cut
+            result = runner.run()
+            assert not result.success
+            assert list(result.failed) == [2], result.failed
+            assert "vehicle 2 at udpin" in result.failed[2]
+            assert result.steps_done == len(m.steps)      # vehicle 1 finished the mission
+            assert not gs.vehicles[0].state.armed
+    finally:
+        relay.close()
+    failures = _events(tmp_path / "lost2.mcap", "/mission/failure")
+    assert [f["sysid"] for f in failures] == [2]
+
+
+def test_refused_command_names_result_and_reason(sim_process) -> None:
+    sim = sim_process(1, speedup=5)
+    with GroundStation({1: sim.udp(0)}) as gs:
+        gs.wait_ready()
+        v = gs.vehicles[0]
+        v.set_mode("LAND")
+        with pytest.raises(CommandError, match=r"COMPONENT_ARM_DISARM refused: MAV_RESULT_FAILED.*PreArm: Mode"):
+            v.arm()
+        with pytest.raises(CommandError, match=r"ANGLE_MAX=1 refused, kept 3000"):
+            v.set_param("ANGLE_MAX", 1)
+        assert v.get_param("ANGLE_MAX") == 3000
+
+
+def test_unreachable_vehicle_names_sysid_and_url() -> None:
+    port, _ = free_ports(1)
+    with GroundStation({7: f"udpin:127.0.0.1:{port}"}) as gs:
+        t0 = time.monotonic()
+        with pytest.raises(LinkError, match=rf"vehicle 7 at udpin:127\.0\.0\.1:{port}: no heartbeat"):
+            gs.wait_connected(timeout_wall_s=1.0)
+        assert time.monotonic() - t0 < 3
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    ("steps: [{fly_to_moon: {}}]", r"step 1 \(line 1\): unknown step 'fly_to_moon'"),
+    ("steps:\n  - arm: {}\n  - takeoff: {}\n", r"step 2 \(takeoff, line 3\): alt: required option is missing"),
+    ("steps:\n  - takeoff: {alt: high}\n", r"alt: must be a finite number, got 'high'"),
+    ("vehicles: 2\nsteps:\n  - land: {vehicles: [5]}\n", r"vehicles: sysid 5 is not one of the mission's \[1, 2\]"),
+    ("steps:\n  - goto: {spacing: 1}\n", r"needs `formation` or `positions`"),
+    ("on_failure: panic\nsteps: [arm]\n", r"on_failure: must be one of abort_all, land_that_one"),
+    ("steps:\n  - auto_mission: {file: nowhere.waypoints}\n", r"file: .*nowhere.waypoints: file not found"),
+    ("steps: [arm\n", r"not valid YAML"),
+])
+def test_bad_mission_file_is_refused_before_anything_is_sent(tmp_path: Path, body: str, message: str,
+                                                            capsys) -> None:
+    path = _write_mission(tmp_path, body)
+    with pytest.raises(MissionFileError, match=message):
+        load_mission_file(path)
+    assert swarm_main(["fly", str(path), "--log", str(tmp_path / "x.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "Traceback" not in err
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_bad_wpl_lines_name_the_line(tmp_path: Path) -> None:
+    good = (REPO / "missions" / "square.waypoints").read_text().splitlines()
+    bad = tmp_path / "bad.waypoints"
+    bad.write_text("\n".join(good[:3] + ["3\t0\t3\t16\t0\t0\t0"] + good[4:]) + "\n")
+    with pytest.raises(MissionFileError, match=r"bad.waypoints:4: expected 12 fields, got 7"):
+        load_wpl(bad)
+    bad.write_text("\n".join(good[:3] + [good[3].replace("47.3977510", "147.3977510")]) + "\n")
+    with pytest.raises(MissionFileError, match=r":4: latitude/longitude out of range"):
+        load_wpl(bad)
+    items = load_wpl(REPO / "missions" / "square.waypoints")
+    assert [it.command for it in items] == [16, 22, 16, 16, 16, 21]
+    assert math.isclose(items[2].x, 47.397751)
+
+
+def test_sitl_url_layout() -> None:
+    assert sitl_urls(3, 14550) == {1: "udpin:127.0.0.1:14550", 2: "udpin:127.0.0.1:14560",
+                                   3: "udpin:127.0.0.1:14570"}
