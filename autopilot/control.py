@@ -3,7 +3,8 @@
 
 `cascade_step` is one Numba-compiled kernel over all vehicles. Modes (`autopilot.modes`) only
 write targets into `Targets`; the kernel shapes them (sqrt controller, acceleration-limited
-velocity command), runs the PID loops with saturation, anti-windup and feed-forward, and mixes.
+velocity command, jerk-limited too for velocity targets), runs the PID loops with saturation,
+anti-windup and feed-forward (shaped acceleration, plus PSC_VELXY_FF x velocity for rotor drag), and mixes.
 """
 
 from __future__ import annotations
@@ -26,8 +27,8 @@ MOTORS_OFF, MOTORS_IDLE, MOTORS_FLYING = 0, 1, 2
 G_RATE_P, G_RATE_I, G_RATE_D, G_RATE_IMAX, G_ANG_P = 0, 3, 6, 9, 12     # each 3 wide (roll, pitch, yaw)
 G_RATE_MAX = 15                                                           # 3 wide, rad/s
 (G_TILT_MAX, G_POSXY_P, G_VELXY_P, G_VELXY_I, G_VELXY_D, G_VELXY_IMAX, G_POSZ_P, G_VELZ_P, G_VELZ_I,
- G_VELZ_IMAX, G_ACCXY_MAX, G_ACCZ_MAX, G_SPIN_MIN, G_SPIN_ARM) = range(18, 32)
-N_GAINS = 32
+ G_VELZ_IMAX, G_ACCXY_MAX, G_ACCZ_MAX, G_SPIN_MIN, G_SPIN_ARM, G_JERK_XY, G_JERK_Z, G_VELXY_FF) = range(18, 35)
+N_GAINS = 35
 
 
 def gains_from_params(p: ParamTable) -> np.ndarray:
@@ -50,6 +51,8 @@ def gains_from_params(p: ParamTable) -> np.ndarray:
     g[G_ACCXY_MAX] = p["WPNAV_ACCEL"] / 100.0
     g[G_ACCZ_MAX] = p["PSC_ACCZ_MAX"] / 100.0
     g[G_SPIN_MIN], g[G_SPIN_ARM] = p["MOT_SPIN_MIN"], p["MOT_SPIN_ARM"]
+    g[G_JERK_XY], g[G_JERK_Z] = p["PSC_JERK_XY"], p["PSC_JERK_Z"]
+    g[G_VELXY_FF] = p["PSC_VELXY_FF"]
     return g
 
 
@@ -76,6 +79,7 @@ class CascadeState:
 
     def __init__(self, n: int) -> None:
         self.vel_shaped = np.zeros((n, 3))
+        self.acc_shaped = np.zeros((n, 3))   # feed-forward acceleration of the shaped command
         self.vel_i = np.zeros((n, 3))
         self.vel_err_prev = np.zeros((n, 3))
         self.rate_i = np.zeros((n, 3))
@@ -115,12 +119,66 @@ def _wrap(a: float) -> float:
 
 
 @njit(cache=True)
+def _shape_xy(i: int, vdx: float, vdy: float, acc_max: float, jerk: float, dt: float, vel_shaped: np.ndarray,
+              acc_shaped: np.ndarray) -> None:
+    """Move row i of the shaped horizontal velocity toward (vdx, vdy): |accel| <= acc_max, |jerk| <= jerk.
+
+    jerk <= 0 falls back to a pure acceleration limit (a velocity ramp with a stepped feed-forward).
+    """
+    ex, ey = vdx - vel_shaped[i, 0], vdy - vel_shaped[i, 1]
+    en = math.sqrt(ex * ex + ey * ey)
+    if jerk <= 0.0:
+        step = acc_max * dt
+        if en > step:
+            ex *= step / en
+            ey *= step / en
+        vel_shaped[i, 0] += ex
+        vel_shaped[i, 1] += ey
+        acc_shaped[i, 0], acc_shaped[i, 1] = ex / dt, ey / dt
+        return
+    atx, aty = 0.0, 0.0
+    if en > 1e-12:
+        s = _sqrt_controller(en, jerk / acc_max, jerk) / en
+        atx, aty = ex * s, ey * s
+    an = math.sqrt(atx * atx + aty * aty)
+    if an > acc_max:
+        atx *= acc_max / an
+        aty *= acc_max / an
+    dx, dy = atx - acc_shaped[i, 0], aty - acc_shaped[i, 1]
+    dn = math.sqrt(dx * dx + dy * dy)
+    step = jerk * dt
+    if dn > step:
+        dx *= step / dn
+        dy *= step / dn
+    acc_shaped[i, 0] += dx
+    acc_shaped[i, 1] += dy
+    vel_shaped[i, 0] += acc_shaped[i, 0] * dt
+    vel_shaped[i, 1] += acc_shaped[i, 1] * dt
+
+
+@njit(cache=True)
+def _shape_z(i: int, vdz: float, acc_max: float, jerk: float, dt: float, vel_shaped: np.ndarray,
+             acc_shaped: np.ndarray) -> None:
+    """The vertical counterpart of `_shape_xy`."""
+    e = vdz - vel_shaped[i, 2]
+    if jerk <= 0.0:
+        dz = min(max(e, -acc_max * dt), acc_max * dt)
+        vel_shaped[i, 2] += dz
+        acc_shaped[i, 2] = dz / dt
+        return
+    at = min(max(_sqrt_controller(e, jerk / acc_max, jerk), -acc_max), acc_max)
+    acc_shaped[i, 2] += min(max(at - acc_shaped[i, 2], -jerk * dt), jerk * dt)
+    vel_shaped[i, 2] += acc_shaped[i, 2] * dt
+
+
+@njit(cache=True)
 def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, gyro: np.ndarray,
                  motor_state: np.ndarray, xy_mode: np.ndarray, z_mode: np.ndarray, yaw_mode: np.ndarray,
                  pos_t: np.ndarray, vel_t: np.ndarray, acc_t: np.ndarray, yaw_t: np.ndarray, yaw_rate_t: np.ndarray,
                  speed_xy: np.ndarray, speed_up: np.ndarray, speed_dn: np.ndarray, gains: np.ndarray,
                  mass: np.ndarray, inertia: np.ndarray, kf: np.ndarray, max_rpm: np.ndarray, mixer_inv: np.ndarray,
-                 rotor_max_n: np.ndarray, vel_shaped: np.ndarray, vel_i: np.ndarray, vel_err_prev: np.ndarray,
+                 rotor_max_n: np.ndarray, vel_shaped: np.ndarray, acc_shaped: np.ndarray, vel_i: np.ndarray,
+                 vel_err_prev: np.ndarray,
                  rate_i: np.ndarray, gyro_prev: np.ndarray, yaw_cmd: np.ndarray, saturated: np.ndarray,
                  thrust_ratio: np.ndarray, att_target: np.ndarray, acc_cmd: np.ndarray, motor_out: np.ndarray) -> None:
     n = pos.shape[0]
@@ -134,6 +192,7 @@ def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, g
                 motor_out[i, k] = level
             for r in range(3):
                 vel_shaped[i, r] = 0.0
+                acc_shaped[i, r] = 0.0
                 vel_i[i, r] = 0.0
                 vel_err_prev[i, r] = 0.0
                 rate_i[i, r] = 0.0
@@ -167,25 +226,21 @@ def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, g
             vdz = vel_t[i, 2]
         vdz = min(max(vdz, -speed_dn[i]), speed_up[i])
         # ---- shape: move the velocity command toward the demand within the accel limits -----
-        ax_ff, ay_ff, az_ff = 0.0, 0.0, 0.0
+        # A velocity target (a step) is also jerk-limited (ArduPilot's shape_vel_accel): the
+        # acceleration feed-forward ramps instead of stepping, so the attitude loop can follow it and
+        # the velocity does not overshoot. A position target already gives a continuous demand through
+        # the sqrt controller; extra shaping lag inside the position loop would make it overshoot.
         if xy_mode[i] != 2:
-            dx, dy = vdx - vel_shaped[i, 0], vdy - vel_shaped[i, 1]
-            dn = math.sqrt(dx * dx + dy * dy)
-            step = acc_xy_max * dt
-            if dn > step:
-                dx *= step / dn
-                dy *= step / dn
-            vel_shaped[i, 0] += dx
-            vel_shaped[i, 1] += dy
-            ax_ff, ay_ff = dx / dt, dy / dt
+            _shape_xy(i, vdx, vdy, acc_xy_max, gi[32] if xy_mode[i] == 1 else 0.0, dt, vel_shaped, acc_shaped)
         else:
             vel_shaped[i, 0], vel_shaped[i, 1] = vel[i, 0], vel[i, 1]
+            acc_shaped[i, 0], acc_shaped[i, 1] = acc_t[i, 0], acc_t[i, 1]
         if z_mode[i] != 2:
-            dz = min(max(vdz - vel_shaped[i, 2], -acc_z_max * dt), acc_z_max * dt)
-            vel_shaped[i, 2] += dz
-            az_ff = dz / dt
+            _shape_z(i, vdz, acc_z_max, gi[33] if z_mode[i] == 1 else 0.0, dt, vel_shaped, acc_shaped)
         else:
             vel_shaped[i, 2] = vel[i, 2]
+            acc_shaped[i, 2] = acc_t[i, 2]
+        ax_ff, ay_ff, az_ff = acc_shaped[i, 0], acc_shaped[i, 1], acc_shaped[i, 2]
         # ---- velocity PID -> acceleration command (world ENU) -----------------------------------
         a = np.zeros(3)
         freeze = saturated[i]
@@ -204,6 +259,8 @@ def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, g
                     vel_i[i, r] = min(max(vel_i[i, r] + ki * e * dt, -imax), imax)
                 a[r] = kp * e + vel_i[i, r] + kd * (e - vel_err_prev[i, r]) / dt
                 a[r] += (ax_ff, ay_ff, az_ff)[r] + acc_t[i, r]
+                if r < 2:
+                    a[r] += gi[34] * vel_shaped[i, r]     # velocity feed-forward (rotor drag)
             vel_err_prev[i, r] = e
         tilt_max = gi[18]
         a_h_max = g * math.tan(tilt_max)

@@ -3,9 +3,12 @@ control cascade for all, stepped at the physics rate from sensor samples."""
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from autopilot.airframe import Airframe
+import numpy as np
+from numba import njit
+
+from autopilot.airframe import GRAVITY_M_S2, Airframe
 from autopilot.battery import Battery
 from autopilot.control import (
     AirframeArrays,
@@ -45,6 +48,7 @@ class FlightController:
         self.rot = np.zeros((self.n, 3, 3))
         self.motor_cmd = np.zeros((self.n, 4))
         self.pos_est = np.zeros((self.n, 3))
+        self._mode_in = np.zeros((self.n, 3))
         self.ticks = 0
 
     def _refresh_gains(self) -> None:
@@ -64,22 +68,29 @@ class FlightController:
         cascade_step(self.dt, pos, sample.vel_m_s, self.rot, sample.gyro_rad_s, t.motor_state, t.xy_mode, t.z_mode,
                      t.yaw_mode, t.pos, t.vel, t.acc, t.yaw, t.yaw_rate, t.speed_xy, t.speed_up, t.speed_dn,
                      self.gains, af.mass, af.inertia, af.kf, af.max_rpm, af.mixer_inv, af.rotor_max_n,
-                     st.vel_shaped, st.vel_i, st.vel_err_prev, st.rate_i, st.gyro_prev, st.yaw_cmd, st.saturated,
-                     st.thrust_ratio, st.att_target, st.acc_cmd, self.motor_cmd)
+                     st.vel_shaped, st.acc_shaped, st.vel_i, st.vel_err_prev, st.rate_i, st.gyro_prev, st.yaw_cmd,
+                     st.saturated, st.thrust_ratio, st.att_target, st.acc_cmd, self.motor_cmd)
         return self.motor_cmd
 
     def _mode_tick(self, time_s: float, pos: np.ndarray, vel: np.ndarray) -> None:
         self._refresh_gains()
-        rot = self.rot
-        yaw = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
-        tilt = np.arccos(np.clip(rot[:, 2, 2], -1.0, 1.0))
-        # angle between the body z axis and the thrust direction the cascade asks for
-        a = self.state.acc_cmd + np.array([0.0, 0.0, 9.80665])
-        want = a / np.linalg.norm(a, axis=1, keepdims=True)
-        tilt_err = np.arccos(np.clip(np.einsum("ni,ni->n", want, rot[:, :, 2]), -1.0, 1.0))
+        mode_inputs(self.rot, self.state.acc_cmd, self._mode_in)
         dt = self.mode_every * self.dt
-        ratio = self.state.thrust_ratio
+        rows = self._mode_in.tolist()
+        ratio = self.state.thrust_ratio.tolist()
         for i, v in enumerate(self.vehicles):
-            v.update(time_s, dt, pos[i], vel[i], float(yaw[i]), float(tilt[i]), float(ratio[i]), float(tilt_err[i]))
+            yaw, tilt, tilt_err = rows[i]
+            v.update(time_s, dt, pos[i], vel[i], yaw, tilt, ratio[i], tilt_err)
 
 
+@njit(cache=True)
+def mode_inputs(rot: np.ndarray, acc_cmd: np.ndarray, out: np.ndarray) -> None:
+    """Per vehicle: yaw, tilt, and the angle between the body z axis and the thrust direction the
+    cascade asks for (the crash detector's input), into out (N, 3)."""
+    for i in range(rot.shape[0]):
+        out[i, 0] = math.atan2(rot[i, 1, 0], rot[i, 0, 0])
+        out[i, 1] = math.acos(min(max(rot[i, 2, 2], -1.0), 1.0))
+        ax, ay, az = acc_cmd[i, 0], acc_cmd[i, 1], acc_cmd[i, 2] + GRAVITY_M_S2
+        an = math.sqrt(ax * ax + ay * ay + az * az)
+        c = (ax * rot[i, 0, 2] + ay * rot[i, 1, 2] + az * rot[i, 2, 2]) / an
+        out[i, 2] = math.acos(min(max(c, -1.0), 1.0))

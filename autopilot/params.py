@@ -55,15 +55,18 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("ATC_RATE_RP_MAX", 360, 10, 1080, "deg/s", "roll/pitch rate limit"),
     _p("ATC_RATE_Y_MAX", 120, 10, 720, "deg/s", "yaw rate limit"),
     _p("ANGLE_MAX", 3000, 1000, 8000, "cdeg", "maximum lean angle"),
-    _p("PSC_POSXY_P", 1.2, 0, 10, "1/s", "horizontal position P"),
+    _p("PSC_POSXY_P", 2.0, 0, 10, "1/s", "horizontal position P"),
     _p("PSC_VELXY_P", 3.0, 0, 20, "1/s", "horizontal velocity P"),
     _p("PSC_VELXY_I", 1.0, 0, 20, "1/s^2", "horizontal velocity I"),
+    _p("PSC_VELXY_FF", 0.0, 0, 6, "1/s", "horizontal velocity feed-forward: accel per m/s (drag compensation)"),
     _p("PSC_VELXY_D", 0.0, 0, 5, "", "horizontal velocity D"),
     _p("PSC_VELXY_IMAX", 200, 0, 1000, "cm/s/s", "horizontal velocity integrator limit"),
     _p("PSC_POSZ_P", 1.5, 0, 10, "1/s", "vertical position P"),
     _p("PSC_VELZ_P", 5.0, 0, 20, "1/s", "vertical velocity P"),
     _p("PSC_VELZ_I", 2.0, 0, 20, "1/s^2", "vertical velocity I"),
     _p("PSC_VELZ_IMAX", 400, 0, 1000, "cm/s/s", "vertical velocity integrator limit"),
+    _p("PSC_JERK_XY", 6.0, 0, 100, "m/s/s/s", "horizontal jerk limit of the velocity shaper (0 = none)"),
+    _p("PSC_JERK_Z", 20.0, 0, 100, "m/s/s/s", "vertical jerk limit of the velocity shaper (0 = none)"),
     _p("PSC_ACCZ_MAX", 500, 50, 2000, "cm/s/s", "vertical acceleration limit of the velocity shaper"),
     _p("WPNAV_SPEED", 500, 20, 2000, "cm/s", "horizontal speed limit for position moves and missions"),
     _p("WPNAV_SPEED_UP", 250, 10, 1000, "cm/s", "climb speed limit"),
@@ -127,7 +130,8 @@ class ParamTable:
         return [d.name for d in PARAM_DEFS]
 
     def __getitem__(self, name: str) -> float:
-        return self.values[self.canonical(name)]
+        value = self.values.get(name)        # fast path: the canonical name (mode logic reads at 50 Hz)
+        return value if value is not None else self.values[self.canonical(name)]
 
     def get(self, name: str) -> float:
         return self[name]

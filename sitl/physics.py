@@ -159,13 +159,23 @@ def physics_step(cmd: np.ndarray, rpm: np.ndarray, lag_alpha: np.ndarray, rot: n
 
 
 @njit(cache=True)
-def state_from_raw(pq: np.ndarray, vw: np.ndarray, rot_out: np.ndarray, ang_body_out: np.ndarray) -> None:
-    """From PyBullet's (N, 7) pos+quat and (N, 6) lin+ang velocity: rotation matrices and FLU body rates."""
-    quat_to_matrix_into(pq[:, 3:], rot_out)
-    for i in range(pq.shape[0]):
+def state_from_raw(raw: np.ndarray, pos_out: np.ndarray, quat_out: np.ndarray, vel_out: np.ndarray,
+                   rot_out: np.ndarray, ang_body_out: np.ndarray) -> None:
+    """Split PyBullet's flat per-vehicle [pos 3, quat 4, lin vel 3, ang vel 3] (13 N values) into
+    position, quaternion, velocity, rotation matrix and FLU body rates."""
+    for i in range(pos_out.shape[0]):
+        o = 13 * i
         for r in range(3):
-            ang_body_out[i, r] = (rot_out[i, 0, r] * vw[i, 3] + rot_out[i, 1, r] * vw[i, 4]
-                                  + rot_out[i, 2, r] * vw[i, 5])
+            pos_out[i, r] = raw[o + r]
+            vel_out[i, r] = raw[o + 7 + r]
+        for r in range(4):
+            quat_out[i, r] = raw[o + 3 + r]
+    quat_to_matrix_into(quat_out, rot_out)
+    for i in range(pos_out.shape[0]):
+        o = 13 * i
+        wx, wy, wz = raw[o + 10], raw[o + 11], raw[o + 12]
+        for r in range(3):
+            ang_body_out[i, r] = rot_out[i, 0, r] * wx + rot_out[i, 1, r] * wy + rot_out[i, 2, r] * wz
 
 
 SPIN = np.ascontiguousarray(ROTOR_SPIN, dtype=float)

@@ -111,8 +111,11 @@ class SensorSuite:
                 att = euler_to_quat(rpy[:, 0], rpy[:, 1], rpy[:, 2])
         prev = self.sample
         if prev is None or tick % self.pos_every == 0:
-            pos_s = pos + self.pos_bias + self._noise(s.pos_noise_m, (n, 3))
-            vel_s = vel + self._noise(s.vel_noise_m_s, (n, 3))
+            if self.noisy:
+                pos_s = pos + self.pos_bias + self._noise(s.pos_noise_m, (n, 3))
+                vel_s = vel + self._noise(s.vel_noise_m_s, (n, 3))
+            else:
+                pos_s, vel_s = pos, vel          # the truth arrays are fresh every tick
             pos_t = time_s
         else:
             pos_s, vel_s, pos_t = prev.pos_m, prev.vel_m_s, prev.pos_time_s

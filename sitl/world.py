@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as p
+from numba import njit
 
 from frames import euler_to_quat
 from sitl.collisions import CollisionEvent, CollisionTracker
@@ -27,6 +28,20 @@ class TrueState:
     vel_m_s: np.ndarray
     ang_vel_body_rad_s: np.ndarray
     rot: np.ndarray
+
+
+@njit(cache=True)
+def ray_endpoints(pos: np.ndarray, rot: np.ndarray, dirs_body: np.ndarray, start_m: np.ndarray, end_m: np.ndarray,
+                  start_out: np.ndarray, end_out: np.ndarray) -> None:
+    """Ray k of vehicle i runs from start_m[i] to end_m[i] along R_i dirs_body[k]; rows i * K + k of the outputs."""
+    nk = dirs_body.shape[0]
+    for i in range(pos.shape[0]):
+        for k in range(nk):
+            row = i * nk + k
+            for r in range(3):
+                d = rot[i, r, 0] * dirs_body[k, 0] + rot[i, r, 1] * dirs_body[k, 1] + rot[i, r, 2] * dirs_body[k, 2]
+                start_out[row, r] = pos[i, r] + d * start_m[i]
+                end_out[row, r] = pos[i, r] + d * end_m[i]
 
 
 class World:
@@ -162,16 +177,16 @@ class World:
         physics_step(cmd, self.rpm, self.lag_alpha, st.rot, st.pos_m, st.vel_m_s, self.wind_m_s, va.mass_kg, va.kf,
                      va.km, va.max_rpm, va.drag_coeffs, va.prop_radius_m, va.ge_coeff, va.ge_clip_m, va.downwash,
                      va.rotor_xy_m, SPIN, self.effect_flags, self.crashed, self.force, self.torque)
-        c, fl, tl, pl = self.cid, self.force.tolist(), self.torque.tolist(), st.pos_m.tolist()
-        wf = p.WORLD_FRAME
-        for i, body in enumerate(self.bodies):
-            p.applyExternalForce(body, -1, fl[i], pl[i], wf, physicsClientId=c)
-            p.applyExternalTorque(body, -1, tl[i], wf, physicsClientId=c)
-        p.stepSimulation(physicsClientId=c)
+        c, wf, apply_force, apply_torque = self.cid, p.WORLD_FRAME, p.applyExternalForce, p.applyExternalTorque
+        forces, torques, points = self.force.tolist(), self.torque.tolist(), st.pos_m.tolist()
+        for body, f, t, at in zip(self.bodies, forces, torques, points, strict=True):
+            apply_force(body, -1, f, at, wf, c)
+            apply_torque(body, -1, t, wf, c)
+        p.stepSimulation(c)
         self.tick += 1
         self.vel_prev = st.vel_m_s
         self._read_state()
-        contacts = p.getContactPoints(physicsClientId=c)
+        contacts = p.getContactPoints(-1, -1, -1, -1, c)
         if contacts or self.collisions_tracker.active:
             self._record_contacts(contacts)
         self.sensor_sample = self.sensors.update(self.tick, self.time_s, self.state, self.vel_prev, self.cast_ranges)
@@ -192,22 +207,29 @@ class World:
         return out
 
     def _read_state(self) -> None:
-        c = self.cid
-        raw = [p.getBasePositionAndOrientation(b, physicsClientId=c) + p.getBaseVelocity(b, physicsClientId=c)
-               for b in self.bodies]
-        pq = np.array([pos + orn for pos, orn, _, _ in raw])
-        vw = np.array([lin + ang for _, _, lin, ang in raw])
-        rot, ang_body = np.empty((self.n, 3, 3)), np.empty((self.n, 3))
-        state_from_raw(pq, vw, rot, ang_body)
-        self.state = TrueState(pq[:, :3], pq[:, 3:], vw[:, :3], ang_body, rot)
+        """Two PyBullet calls per vehicle (the floor), gathered into one flat list and split by one kernel."""
+        c, get_pose, get_vel = self.cid, p.getBasePositionAndOrientation, p.getBaseVelocity
+        flat: list[float] = []
+        add = flat.extend
+        for b in self.bodies:
+            pos, orn = get_pose(b, c)
+            lin, ang = get_vel(b, c)
+            add(pos)
+            add(orn)
+            add(lin)
+            add(ang)
+        n = self.n
+        pos_m, quat, vel = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3))
+        rot, ang_body = np.empty((n, 3, 3)), np.empty((n, 3))
+        state_from_raw(np.array(flat), pos_m, quat, vel, rot, ang_body)
+        self.state = TrueState(pos_m, quat, vel, ang_body, rot)
 
     def cast_ranges(self) -> np.ndarray:
         """(N, 6) true distances along the body's range-finder axes; max range where nothing is hit."""
         st = self.state
-        dirs = np.einsum("nij,kj->nki", st.rot, RANGE_DIRECTIONS)          # (N, 6, 3) world
-        start = st.pos_m[:, None, :] + dirs * self.range_offset[:, None, None]
-        end = st.pos_m[:, None, :] + dirs * self.range_max[:, None, None]
-        hits = p.rayTestBatch(start.reshape(-1, 3).tolist(), end.reshape(-1, 3).tolist(), physicsClientId=self.cid)
+        start, end = np.empty((self.n * 6, 3)), np.empty((self.n * 6, 3))
+        ray_endpoints(st.pos_m, st.rot, RANGE_DIRECTIONS, self.range_offset, self.range_max, start, end)
+        hits = p.rayTestBatch(start.tolist(), end.tolist(), physicsClientId=self.cid)
         frac = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits]).reshape(self.n, 6)
         span = (self.range_max - self.range_offset)[:, None]
         return self.range_offset[:, None] + frac * span

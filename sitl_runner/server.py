@@ -22,6 +22,7 @@ from sitl_runner.swarm import SimSwarm, default_params
 
 log = logging.getLogger("swarm.sim")
 UDP_BASE_PORT, TCP_BASE_PORT, PORT_STRIDE = 14550, 5760, 10
+PARAM_SAVE_INTERVAL_S = 1.0     # wall seconds between saves of a changed parameter table
 
 
 @dataclass
@@ -89,6 +90,8 @@ class SwarmServer:
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
         self.stats = LoopStats()
         self.running = False
+        self._saved_versions = [ap.params.version for ap in self.swarm.vehicles]
+        self._last_save_s = 0.0
 
     def sysid(self, i: int) -> int:
         return self.cfg.sysid_base + i
@@ -135,6 +138,27 @@ class SwarmServer:
     def _update_endpoints(self) -> None:
         for ep, view in zip(self.endpoints, self._views(), strict=True):
             ep.update(view)
+        self._save_changed_params()
+
+    def _save_changed_params(self, force: bool = False) -> None:
+        """Persist parameter tables that changed (at most once per PARAM_SAVE_INTERVAL_S), as ArduPilot writes
+        a PARAM_SET to its EEPROM at once: a killed process keeps what the GCS set."""
+        if not self.cfg.param_dir:
+            return
+        now = time.monotonic()
+        if not force and now - self._last_save_s < PARAM_SAVE_INTERVAL_S:
+            return
+        for i, ep in enumerate(self.endpoints):
+            version = ep.ap.params.version
+            if force or version != self._saved_versions[i]:
+                path = self._param_path(i)
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_suffix(".parm.tmp")
+                    ep.ap.params.save(tmp)
+                    tmp.replace(path)
+                self._saved_versions[i] = version
+        self._last_save_s = now
 
     # ---- the loop ---------------------------------------------------------------------------
     def run(self, duration_s: float | None = None, install_signals: bool = True) -> LoopStats:
@@ -176,11 +200,8 @@ class SwarmServer:
         self.running = False
 
     def save_params(self) -> None:
-        for i, ep in enumerate(self.endpoints):
-            path = self._param_path(i)
-            if path is not None:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                ep.ap.params.save(path)
+        """Write every vehicle's parameters to --param-dir (on shutdown)."""
+        self._save_changed_params(force=True)
 
     def close(self) -> None:
         try:

@@ -17,8 +17,8 @@ if TYPE_CHECKING:
 
 ACCEPTED, DENIED, UNSUPPORTED, FAILED = (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED,
                                          mav.MAV_RESULT_UNSUPPORTED, mav.MAV_RESULT_FAILED)
-REQUESTABLE = STREAMABLE | {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mav.MAVLINK_MSG_ID_HOME_POSITION,
-                            }
+REQUESTABLE = STREAMABLE | {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mav.MAVLINK_MSG_ID_HOME_POSITION}
+INT32_MAX = 2**31 - 1     # COMMAND_INT x/y "not set"
 
 
 def _result(ok_reason: tuple[bool, str], ep: VehicleEndpoint, fail: int = FAILED) -> int:
@@ -26,6 +26,11 @@ def _result(ok_reason: tuple[bool, str], ep: VehicleEndpoint, fail: int = FAILED
     if not ok and reason and not reason.startswith("PreArm"):
         ep.say(4, reason)
     return ACCEPTED if ok else fail
+
+
+def _i(v: float, bad: int = -1) -> int:
+    """A command parameter as an int; NaN, inf and out-of-range values become `bad` (never a valid choice)."""
+    return int(v) if math.isfinite(v) and abs(v) < 2**31 else bad
 
 
 def handle_command(ep: VehicleEndpoint, msg) -> int:
@@ -36,18 +41,18 @@ def handle_command(ep: VehicleEndpoint, msg) -> int:
     x, y, z = (msg.x, msg.y, msg.z) if is_int else (msg.param5, msg.param6, msg.param7)
     if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
         if p1 == 1:
-            return _result(ap.arm(force=int(p2) == FORCE_ARM), ep)
+            return _result(ap.arm(force=_i(p2) == FORCE_ARM), ep)
         if p1 == 0:
-            return _result(ap.disarm(force=int(p2) == FORCE_DISARM), ep)
+            return _result(ap.disarm(force=_i(p2) == FORCE_DISARM), ep)
         return DENIED
     if cmd == mav.MAV_CMD_DO_SET_MODE:
-        if not int(p1) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not _i(p1, 0) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return DENIED
-        return _result(ap.set_mode(int(p2)), ep)
+        return _result(ap.set_mode(_i(p2)), ep)
     if cmd == mav.MAV_CMD_NAV_TAKEOFF:
         if is_int and msg.frame not in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
             return DENIED
-        return _result(ap.takeoff(z if z > 0 else None), ep)
+        return _result(ap.takeoff(float(z)), ep)      # as ArduCopter: p7 must be above home, else FAILED
     if cmd == mav.MAV_CMD_NAV_LAND:
         return _result(ap.set_mode(Mode.LAND), ep)
     if cmd == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -66,13 +71,13 @@ def handle_command(ep: VehicleEndpoint, msg) -> int:
     if cmd == mav.MAV_CMD_MISSION_START:
         return _result(ap.mission_start(), ep)
     if cmd == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
-        return _result(ap.set_mission_current(int(p1)), ep)
+        return _result(ap.set_mission_current(_i(p1)), ep)
     if cmd == mav.MAV_CMD_DO_PAUSE_CONTINUE:
-        if int(p1) == 0 and ap.flying:
+        if _i(p1) == 0 and ap.flying:
             ap.guided_kind = "hold"
             ap._hold_here()
             return ACCEPTED
-        if int(p1) == 1 and ap.mode == Mode.AUTO:
+        if _i(p1) == 1 and ap.mode == Mode.AUTO:
             ap._start_item(ap.mission_seq)
             return ACCEPTED
         return FAILED
@@ -83,24 +88,40 @@ def handle_command(ep: VehicleEndpoint, msg) -> int:
         ep.queue_message(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
         return ACCEPTED
     if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-        if int(p1) not in STREAMABLE:
+        if _i(p1) not in STREAMABLE or not math.isfinite(p2):
             return DENIED
-        ep.streams.set_interval_us(int(p1), p2, ep.now_s)
+        ep.streams.set_interval_us(_i(p1), p2, ep.now_s)
         return ACCEPTED
     if cmd == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
-        ep.send(ep.m.message_interval_encode(int(p1), ep.streams.interval_us(int(p1))))
+        msg_id = _i(p1)
+        if not 0 <= msg_id <= 0xFFFF:
+            return DENIED
+        if msg_id not in STREAMABLE:
+            interval = 0                                 # MESSAGE_INTERVAL: 0 = not available
+        elif msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT and ep.streams.interval_us(msg_id) < 0:
+            interval = 1_000_000                         # the 1 Hz heartbeat is always on
+        else:
+            interval = ep.streams.interval_us(msg_id)
+        ep.send(ep.m.message_interval_encode(msg_id, interval))
         return ACCEPTED
+
     if cmd == mav.MAV_CMD_REQUEST_MESSAGE:
-        if int(p1) not in REQUESTABLE:
+        if _i(p1) not in REQUESTABLE:
             return FAILED
-        ep.queue_message(int(p1))
+        ep.queue_message(_i(p1))
         return ACCEPTED
     if cmd == mav.MAV_CMD_DO_SET_HOME:
         if p1 == 1:
             ap.home = ap.pos.copy()
-        else:
-            east, north, up = global_to_local_enu(x / 1e7 if is_int else x, y / 1e7 if is_int else y, z, *ep.origin)
-            ap.home = np.array([float(east), float(north), float(up)])
+            return ACCEPTED
+        lat, lon = (x / 1e7, y / 1e7) if is_int else (x, y)
+        if not all(math.isfinite(v) for v in (lat, lon, z)) or abs(lat) > 90 or abs(lon) > 180 or \
+                (lat == 0 and lon == 0) or abs(z - ep.origin[2]) > 10_000:
+            return DENIED
+        east, north, up = global_to_local_enu(lat, lon, z, *ep.origin)
+        if math.hypot(float(east), float(north)) > 100_000:        # the flat-earth frame holds within ~100 km
+            return DENIED
+        ap.home = np.array([float(east), float(north), float(up)])
         return ACCEPTED
     return UNSUPPORTED
 
@@ -112,19 +133,24 @@ def _reposition(ep: VehicleEndpoint, msg, is_int: bool, speed: float, flags: flo
     if not is_int:
         return DENIED
     if ap.mode != Mode.GUIDED:
-        if not int(flags) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+        if not _i(flags, 0) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
             return DENIED
         ok, _ = ap.set_mode(Mode.GUIDED)
         if not ok:
             return FAILED
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+    if abs(x) > 90e7 and x != INT32_MAX or abs(y) > 180e7 and y != INT32_MAX:
         return DENIED
-    east, north, _ = global_to_local_enu(x / 1e7, y / 1e7, 0.0, *ep.origin)
-    if msg.frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
+    if (x == 0 and y == 0) or x == INT32_MAX or y == INT32_MAX:     # no horizontal target: stay
+        east, north = float(ap.pos[0]), float(ap.pos[1])
+    else:
+        east, north, _ = global_to_local_enu(x / 1e7, y / 1e7, 0.0, *ep.origin)
+    if not math.isfinite(z):                                        # no altitude: keep the current one
+        up = float(ap.pos[2])
+    elif msg.frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
         up = z - ep.origin[2]
     else:
         up = ap.home[2] + z
-    if speed > 0:
+    if math.isfinite(speed) and speed > 0:
         ap.change_speed(speed)
     yaw = None if not math.isfinite(yaw_deg) else float(yaw_ned_to_enu(math.radians(yaw_deg)))
     return _result(ap.guided_position([float(east), float(north), float(up)], yaw), ep)

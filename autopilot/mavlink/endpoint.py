@@ -29,6 +29,8 @@ COMPONENT_ID = mav.MAV_COMP_ID_AUTOPILOT1
 SIGNING_EPOCH_UNIX_S = 1420070400      # MAVLink 2 signing timestamps count 10 us units from 2015-01-01
 FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 128, 129, 10
 FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS = 1, 2
+MAX_PARSERS = 64                       # per-peer parsers kept (oldest forgotten first)
+DROP_LOG_INTERVAL_S = 1.0              # wall seconds between drop log lines per vehicle
 
 
 class SigningKeyError(ValueError):
@@ -60,8 +62,9 @@ class _Sink:
 
     def write(self, frame: bytes) -> None:
         self.endpoint.tx_frames += 1
+        data = bytes(frame)
         for link in self.endpoint.links:
-            link.send(bytes(frame))
+            link.send(data)
 
 
 def _signing_timestamp() -> int:
@@ -76,7 +79,8 @@ class VehicleEndpoint:
         self.tx_frames = 0
         self.m = mav.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=COMPONENT_ID)
         self.parsers: dict[str, mav.MAVLink] = {}
-        self.drops: Counter[str] = Counter()
+        self.drops: Counter[str] = Counter()            # packets refused, by reason (SYS_STATUS.errors_comm)
+        self.setpoints_rejected: Counter[str] = Counter()   # well-formed setpoints the autopilot ignored
         self.rx_messages = 0
         self.signing_key: bytes | None = None
         if signing_key is not None:
@@ -89,7 +93,7 @@ class VehicleEndpoint:
         self.now_s = 0.0
         self.next_heartbeat_s = 0.0
         self.view: VehicleView | None = None
-        self._last_drop_log_s = -1e9
+        self._last_drop_log_s = -1e9      # monotonic time of the last drop log line
 
     # ---- outgoing ---------------------------------------------------------------------------
     def send(self, msg: mav.MAVLink_message) -> None:
@@ -109,56 +113,96 @@ class VehicleEndpoint:
         return self.telemetry.build(msg_id, self.view)
 
     # ---- signing ----------------------------------------------------------------------------
-    def set_signing_key(self, key: bytes) -> None:
-        if len(key) != 32:
+    def set_signing_key(self, key: bytes | None, timestamp: int | None = None) -> None:
+        """Sign outgoing and require signed incoming packets; None (or an all-zero key) turns signing off."""
+        if key is not None and not any(key):
+            key = None
+        if key is not None and len(key) != 32:
             raise SigningKeyError(f"signing key must be 32 bytes, got {len(key)}")
         self.signing_key = key
         self.m.signing.secret_key = key
-        self.m.signing.sign_outgoing = True
-        self.m.signing.timestamp = _signing_timestamp()
+        self.m.signing.sign_outgoing = key is not None
+        self.m.signing.timestamp = max(timestamp or 0, _signing_timestamp())
         for parser in self.parsers.values():
             self._configure_parser(parser)
 
     def _configure_parser(self, parser: mav.MAVLink) -> None:
+        parser.signing.secret_key = self.signing_key
         if self.signing_key is not None:
-            parser.signing.secret_key = self.signing_key
-            parser.signing.timestamp = _signing_timestamp()
+            parser.signing.timestamp = max(parser.signing.timestamp, _signing_timestamp())
             parser.signing.allow_unsigned_callback = lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS
+        else:
+            parser.signing.allow_unsigned_callback = None
 
     # ---- incoming ---------------------------------------------------------------------------
     def _drop(self, reason: str) -> None:
         self.drops[reason] += 1
         self.telemetry.errors_comm = sum(self.drops.values())
-        if self.now_s - self._last_drop_log_s >= 1.0:
-            self._last_drop_log_s = self.now_s
+        now = time.monotonic()
+        if now - self._last_drop_log_s >= DROP_LOG_INTERVAL_S:
+            self._last_drop_log_s = now
             log.warning("vehicle %d: dropped packets so far: %s", self.sysid, dict(self.drops))
 
-    def handle_bytes(self, data: bytes, source: str) -> None:
-        """Feed raw bytes from one link/peer; never raises for bad input."""
+    @staticmethod
+    def _bad_data_reason(msg) -> str:
+        reason = str(getattr(msg, "reason", "")).lower()
+        if "signature" in reason:
+            data = bytes(getattr(msg, "data", b""))
+            signed = len(data) > 2 and data[0] == mav.PROTOCOL_MARKER_V2 and data[2] & mav.MAVLINK_IFLAG_SIGNED
+            return "bad_signature" if signed else "unsigned"
+        if "prefix" in reason:
+            return "garbage"
+        if "crc" in reason:
+            return "bad_crc"
+        if "length" in reason:
+            return "bad_length"
+        return "bad_frame"
+
+    def _parser_for(self, source: str) -> mav.MAVLink:
         parser = self.parsers.get(source)
         if parser is None:
+            if len(self.parsers) >= MAX_PARSERS:
+                del self.parsers[next(iter(self.parsers))]
             parser = mav.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPONENT_ID)
             parser.robust_parsing = True
             self._configure_parser(parser)
             self.parsers[source] = parser
+        return parser
+
+    @staticmethod
+    def _reset_parser(parser: mav.MAVLink) -> None:
+        parser.buf, parser.buf_index = bytearray(), 0
+        parser.expected_length = mav.HEADER_LEN_V1 + 2
+
+    def handle_bytes(self, data: bytes, source: str) -> None:
+        """Feed raw bytes from one link/peer; never raises for bad input.
+
+        Sources named "udp:..." carry whole datagrams: a frame cut short at the end of a datagram is
+        dropped (counted "truncated") instead of swallowing the start of the next datagram."""
+        parser = self._parser_for(source)
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:                      # pymavlink raises on some corruptions even in robust mode
-            parser.buf, parser.buf_index = bytearray(), 0
+            self._reset_parser(parser)
             self._drop("unparseable")
             return
+        if source.startswith("udp:") and parser.buf_len() > 0:
+            self._reset_parser(parser)
+            self._drop("truncated")
         for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                reason = str(getattr(msg, "reason", ""))
-                self._drop("unsigned" if "signature" in reason.lower() else
-                           "unknown_id" if "unknown" in reason.lower() else "bad_frame")
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                self._drop(self._bad_data_reason(msg))
+                continue
+            if kind.startswith("UNKNOWN_"):
+                self._drop("unknown_id")
                 continue
             self.rx_messages += 1
             try:
                 self.dispatch(msg)
             except Exception as exc:           # a handler bug must not take the vehicle down
                 self._drop("handler_error")
-                log.exception("vehicle %d: error handling %s: %s", self.sysid, msg.get_type(), exc)
+                log.exception("vehicle %d: error handling %s: %s", self.sysid, kind, exc)
 
     def _for_us(self, msg) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -189,6 +233,8 @@ class VehicleEndpoint:
         elif kind.startswith("MISSION_"):
             for reply in self.missions.handle(msg, self.now_s):
                 self.send(reply)
+            if kind == "MISSION_SET_CURRENT":
+                self.queue_message(mav.MAVLINK_MSG_ID_MISSION_CURRENT)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self._setpoint_result(apply_local_ned(self.ap, msg))
         elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
@@ -204,12 +250,16 @@ class VehicleEndpoint:
             if self.ap.armed:
                 self.say(4, "Signing: refused while armed")
             else:
-                self.set_signing_key(bytes(msg.secret_key))
-                self.say(6, "Signing: key set")
+                key = bytes(msg.secret_key)
+                self.set_signing_key(key, int(msg.initial_timestamp))
+                self.say(6, "Signing: key set" if any(key) else "Signing: disabled")
 
     def _setpoint_result(self, result: tuple[bool, str]) -> None:
+        """A well-formed setpoint the autopilot refused (not GUIDED, not flying, bad values): counted apart from
+        comm errors, since clients such as MAVSDK stream setpoints before switching to GUIDED."""
         if not result[0]:
-            self._drop("setpoint_ignored")
+            self.setpoints_rejected[result[1].split(":", 1)[0]] += 1
+            log.debug("vehicle %d: setpoint ignored: %s", self.sysid, result[1])
 
     def _ftp_nak(self, msg) -> None:
         """Answer every MAVFTP request FileNotFound so MAVProxy and QGC fall back to the PARAM protocol."""

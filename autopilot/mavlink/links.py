@@ -4,15 +4,19 @@ server with any number of clients. Non-blocking; the runner polls them with one 
 from __future__ import annotations
 
 import errno
+import itertools
 import socket
+import time
 from collections.abc import Callable
 
 Address = tuple[str, int]
+MAX_UDP_PEERS = 16          # senders remembered per vehicle beyond the push targets (least recently heard go first)
 
 
 class UdpLink:
     """UDP socket bound to an ephemeral (or given) port. Sends every frame to the push targets and to
-    every address that has sent us something (replies go to the sender)."""
+    every address that has sent us something (replies go to the sender); at most MAX_UDP_PEERS senders
+    are remembered, so a flood from many source ports cannot make every frame fan out without bound."""
 
     def __init__(self, bind_host: str, push_targets: list[Address], bind_port: int = 0) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -20,8 +24,21 @@ class UdpLink:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((bind_host, bind_port))
         self.sock.setblocking(False)
-        self.peers: list[Address] = list(dict.fromkeys(push_targets))
+        self.push_targets: list[Address] = list(dict.fromkeys(push_targets))
+        self.heard: dict[Address, float] = {}        # sender -> monotonic time last heard
+        self.peers: list[Address] = list(self.push_targets)
         self.send_errors = 0
+
+    def _heard_from(self, addr: Address) -> None:
+        if addr in self.push_targets:
+            return
+        known = addr in self.heard
+        self.heard[addr] = time.monotonic()
+        if known:
+            return
+        if len(self.heard) > MAX_UDP_PEERS:
+            del self.heard[min(self.heard, key=self.heard.__getitem__)]
+        self.peers = self.push_targets + list(self.heard)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -45,8 +62,7 @@ class UdpLink:
                     continue
                 break
             n += 1
-            if addr not in self.peers:
-                self.peers.append(addr)
+            self._heard_from(addr)
             on_data(data, f"udp:{addr[0]}:{addr[1]}")
         return n
 
@@ -64,6 +80,8 @@ class TcpServerLink:
         self.server.listen(4)
         self.server.setblocking(False)
         self.clients: list[socket.socket] = []
+        self.names: dict[socket.socket, str] = {}    # a unique source name per connection (fresh parser state)
+        self._ids = itertools.count(1)
         self.port = self.server.getsockname()[1]
         self.on_accept: Callable[[socket.socket], None] | None = None   # e.g. register with a selector
         self.on_close: Callable[[socket.socket], None] | None = None
@@ -83,6 +101,7 @@ class TcpServerLink:
     def _drop(self, client: socket.socket) -> None:
         if client in self.clients:
             self.clients.remove(client)
+            self.names.pop(client, None)
             if self.on_close is not None:
                 self.on_close(client)
         client.close()
@@ -97,6 +116,7 @@ class TcpServerLink:
             client.setblocking(False)
             client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.clients.append(client)
+            self.names[client] = f"tcp:{self.port}:{next(self._ids)}"
             if self.on_accept is not None:
                 self.on_accept(client)
         for client in list(self.clients):
@@ -112,7 +132,7 @@ class TcpServerLink:
                     self._drop(client)
                     break
                 n += 1
-                on_data(data, f"tcp:{client.fileno()}")
+                on_data(data, self.names[client])
         return n
 
     def close(self) -> None:

@@ -58,7 +58,9 @@ class MissionService:
 
     # ---- conversions ------------------------------------------------------------------------
     def to_autopilot(self, it: StoredItem) -> MissionItem:
-        p1, p2, p3, p4 = it.params
+        """The item in the autopilot's local ENU frame. NaN params mean "default/unchanged" in MAVLink (MAVSDK
+        sends yaw NaN on every waypoint): the autopilot gets 0, its default; the stored item keeps the NaN."""
+        p1, p2, p3, p4 = (float(v) if math.isfinite(v) else 0.0 for v in it.params)
         if it.frame in LOCAL_FRAMES:
             pos = ned_to_enu(np.array([it.x / 1e4, it.y / 1e4, it.z]))
             if it.frame == mav.MAV_FRAME_LOCAL_OFFSET_NED:
@@ -71,7 +73,8 @@ class MissionService:
             east, north, _ = global_to_local_enu(it.x / 1e7, it.y / 1e7, 0.0, *self.origin)
             pos = (float(east), float(north), float(self.ap.home[2] + alt_rel))
             return MissionItem(it.command, p1, p2, p3, p4, pos, float(alt_rel))
-        return MissionItem(it.command, p1, p2, p3, p4, None, float(it.z))
+        # MAV_FRAME_MISSION (DO_ commands): no position; z may be NaN (MAVSDK's DO_CHANGE_SPEED)
+        return MissionItem(it.command, p1, p2, p3, p4, None, float(it.z) if math.isfinite(it.z) else 0.0)
 
     def home_item(self) -> StoredItem:
         lat, lon, _ = self._home_global()

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from autopilot.params import ParamError, ParamTable
+from autopilot.params import ALIASES, ParamError, ParamTable
 
 PARAMS_PER_TICK = 8   # pacing of PARAM_REQUEST_LIST replies, per endpoint update
 
@@ -23,9 +23,15 @@ class ParamService:
         self.pending: list[int] = []
         self.dirty = False
 
-    def value_msg(self, name: str, index: int) -> mav.MAVLink_message:
-        return self.m.param_value_encode(name.encode(), float(self.table[name]), mav.MAV_PARAM_TYPE_REAL32,
-                                         len(self.names), index)
+    def value_msg(self, name: str, index: int, reply_name: str | None = None) -> mav.MAVLink_message:
+        """PARAM_VALUE of `name`; `reply_name` lets an alias (SYSID_THISMAV) be answered under the name asked for."""
+        return self.m.param_value_encode((reply_name or name).encode(), float(self.table[name]),
+                                         mav.MAV_PARAM_TYPE_REAL32, len(self.names), index)
+
+    @staticmethod
+    def _reply_name(raw: str, name: str) -> str:
+        asked = raw.strip().upper()
+        return asked if asked in ALIASES else name
 
     def handle(self, msg) -> list[mav.MAVLink_message]:
         kind = msg.get_type()
@@ -37,8 +43,9 @@ class ParamService:
                 if msg.param_index < len(self.names):
                     return [self.value_msg(self.names[msg.param_index], msg.param_index)]
                 return []
-            name = self._lookup(_param_id(msg.param_id))
-            return [self.value_msg(name, self.names.index(name))] if name else []
+            raw = _param_id(msg.param_id)
+            name = self._lookup(raw)
+            return [self.value_msg(name, self.names.index(name), self._reply_name(raw, name))] if name else []
         if kind == "PARAM_SET":
             return self._set(_param_id(msg.param_id), msg.param_value)
         return []
@@ -61,7 +68,7 @@ class ParamService:
             self.say(4, f"Param {exc}")
             if value != value:                              # NaN: dropped without an echo
                 return []
-        return [self.value_msg(name, 65535)]                # echo: the stored value (old one when refused)
+        return [self.value_msg(name, 65535, self._reply_name(raw_name, name))]   # echo the stored (or old) value
 
     def next_batch(self) -> list[mav.MAVLink_message]:
         batch, self.pending = self.pending[:PARAMS_PER_TICK], self.pending[PARAMS_PER_TICK:]

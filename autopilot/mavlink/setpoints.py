@@ -19,8 +19,11 @@ IGNORE_POS, IGNORE_VEL, IGNORE_ACC = 0b111, 0b111 << 3, 0b111 << 6
 FORCE, IGNORE_YAW, IGNORE_YAW_RATE = 1 << 9, 1 << 10, 1 << 11
 LOCAL_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
                 mav.MAV_FRAME_BODY_OFFSET_NED)
-GLOBAL_FRAMES = (mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                 mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+AMSL_FRAMES = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT)
+GLOBAL_FRAMES = (*AMSL_FRAMES, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                 mav.MAV_FRAME_GLOBAL_TERRAIN_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+MAX_RATE_SETPOINT = 1000.0       # |velocity| or |acceleration| above this is absurd: stop
+MAX_POSITION_M = 1e6             # |position| (m) beyond this is absurd: stop
 
 
 def _rotate_heading(ned_xy: np.ndarray, heading_rad: float) -> np.ndarray:
@@ -37,11 +40,49 @@ def _yaw(msg, ap: VehicleAutopilot, relative: bool) -> tuple[float | None, float
     return yaw, yaw_rate
 
 
+def _check(ap: VehicleAutopilot, msg, pos_fields: list[float]) -> Result | None:
+    """Refusal (not GUIDED / not flying: ignored; force bit, NaN or absurd values in the fields the type_mask
+    selects: the vehicle stops) or None when the setpoint can be flown. Ignored fields may hold anything."""
+    why = ap._guided_ready()
+    if why is not None:
+        return False, why
+    mask = msg.type_mask
+    if mask & FORCE:
+        return ap._bad_setpoint("force")
+    used: list[float] = []
+    rates: list[float] = []
+    if not mask & IGNORE_POS:
+        used += pos_fields
+    if not mask & IGNORE_VEL:
+        rates += [msg.vx, msg.vy, msg.vz]
+    if not mask & IGNORE_ACC:
+        rates += [msg.afx, msg.afy, msg.afz]
+    if not mask & IGNORE_YAW:
+        used.append(msg.yaw)
+    if not mask & IGNORE_YAW_RATE:
+        used.append(msg.yaw_rate)
+    if not all(math.isfinite(v) for v in used + rates):
+        return ap._bad_setpoint("non-finite")
+    if not mask & IGNORE_POS and max(abs(v) for v in pos_fields) > MAX_POSITION_M:
+        return ap._bad_setpoint("position")
+    if rates and max(abs(v) for v in rates) > MAX_RATE_SETPOINT:
+        return ap._bad_setpoint("out-of-range")
+    return None
+
+
+def _used_vectors(msg, pos_fields: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity, acceleration as arrays; the ones the type_mask ignores are zero (they may hold junk)."""
+    mask = msg.type_mask
+    zero = np.zeros(3)
+    pos = zero.copy() if mask & IGNORE_POS else np.array(pos_fields, dtype=float)
+    vel = zero.copy() if mask & IGNORE_VEL else np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+    acc = zero.copy() if mask & IGNORE_ACC else np.array([msg.afx, msg.afy, msg.afz], dtype=float)
+    return pos, vel, acc
+
+
 def _apply(ap: VehicleAutopilot, mask: int, pos_enu: np.ndarray | None, vel_ned: np.ndarray, acc_ned: np.ndarray,
            yaw: float | None, yaw_rate: float | None) -> Result:
     use_pos, use_vel, use_acc = not mask & IGNORE_POS, not mask & IGNORE_VEL, not mask & IGNORE_ACC
-    if mask & FORCE:
-        return ap._bad_setpoint("force")
     vel, acc = ned_to_enu(vel_ned), ned_to_enu(acc_ned)
     if use_pos and pos_enu is not None:
         return ap.guided_position(pos_enu, yaw, yaw_rate, vel_ff=vel if use_vel else None)
@@ -53,18 +94,15 @@ def _apply(ap: VehicleAutopilot, mask: int, pos_enu: np.ndarray | None, vel_ned:
 
 
 def apply_local_ned(ap: VehicleAutopilot, msg) -> Result:
+    """SET_POSITION_TARGET_LOCAL_NED: ignored unless flying in GUIDED; frames other than the four local/body
+    ones stop the vehicle."""
+    refusal = _check(ap, msg, [msg.x, msg.y, msg.z])
+    if refusal is not None:
+        return refusal
     frame = msg.coordinate_frame
     if frame not in LOCAL_FRAMES:
-        ap._bad_setpoint(f"frame {frame}")
-        return False, f"unsupported coordinate frame {frame}"
-    values = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz]
-    if not all(math.isfinite(v) for v in values):
-        return ap._bad_setpoint("non-finite")
-    if max(abs(msg.vx), abs(msg.vy), abs(msg.vz), abs(msg.afx), abs(msg.afy), abs(msg.afz)) > 1000:
-        return ap._bad_setpoint("out-of-range")
-    pos = np.array([msg.x, msg.y, msg.z])
-    vel = np.array([msg.vx, msg.vy, msg.vz])
-    acc = np.array([msg.afx, msg.afy, msg.afz])
+        return ap._bad_setpoint(f"frame {frame}")
+    pos, vel, acc = _used_vectors(msg, [msg.x, msg.y, msg.z])
     body = frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED)
     if body:
         heading = float(yaw_enu_to_ned(ap.yaw))
@@ -77,18 +115,20 @@ def apply_local_ned(ap: VehicleAutopilot, msg) -> Result:
 
 
 def apply_global_int(ap: VehicleAutopilot, msg, origin: tuple[float, float, float]) -> Result:
+    """SET_POSITION_TARGET_GLOBAL_INT: lat/lon in degE7, altitude AMSL or above home by frame."""
+    refusal = _check(ap, msg, [msg.alt])
+    if refusal is not None:
+        return refusal
     frame = msg.coordinate_frame
     if frame not in GLOBAL_FRAMES:
-        ap._bad_setpoint(f"frame {frame}")
-        return False, f"unsupported coordinate frame {frame}"
-    values = [msg.alt, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz]
-    if not all(math.isfinite(v) for v in values) or max(abs(v) for v in values[1:]) > 1000:
-        return ap._bad_setpoint("non-finite or out-of-range")
+        return ap._bad_setpoint(f"frame {frame}")
     pos_enu = None
     if not msg.type_mask & IGNORE_POS:
+        if abs(msg.lat_int) > 90e7 or abs(msg.lon_int) > 180e7:
+            return ap._bad_setpoint("position")
         east, north, _ = global_to_local_enu(msg.lat_int / 1e7, msg.lon_int / 1e7, 0.0, *origin)
-        up = msg.alt - origin[2] if frame == mav.MAV_FRAME_GLOBAL_INT else ap.home[2] + msg.alt
+        up = msg.alt - origin[2] if frame in AMSL_FRAMES else ap.home[2] + msg.alt
         pos_enu = np.array([float(east), float(north), float(up)])
+    _, vel, acc = _used_vectors(msg, [msg.alt, 0.0, 0.0])
     yaw, yaw_rate = _yaw(msg, ap, relative=False)
-    return _apply(ap, msg.type_mask, pos_enu, np.array([msg.vx, msg.vy, msg.vz]),
-                  np.array([msg.afx, msg.afy, msg.afz]), yaw, yaw_rate)
+    return _apply(ap, msg.type_mask, pos_enu, vel, acc, yaw, yaw_rate)

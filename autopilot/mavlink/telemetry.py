@@ -26,6 +26,10 @@ EKF_FLAGS_OK = (mav.EKF_ATTITUDE | mav.EKF_VELOCITY_HORIZ | mav.EKF_VELOCITY_VER
 RANGE_ORIENTATIONS = (mav.MAV_SENSOR_ROTATION_NONE, mav.MAV_SENSOR_ROTATION_YAW_180, mav.MAV_SENSOR_ROTATION_YAW_270,
                       mav.MAV_SENSOR_ROTATION_YAW_90, mav.MAV_SENSOR_ROTATION_PITCH_90,
                       mav.MAV_SENSOR_ROTATION_PITCH_270)
+# the geofence is reported like ArduPilot: present always, enabled with FENCE_ENABLE, unhealthy while breached
+# (MAVProxy announces "fence breach" when a present fence bit is unhealthy)
+FENCE_BIT = mav.MAV_SYS_STATUS_GEOFENCE
+POSITION_MODES = (Mode.GUIDED, Mode.AUTO, Mode.RTL, Mode.LOITER, Mode.LAND, Mode.POSHOLD, Mode.BRAKE)
 CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
@@ -77,9 +81,11 @@ class TelemetryBuilder:
 
     # ---- identity ---------------------------------------------------------------------------
     def base_mode(self) -> int:
+        """81 = CUSTOM_MODE | STABILIZE | MANUAL_INPUT; +8 while the position controller flies the vehicle (as
+        ArduCopter's pos_control->is_active_xy()); +128 armed."""
         bits = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED | \
             mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        if self.ap.mode in (Mode.GUIDED, Mode.AUTO, Mode.RTL, Mode.LOITER, Mode.LAND, Mode.POSHOLD, Mode.BRAKE):
+        if self.ap.mode in POSITION_MODES and self.ap.flying:
             bits |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.ap.armed:
             bits |= mav.MAV_MODE_FLAG_SAFETY_ARMED
@@ -107,12 +113,19 @@ class TelemetryBuilder:
         return method(self, v) if method else []
 
     def sys_status(self, v: VehicleView) -> list:
-        ready = self.ap.armed or self.ap.prearm_failure() is None
+        ap = self.ap
+        ready = ap.armed or ap.prearm_failure() is None
         healthy = SENSORS if ready else SENSORS & ~mav.MAV_SYS_STATUS_PREARM_CHECK
-        b = self.ap.battery
+        enabled = SENSORS | (FENCE_BIT if ap.params["FENCE_ENABLE"] else 0)
+        if not ap.fence_breached:
+            healthy |= FENCE_BIT
+        if ap.batt_failsafe:
+            healthy &= ~mav.MAV_SYS_STATUS_SENSOR_BATTERY
+        b = ap.battery
         load = int(min(1000, v.thrust_ratio * 300))
-        return [self.m.sys_status_encode(SENSORS, SENSORS, healthy, load, int(b.voltage_v * 1000),
-                                         int(b.current_a * 100), int(b.remaining_frac * 100), 0,
+        mv, ca = min(int(b.voltage_v * 1000), 65535), max(-1, min(int(b.current_a * 100), 32767))
+        return [self.m.sys_status_encode(SENSORS | FENCE_BIT, enabled, healthy, load, mv, ca,
+                                         max(0, min(int(b.remaining_frac * 100), 100)), 0,
                                          min(self.errors_comm, 65535), 0, 0, 0, 0)]
 
     def gps_raw_int(self, v: VehicleView) -> list:

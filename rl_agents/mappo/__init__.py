@@ -18,6 +18,7 @@ _EXPORTS = {
     "RolloutBuffer": "buffer",
     "compute_gae": "buffer",
     "RolloutWorker": "rollout",
+    "Collector": "rollout",
     "actor_loss": "losses",
     "value_loss": "losses",
     "MAPPOTrainer": "trainer",
@@ -25,6 +26,10 @@ _EXPORTS = {
     "load_actor": "trainer",
     "SubprocVecMAEnv": "parallel",
     "PointNavVecEnv": "toy_env",
+    "RayRolloutPool": "ray_backend",
+    "LocalRolloutPool": "ray_backend",
+    "add_backend_arguments": "backends",
+    "make_collector": "backends",
 }
 
 __all__ = sorted(_EXPORTS)

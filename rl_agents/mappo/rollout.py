@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -13,6 +13,20 @@ import torch
 from .buffer import RolloutBatch, RolloutBuffer
 from .networks import Actor
 from .vec_env import VecMAEnv
+
+
+@runtime_checkable
+class Collector(Protocol):
+    """What the trainer pulls rollouts from: a RolloutWorker (local backend) or a pool of them (Ray backend).
+
+    Besides ``collect`` and ``close``, a collector exposes the env dimensions (``num_agents``, ``obs_dim``,
+    ``state_dim``, ``act_dim``), directly or through an ``env`` attribute, and may offer ``stats() -> dict``
+    (merged into the trainer's per-iteration metrics).
+    """
+
+    def collect(self, actor_state_dict: Mapping[str, Any] | None, steps: int) -> RolloutBatch: ...
+
+    def close(self) -> None: ...
 
 
 class RolloutWorker:

@@ -15,7 +15,8 @@ from .buffer import RolloutBatch, compute_gae
 from .config import MAPPOConfig
 from .losses import actor_loss, value_loss
 from .networks import Actor, Critic
-from .rollout import RolloutWorker
+from .parallel import SubprocVecMAEnv
+from .rollout import Collector, RolloutWorker
 from .value_norm import ValueNorm
 from .vec_env import VecMAEnv
 
@@ -31,20 +32,49 @@ class MAPPOTrainer:
     so a resumed trainer continues towards the same target.
     """
 
-    def __init__(self, env: VecMAEnv | Callable[[], VecMAEnv], config: MAPPOConfig | None = None) -> None:
+    def __init__(
+        self,
+        env: VecMAEnv | Callable[[], VecMAEnv] | Collector | None = None,
+        config: MAPPOConfig | None = None,
+        *,
+        backend: str = "local",
+        num_workers: int = 1,
+        address: str | None = None,
+        collector: Collector | None = None,
+    ) -> None:
+        """``env`` is a VecMAEnv, a zero-argument env factory, or a ready collector (e.g. a RayRolloutPool).
+
+        With a factory, ``backend`` picks where rollouts run: ``"local"`` (default; ``num_workers`` > 1 steps
+        the env copies in a SubprocVecMAEnv) or ``"ray"`` (``num_workers`` Ray actors, on the cluster at
+        ``address``; see ``rl_agents.mappo.ray_backend``). The algorithm is the same for every backend.
+        """
         self.config = cfg = config if config is not None else MAPPOConfig()
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
-        self.env: VecMAEnv = env() if _is_factory(env) else env  # type: ignore[operator,assignment]
-        e = self.env
+        if collector is None and _is_collector(env):
+            env, collector = None, env  # type: ignore[assignment]
+        if collector is not None and env is not None:
+            raise ValueError("pass either env or collector, not both")
+        if collector is None:
+            if env is None:
+                raise ValueError("MAPPOTrainer needs an env, an env factory or a collector")
+            if backend == "ray":
+                collector = _ray_pool(env, cfg, num_workers, address)  # type: ignore[arg-type]
+            else:
+                env = _local_env(env, backend, num_workers, address)  # type: ignore[arg-type]
+        self.env: VecMAEnv | None = env if env is not None else getattr(collector, "env", None)  # type: ignore[assignment]
+        e = collector if hasattr(collector, "obs_dim") else self.env  # None when the envs live elsewhere
         self.num_agents, self.obs_dim = int(e.num_agents), int(e.obs_dim)
         self.state_dim, self.act_dim = int(e.state_dim), int(e.act_dim)
-        self.actor = Actor(e.obs_dim, e.act_dim, cfg.hidden_sizes, cfg.layer_norm, cfg.log_std_init)
-        self.critic = Critic(e.state_dim, e.num_agents, cfg.critic_hidden, cfg.layer_norm)
+        self.actor = Actor(self.obs_dim, self.act_dim, cfg.hidden_sizes, cfg.layer_norm, cfg.log_std_init)
+        self.critic = Critic(self.state_dim, self.num_agents, cfg.critic_hidden, cfg.layer_norm)
         self.actor_opt = _adam(self.actor, cfg.lr_actor, cfg.adam_eps)
         self.critic_opt = _adam(self.critic, cfg.lr_critic, cfg.adam_eps)
         self.value_norm = ValueNorm(cfg.value_norm_beta)
-        self.worker = RolloutWorker(self.env, self.actor, seed=cfg.seed)
+        # the rollout source: a local RolloutWorker on self.env, or an injected / Ray collector
+        self.worker: Collector = collector if collector is not None else RolloutWorker(
+            self.env, self.actor, seed=cfg.seed  # type: ignore[arg-type]
+        )
         self.iteration = 0
         self.agent_steps = 0
         self.metrics: list[dict[str, Any]] = []
@@ -82,6 +112,9 @@ class MAPPOTrainer:
                 "update_time": dt - t_collect,
                 "fps": batch.agent_steps / dt,
             }
+            stats = getattr(self.worker, "stats", None)
+            if stats is not None:
+                m.update(stats())
             self.metrics.append(m)
             out.append(m)
             if callback is not None and callback(m) is True:
@@ -204,7 +237,9 @@ class MAPPOTrainer:
         self.agent_steps = int(sd["agent_steps"])
         if "rng" in sd:
             self._rng.bit_generator.state = sd["rng"]
-        self.worker.actor.load_state_dict(self.actor.state_dict())
+        local_actor = getattr(self.worker, "actor", None)  # remote collectors get weights with every collect
+        if local_actor is not None:
+            local_actor.load_state_dict(self.actor.state_dict())
 
     def dims(self) -> dict[str, int]:
         return {
@@ -231,7 +266,7 @@ class MAPPOTrainer:
         return dict(ckpt.get("extra", {}))
 
     def close(self) -> None:
-        """Close the env (stops SubprocVecMAEnv workers)."""
+        """Close the collector: the env (stops SubprocVecMAEnv workers) or the Ray rollout actors."""
         self.worker.close()
 
 
@@ -262,6 +297,32 @@ def _adam(module: torch.nn.Module, lr: float, eps: float) -> torch.optim.Adam:
 
 def _is_factory(obj: Any) -> bool:
     return isinstance(obj, type) or not hasattr(obj, "step")
+
+
+def _is_collector(obj: Any) -> bool:
+    return not isinstance(obj, type) and hasattr(obj, "collect") and not hasattr(obj, "step")
+
+
+def _ray_pool(env: Callable[[], VecMAEnv], cfg: MAPPOConfig, num_workers: int, address: str | None) -> Collector:
+    if not _is_factory(env):
+        raise ValueError("backend='ray' needs a picklable env factory, not an env instance")
+    from .ray_backend import RayRolloutPool
+
+    return RayRolloutPool(env, num_workers, address=address, seed=cfg.seed, config=cfg)
+
+
+def _local_env(
+    env: VecMAEnv | Callable[[], VecMAEnv], backend: str, num_workers: int, address: str | None
+) -> VecMAEnv:
+    if backend != "local":
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if address is not None:
+        raise ValueError("address only applies to backend='ray'")
+    if num_workers > 1:
+        if not _is_factory(env):
+            raise ValueError("num_workers > 1 needs a picklable env factory, not an env instance")
+        return SubprocVecMAEnv(env, num_workers)  # type: ignore[arg-type]
+    return env() if _is_factory(env) else env  # type: ignore[operator,return-value]
 
 
 def _episode_stats(episodes: list[dict[str, Any]]) -> dict[str, float]:

@@ -24,6 +24,8 @@ battery:
   capacity_mah: 250
   hover_current_a: 2.0
 autopilot_defaults:
+  # rotor drag compensation: drag_coeff_xy * sum(hover rotor speed, rad/s) / mass = 0.206 /s
+  PSC_VELXY_FF: 0.2
   WPNAV_SPEED: 100
   WPNAV_SPEED_UP: 100
   WPNAV_SPEED_DN: 75

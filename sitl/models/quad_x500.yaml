@@ -11,7 +11,10 @@ max_rpm: 11000
 motor_time_constant_s: 0.05
 drag_coeff_xy: 1.8e-5
 drag_coeff_z: 2.0e-5
-ground_effect_coeff: 11.37
+# Cheeseman & Bennett 1955, T/T_inf = 1 / (1 - (r / 4h)^2) ~ 1 + (r / 4h)^2. (The Crazyflie's 11.37 is a
+# fit for its 23 mm props; scaled to 254 mm props it doubles the thrust at the clip height and the
+# vehicle floats 10 cm above the ground on landing.)
+ground_effect_coeff: 1.0
 ground_effect_clip_m: 0.1
 downwash_coeffs: [4170.0, 0.3, 0.0]
 collision_radius_m: 0.35
@@ -21,4 +24,6 @@ battery:
   cells: 4
   capacity_mah: 5000
   hover_current_a: 14.0
-autopilot_defaults: {}
+autopilot_defaults:
+  # rotor drag compensation: drag_coeff_xy * sum(hover rotor speed, rad/s) / mass = 0.039 /s
+  PSC_VELXY_FF: 0.04

@@ -1,0 +1,82 @@
+"""`source_seek` (DQN nano-drone report): find a source in the 20 x 20 m room with five pillars.
+
+* World: `sitl/scenarios/room.yaml` (five 0.5 m-radius cylinders, walls); fixed altitude ``altitude_m`` (1 m);
+  2-D velocity actions, the autopilot holds the altitude.
+* Start and source: uniform in the free space, ``clearance_m`` from pillars and walls, at least
+  ``min_start_source_m`` apart.
+* Observation: four horizontal range finders (front, back, left, right; / 4 m, 1 = nothing in range), the
+  distance (/ 5 m, clipped at 3) and bearing (sin, cos) to the source, and the own velocity (2).
+* Reward: progress toward the source, 0.1 per step at full speed; ``-0.05 clip((0.5 - nearest range) / 0.35, 0, 1)``
+  per step near obstacles; -5 on any contact (the episode ends); +5 on success.
+* Termination: success, any contact, leaving the room; truncation at ``episode_s`` (60 s).
+* Success: within ``success_radius_m`` (1 m) of the source, horizontally, without any contact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rl_agents.observations import ObservationConfig
+from rl_agents.tasks.base import REFERENCE_DT, ReachTask, SlotInit, StepContext, TaskOptions
+from sitl.scenario import Obstacle, load_scenario
+
+
+@dataclass
+class SourceSeekOptions(TaskOptions):
+    episode_s: float = 60.0
+    altitude_m: float = 1.0
+    clearance_m: float = 0.6
+    min_start_source_m: float = 3.0
+    success_radius_m: float = 1.0
+
+
+class SourceSeek(ReachTask):
+    name = "source_seek"
+    Options = SourceSeekOptions
+    fixed_altitude_m = 1.0
+    near_bonus = 0.0
+
+    def __init__(self, options: TaskOptions, n_slots: int) -> None:
+        self.room = load_scenario("room")
+        super().__init__(options, n_slots)
+        self.goal_radius_m = options.success_radius_m  # type: ignore[attr-defined]
+        self.pillars = np.array([[*o.pos_m[:2], o.radius_m] for o in self.room.obstacles if o.kind == "cylinder"])
+
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        return self.room.obstacles
+
+    def arena(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([-10.5, -10.5, 0.15]), np.array([10.5, 10.5, 2.9])
+
+    def obs_config(self) -> ObservationConfig:
+        return ObservationConfig(dims=2, goal="polar", vel_scale_m_s=self.o.max_speed_m_s, n_ranges=4,
+                                 range_max_m=4.0, pos_scale_m=5.0)
+
+    def _free_point(self, rng: np.random.Generator) -> np.ndarray:
+        c = self.o.clearance_m  # type: ignore[attr-defined]
+        lim = 10.0 - c
+        for _ in range(10_000):
+            q = rng.uniform(-lim, lim, 2)
+            if np.all(np.linalg.norm(self.pillars[:, :2] - q, axis=1) >= self.pillars[:, 2] + c):
+                return q
+        raise RuntimeError("no free point in the room")
+
+    def reset_slot(self, e: int, rng: np.random.Generator) -> SlotInit:
+        o = self.o
+        alt = o.altitude_m  # type: ignore[attr-defined]
+        source = self._free_point(rng)
+        while True:
+            start = self._free_point(rng)
+            if np.linalg.norm(start - source) >= o.min_start_source_m:  # type: ignore[attr-defined]
+                break
+        self.goal[e, 0] = [source[0], source[1], alt]
+        pos = np.array([[start[0], start[1], alt]])
+        self.start_distances(e, pos)
+        return SlotInit(pos=pos)
+
+    def reward(self, ctx: StepContext) -> tuple[np.ndarray, np.ndarray]:
+        r, near = super().reward(ctx)
+        closest = ctx.ranges[:, :1, :4].min(-1)
+        return r - 0.05 * np.clip((0.5 - closest) / 0.35, 0.0, 1.0) * (ctx.dt / REFERENCE_DT), near
