@@ -42,6 +42,7 @@ class VehicleState:
     items_reached: list[int] = field(default_factory=list)
     heartbeat_wall_s: float = 0.0
     position_wall_s: float = 0.0
+    position_sim_s: float = -1.0         # sim time of the last LOCAL_POSITION_NED
     last_message_wall_s: float = 0.0
     statustexts: list[tuple[float, int, str]] = field(default_factory=list)
 
@@ -82,6 +83,7 @@ def update_state(state: VehicleState, msg, now_wall_s: float) -> None:
         state.pos_enu_m = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
         state.vel_enu_m_s = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
         state.position_wall_s = now_wall_s
+        state.position_sim_s = msg.time_boot_ms / 1000.0
     elif kind == "GLOBAL_POSITION_INT":
         state.lat_deg, state.lon_deg = msg.lat / 1e7, msg.lon / 1e7
         state.alt_amsl_m, state.relative_alt_m = msg.alt / 1000.0, msg.relative_alt / 1000.0

@@ -6,7 +6,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -95,9 +95,9 @@ class GroundStation:
                                               mavlink.MAV_STATE_ACTIVE)
                 except OSError:
                     pass       # nobody listening yet (udpout) or the socket is closing
-            if self.writer is not None:
+            if self.writer is not None and not self.writer.closed:
                 try:
-                    self.writer.flush() if not self.writer.closed else None
+                    self.writer.flush()
                 except Exception:
                     log.exception("flushing the flight log failed")
             self._stop.wait(1.0)
@@ -111,6 +111,23 @@ class GroundStation:
             for v in self.vehicles:
                 for msg_id, rate in STREAM_RATES_HZ.items():
                     v.request_interval(msg_id, rate)
+
+    def each(self, fn: Callable[[Vehicle], object], vehicles: Sequence[Vehicle] | None = None) -> None:
+        """Run `fn(vehicle)` for every vehicle in parallel threads; re-raise the first failure."""
+        errors: list[BaseException] = []
+
+        def work(v: Vehicle) -> None:
+            try:
+                fn(v)
+            except BaseException as exc:      # collected and re-raised in the caller's thread
+                errors.append(exc)
+        threads = [threading.Thread(target=work, args=(v,), daemon=True) for v in (vehicles or self.vehicles)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        if errors:
+            raise errors[0]
 
     def wait_ready(self, timeout_sim_s: float = 30.0) -> None:
         self.wait_connected()

@@ -12,7 +12,8 @@ from ground_station.link import LinkError
 from ground_station.missions import MissionFileError
 from ground_station.vehicle import CommandError
 from sitl.validation import ConfigError
-from swarm_cli import fly_cmd, log_cmd, sim_cmd
+from rl_agents.policy import PolicyError
+from swarm_cli import demo_cmd, fly_cmd, log_cmd, sim_cmd
 
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
     "sim": ("serve simulated quadrotors as ArduCopter-compatible MAVLink vehicles", sim_cmd.add_arguments,
@@ -20,8 +21,10 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callab
     "fly": ("run a scripted multi-vehicle mission (YAML) over MAVLink, logged to MCAP", fly_cmd.add_arguments,
             fly_cmd.run),
     "log": ("inspect, plot, export or recover an MCAP flight log", log_cmd.add_arguments, log_cmd.run),
+    "demo": ("the main job: trained agents fly a SITL swarm over MAVLink, logged to MCAP", demo_cmd.add_arguments,
+             demo_cmd.run),
 }
-USER_ERRORS = (ValueError, OSError, ConfigError, MissionFileError, LogError, LinkError, CommandError, TimeoutError)
+USER_ERRORS = (demo_cmd.DemoError, PolicyError, ValueError, OSError, ConfigError, MissionFileError, LogError, LinkError, CommandError, TimeoutError)
 
 
 class UserError(Exception):

@@ -1,0 +1,224 @@
+"""The cooperative planner: trained decentralised policies flying vehicles over MAVLink.
+
+At every control tick (the policy's rate, on the vehicles' sim clock) it reads each vehicle's latest
+`VehicleState`, builds every agent's observation with the same function the training environment uses
+(`rl_agents.observations.build_observations`), runs the actor, and streams velocity setpoints. Between
+policy and link sits a safety layer: stale telemetry makes that vehicle hold, a separation guard and a
+geofence clamp override actions (counted and logged), and NaN or out-of-range actions never reach the wire.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ground_station.link import LinkError
+from ground_station.station import GroundStation
+from ground_station.vehicle import Vehicle
+from rl_agents.observations import build_observations, obstacle_array
+from rl_agents.policy import Policy
+
+log = logging.getLogger("swarm.planner")
+ActFn = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass
+class SafetyConfig:
+    stale_after_s: float = 0.5          # sim seconds without a position sample: that vehicle holds
+    lost_after_s: float = 3.0           # sim seconds without a position sample: that vehicle has failed
+    guard_distance_m: float = 0.3       # closer than this to another vehicle: closing speed is removed
+    fence_lo_m: tuple[float, float, float] = (-20.0, -20.0, 0.3)
+    fence_hi_m: tuple[float, float, float] = (20.0, 20.0, 6.0)
+    altitude_gain: float = 1.0          # fixed-altitude tasks: vz = gain * (altitude - z)
+
+
+@dataclass
+class PlannerResult:
+    success: bool
+    reason: str
+    duration_sim_s: float
+    time_to_goal_s: float | None
+    min_separation_m: float
+    ticks: int
+    overrides: dict[str, int] = field(default_factory=dict)
+    failed: dict[int, str] = field(default_factory=dict)
+
+
+class Planner:
+    """Flies `vehicles` toward `goals` (A, 3 ENU) with `policy` (or any `act_fn` on observations)."""
+
+    def __init__(self, gs: GroundStation, vehicles: list[Vehicle], policy: Policy, goals: np.ndarray,
+                 obstacles: list | None = None, safety: SafetyConfig | None = None, on_failure: str = "continue",
+                 act_fn: ActFn | None = None) -> None:
+        if on_failure not in ("continue", "land_all"):
+            raise ValueError(f"on_failure must be continue or land_all, got {on_failure!r}")
+        self.gs, self.vehicles, self.policy = gs, vehicles, policy
+        self.goals = np.asarray(goals, dtype=float)
+        if self.goals.shape != (len(vehicles), 3):
+            raise ValueError(f"goals must be shape ({len(vehicles)}, 3), got {self.goals.shape}")
+        self.obstacle_rows = obstacle_array(obstacles or ()) if obstacles else None
+        self.safety = safety or SafetyConfig()
+        self.on_failure = on_failure
+        self.act = act_fn or policy.act
+        self.meta = policy.meta
+        self.overrides: dict[str, int] = {"stale_hold": 0, "separation": 0, "fence": 0, "bad_action": 0}
+        self.failed: dict[int, str] = {}
+        self.min_sep = np.inf
+
+    # ---- one tick -------------------------------------------------------------------------------
+    def sim_now(self) -> float:
+        return max(v.state.sim_time_s for v in self.vehicles)
+
+    def _count(self, kind: str, sysid: int, detail: dict) -> None:
+        self.overrides[kind] += 1
+        self.gs.event("planner/override", {"kind": kind, "sysid": sysid, **detail})
+
+    def observe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(obs (A, D), pos, vel, fresh) from the latest telemetry."""
+        now = self.sim_now()
+        pos = np.array([v.state.pos_enu_m for v in self.vehicles])
+        vel = np.array([v.state.vel_enu_m_s for v in self.vehicles])
+        fresh = np.array([v.sysid not in self.failed and now - v.state.position_sim_s <= self.safety.stale_after_s
+                          and np.all(np.isfinite(v.state.pos_enu_m)) for v in self.vehicles])
+        alive = np.array([v.sysid not in self.failed for v in self.vehicles])
+        pos_clean = np.where(np.isfinite(pos), pos, 0.0)
+        vel_clean = np.where(np.isfinite(vel), vel, 0.0)
+        obs = build_observations(self.policy.spec, pos_clean[None], vel_clean[None], goal=self.goals[None],
+                                 alive=alive[None],
+                                 obstacles=None if self.obstacle_rows is None else self.obstacle_rows[None])[0]
+        return obs, pos_clean, vel_clean, fresh
+
+    def safe_velocity(self, i: int, v_cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """Separation guard and geofence clamp on vehicle i's velocity command."""
+        s, sysid = self.safety, self.vehicles[i].sysid
+        out = v_cmd.copy()
+        for j in range(len(self.vehicles)):
+            if j == i or self.vehicles[j].sysid in self.failed:
+                continue
+            rel = pos[j] - pos[i]
+            d = float(np.linalg.norm(rel))
+            if 1e-6 < d < s.guard_distance_m:
+                u = rel / d
+                closing = float(out @ u)
+                if closing > 0:
+                    out = out - closing * u - 0.3 * u         # stop closing, and ease apart
+                    self._count("separation", sysid, {"other": self.vehicles[j].sysid, "distance_m": d})
+        lo, hi = np.asarray(s.fence_lo_m), np.asarray(s.fence_hi_m)
+        ahead = pos[i] + out * 1.0
+        outside = ((ahead < lo) & (out < 0)) | ((ahead > hi) & (out > 0))
+        if outside.any():
+            out[outside] = 0.0
+            self._count("fence", sysid, {"axes": np.flatnonzero(outside).tolist()})
+        return out
+
+    def tick(self) -> None:
+        obs, pos, vel, fresh = self.observe()
+        actions = np.asarray(self.act(obs), dtype=float)
+        if actions.shape != (len(self.vehicles), self.policy.act_dim):
+            raise ValueError(f"policy returned actions of shape {actions.shape}")
+        bad = ~np.all(np.isfinite(actions), axis=1) | np.any(np.abs(actions) > 1.0 + 1e-6, axis=1)
+        cmd = self.policy.velocity_enu(np.where(bad[:, None], 0.0, np.nan_to_num(actions)))
+        alt = self.meta.get("fixed_altitude_m")
+        if alt is not None:
+            cmd[:, 2] = self.safety.altitude_gain * (alt - pos[:, 2])
+        active = [v for v in self.vehicles if v.sysid not in self.failed]
+        if len(active) > 1:
+            d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+            idx = [self.vehicles.index(v) for v in active]
+            sub = d[np.ix_(idx, idx)] + np.eye(len(idx)) * 1e9
+            self.min_sep = min(self.min_sep, float(sub.min()))
+        for i, v in enumerate(self.vehicles):
+            if v.sysid in self.failed:
+                continue
+            if bad[i]:
+                self._count("bad_action", v.sysid, {"action": [float(a) for a in actions[i]]})
+            if not fresh[i]:
+                self._count("stale_hold", v.sysid, {"age_s": self.sim_now() - v.state.position_sim_s})
+                v.send_velocity([0.0, 0.0, 0.0])
+                continue
+            safe = self.safe_velocity(i, cmd[i], pos, vel)
+            v.send_velocity(safe)
+            self.gs.event("planner/setpoint", {"sysid": v.sysid, "vx": float(safe[0]), "vy": float(safe[1]),
+                                               "vz": float(safe[2])})
+
+    # ---- the loop -------------------------------------------------------------------------------
+    def at_goal(self) -> bool:
+        dims = self.meta["dims"]
+        radius = self.meta["goal_radius_m"]
+        for i, v in enumerate(self.vehicles):
+            if v.sysid in self.failed:
+                continue
+            if np.linalg.norm(v.state.pos_enu_m[:dims] - self.goals[i, :dims]) > radius:
+                return False
+        return True
+
+    def _check_links(self) -> None:
+        now = self.sim_now()
+        for v in self.vehicles:
+            if v.sysid in self.failed:
+                continue
+            reason = None
+            try:
+                v.check_alive()
+            except LinkError as exc:
+                reason = str(exc)
+            if reason is None and now - v.state.position_sim_s > self.safety.lost_after_s:
+                reason = f"vehicle {v.sysid} at {v.link.url}: no position for {now - v.state.position_sim_s:.1f} s"
+            if reason is None and (not v.state.armed or v.state.mode != "GUIDED"):
+                reason = f"vehicle {v.sysid}: left GUIDED/armed (mode {v.state.mode}, armed {v.state.armed})"
+            if reason is not None:
+                self.failed[v.sysid] = reason
+                self.gs.event("planner/failure", {"sysid": v.sysid, "reason": reason}, level="error")
+                log.warning(reason)
+
+    def run(self, duration_sim_s: float = 60.0, until_success: bool = True) -> PlannerResult:
+        period = 1.0 / self.policy.policy_hz
+        start = self.sim_now()
+        next_tick, ticks = start, 0
+        goal_since: float | None = None
+        hold = self.meta.get("hold_s", 0.0)
+        self.gs.event("planner/start", {"task": self.policy.task, "checkpoint": str(self.policy.path),
+                                        "goals": self.goals.tolist(), "policy_hz": self.policy.policy_hz},
+                      level="info")
+        reason = "duration elapsed"
+        while True:
+            now = self.sim_now()
+            if now < next_tick:
+                time.sleep(0.002)
+                wall_guard = [v for v in self.vehicles if v.sysid not in self.failed]
+                if wall_guard and all(time.monotonic() - v.state.last_message_wall_s > 3.0 for v in wall_guard):
+                    self._check_links()
+                continue
+            next_tick = max(next_tick + period, now - period)
+            self._check_links()
+            if self.failed and (self.on_failure == "land_all" or len(self.failed) == len(self.vehicles)):
+                reason = "vehicle failure"
+                break
+            self.tick()
+            ticks += 1
+            if self.at_goal():
+                goal_since = now if goal_since is None else goal_since
+                if until_success and now - goal_since >= hold:
+                    reason = "success"
+                    break
+            else:
+                goal_since = None
+            if now - start >= duration_sim_s:
+                break
+        for v in self.vehicles:
+            if v.sysid not in self.failed and v.state.has_position:
+                v.send_position(v.state.pos_enu_m)          # hold where it is
+        success = reason == "success" and not self.failed and self.min_sep >= self.meta.get("min_separation_m", 0)
+        ttg = (goal_since - start) if reason == "success" and goal_since is not None else None
+        result = PlannerResult(success, reason, self.sim_now() - start, ttg, float(self.min_sep), ticks,
+                               dict(self.overrides), dict(self.failed))
+        self.gs.event("planner/result", {"success": success, "reason": reason, "ticks": ticks,
+                                         "time_to_goal_s": ttg, "min_separation_m": result.min_separation_m,
+                                         "overrides": result.overrides,
+                                         "failed": {str(k): v for k, v in self.failed.items()}},
+                      level="info" if success else "error")
+        return result

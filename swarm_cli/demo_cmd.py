@@ -1,0 +1,177 @@
+"""`swarm demo` (what `make demo` runs): trained agents fly a MAVLink SITL swarm cooperatively.
+
+Starts `swarm sim` as a child process, connects a ground station, arms and takes off every vehicle,
+places them on the task's start circle, runs the cooperative planner with the shipped policy until the
+task succeeds, lands, disarms, stops the simulator, and prints a summary with the MCAP log and a PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ground_station.flightlog import info, plot
+from ground_station.mission_file import assign_targets
+from ground_station.planner import Planner, SafetyConfig
+from ground_station.station import GroundStation, sitl_urls
+from rl_agents.policy import Policy, PolicyError, load_policy
+
+POLICIES_DIR = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
+
+
+class DemoError(Exception):
+    """The demo could not fly its mission; the message says what failed."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicles", type=int, default=4)
+    p.add_argument("--task", default="swap", help="cooperative task (a shipped policy must exist for it)")
+    p.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one for --task)")
+    p.add_argument("--baseline", action="store_true", help="fly the scripted potential-field baseline instead")
+    p.add_argument("--speedup", type=float, default=4.0, help="sim speed; 1 = real time, to watch in QGC")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--udp-base", type=int, default=14650, help="GCS ports of the vehicles (+10 each)")
+    p.add_argument("--tcp-base", type=int, default=5860)
+    p.add_argument("--gcs-out", action="append", default=[], metavar="udp:HOST:PORT",
+                   help="also push every vehicle to this address, e.g. udp:127.0.0.1:14550 for QGroundControl")
+    p.add_argument("--log-dir", default="logs")
+    p.add_argument("--timeout", type=float, default=60.0, help="sim seconds the planner may take")
+
+
+def shipped_checkpoint(task: str, vehicles: int) -> Path:
+    return POLICIES_DIR / f"{task}_{vehicles}.pt" if (POLICIES_DIR / f"{task}_{vehicles}.pt").exists() \
+        else POLICIES_DIR / f"{task}.pt"
+
+
+def baseline_policy(task: str, vehicles: int, seed: int) -> Policy:
+    """The scripted potential-field baseline, wrapped as a Policy with the task's own metadata."""
+    import torch
+
+    from rl_agents.baselines import scripted_policy
+    from rl_agents.policy import policy_metadata
+    from rl_agents.registry import make_vec_env
+    env = make_vec_env(task, num_envs=1, seed=seed, n_agents=vehicles)
+    core = env.core
+    act = scripted_policy(core)
+
+    class Baseline(torch.nn.Module):
+        def forward(self, obs):                         # obs (A, D) -> actions (A, act_dim)
+            return torch.as_tensor(act(obs.numpy()[None])[0], dtype=torch.float32)
+    policy = Policy(Path("<scripted baseline>"), policy_metadata(core), core.obs_spec, Baseline())
+    env.close()
+    return policy
+
+
+def start_positions(policy: Policy, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Start ring and goals (opposite points) of the swap task, as the training env lays them out."""
+    opts = policy.meta["task_options"]
+    radius = opts.get("radius_m") or max(1.2, 0.3 * n)
+    alt = opts.get("altitude_m", 1.5)
+    ang = np.random.default_rng(seed).uniform(-math.pi, math.pi) + 2 * math.pi * np.arange(n) / n
+    ring = np.stack([radius * np.cos(ang), radius * np.sin(ang), np.full(n, alt)], axis=1)
+    return ring, np.roll(ring, n // 2, axis=0) if n % 2 == 0 else -ring * np.array([1, 1, -1]) + [0, 0, 2 * alt]
+
+
+def _start_sim(args: argparse.Namespace) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--vehicles", str(args.vehicles), "--speedup",
+           str(args.speedup), "--seed", str(args.seed), "--udp-base", str(args.udp_base), "--tcp-base",
+           str(args.tcp_base), "--param-dir", ""]
+    for out in args.gcs_out:
+        cmd += ["--out", out]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+    rows, deadline = 0, time.monotonic() + 60
+    assert proc.stdout is not None
+    while rows < args.vehicles:
+        line = proc.stdout.readline()
+        if not line or time.monotonic() > deadline:
+            proc.kill()
+            raise DemoError(f"swarm sim did not start (last output: {line.strip()!r})")
+        if line[:1].isdigit() and "127.0.0.1:" in line:
+            rows += 1
+    return proc
+
+
+def _stop_sim(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.vehicles < 2:
+        raise ValueError("--vehicles must be at least 2 for a cooperative task")
+    if args.baseline:
+        policy = baseline_policy(args.task, args.vehicles, args.seed)
+    else:
+        path = Path(args.checkpoint) if args.checkpoint else shipped_checkpoint(args.task, args.vehicles)
+        try:
+            policy = load_policy(path, task=args.task)
+        except PolicyError as exc:
+            raise DemoError(f"{exc} (train one with `swarm train {args.task}`, or pass --baseline)") from None
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    log_path, png_path = log_dir / f"demo-{args.task}-{stamp}.mcap", log_dir / f"demo-{args.task}-{stamp}.png"
+    t0 = time.monotonic()
+    sim = _start_sim(args)
+    try:
+        meta = {"task": args.task, "checkpoint": str(policy.path), "vehicles": args.vehicles, "seed": args.seed,
+                "speedup": args.speedup, "scenario": "empty"}
+        with GroundStation(sitl_urls(args.vehicles, args.udp_base), log_path, meta) as gs:
+            result, landed = _fly(gs, policy, args)
+    finally:
+        _stop_sim(sim)
+    wall = time.monotonic() - t0
+    summary = info(log_path)
+    plot(log_path, png_path)
+    collisions = _collisions(summary)
+    ok = result.success and landed and collisions == 0
+    print(f"\nswarm demo: {args.task} with {args.vehicles} vehicles, policy {policy.path}")
+    print(f"  result          {'SUCCESS' if ok else 'FAILED'} ({result.reason}; landed and disarmed: {landed})")
+    ttg = f"{result.time_to_goal_s:.1f} s" if result.time_to_goal_s is not None else "n/a"
+    print(f"  time to goal    {ttg} sim ({result.ticks} planner ticks at {policy.policy_hz:g} Hz)")
+    print(f"  min separation  {result.min_separation_m:.2f} m (planner view)")
+    print(f"  collisions      {collisions}")
+    print(f"  overrides       {result.overrides}")
+    print(f"  duration        {wall:.1f} s wall at speedup {args.speedup:g}")
+    print(f"  log             {log_path}")
+    print(f"  plot            {png_path}")
+    if not ok:
+        print(f"swarm demo: mission failed: {result.reason} {result.failed or ''}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _collisions(summary: dict) -> int:
+    return int(summary.get("collisions", 0))
+
+
+def _fly(gs: GroundStation, policy: Policy, args: argparse.Namespace):
+    n = args.vehicles
+    gs.wait_ready(timeout_sim_s=60)
+    starts, goals = start_positions(policy, n, args.seed)
+    gs.each(lambda v: v.set_mode("GUIDED"))
+    gs.each(lambda v: v.arm())
+    gs.each(lambda v: v.takeoff(float(starts[0, 2])))
+    here = [v.state.pos_enu_m.tolist() for v in gs.vehicles]
+    order = assign_targets(here, starts.tolist())
+    starts, goals = starts[order], goals[order]
+    gs.add_scene([], goals.tolist())
+    gs.each(lambda v: v.goto(starts[gs.vehicles.index(v)], tolerance_m=0.15, timeout_sim_s=60))
+    gs.event("demo/start", {"starts": starts.tolist(), "goals": goals.tolist()}, level="info")
+    planner = Planner(gs, gs.vehicles, policy, goals, safety=SafetyConfig())
+    result = planner.run(duration_sim_s=args.timeout)
+    gs.each(lambda v: v.land(timeout_sim_s=60))
+    landed = all(not v.state.armed for v in gs.vehicles)
+    return result, landed
