@@ -11,8 +11,8 @@ from ground_station.flightlog import LogError
 from ground_station.link import LinkError
 from ground_station.missions import MissionFileError
 from ground_station.vehicle import CommandError
-from sitl.validation import ConfigError
 from rl_agents.policy import PolicyError
+from sitl.validation import ConfigError
 from swarm_cli import demo_cmd, fly_cmd, log_cmd, sim_cmd
 
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
@@ -24,7 +24,8 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callab
     "demo": ("the main job: trained agents fly a SITL swarm over MAVLink, logged to MCAP", demo_cmd.add_arguments,
              demo_cmd.run),
 }
-USER_ERRORS = (demo_cmd.DemoError, PolicyError, ValueError, OSError, ConfigError, MissionFileError, LogError, LinkError, CommandError, TimeoutError)
+USER_ERRORS = (demo_cmd.DemoError, PolicyError, ValueError, OSError, ConfigError, MissionFileError, LogError,
+               LinkError, CommandError, TimeoutError)
 
 
 class UserError(Exception):
