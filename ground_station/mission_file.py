@@ -210,6 +210,20 @@ def load_mission_file(path: str | Path) -> MissionFile:
             raise _fail(path, where, "needs `formation` or `positions`")
         if kind in ("velocity", "hold") and checked.get("duration", checked.get("seconds", 1)) <= 0:
             raise _fail(path, where, "duration must be > 0")
+        if kind == "run_policy":
+            goals = checked.get("goals", "swap")
+            if goals != "swap":
+                if not isinstance(goals, dict) or not goals:
+                    raise _fail(path, where, f"goals: must be 'swap' or a mapping sysid: [x, y, z], got {goals!r}")
+                checked["goals"] = _check_value(path, where, "goals", "positions", goals)
+                missing = sorted(set(vehicles or urls) - set(checked["goals"]))
+                if missing:
+                    raise _fail(path, where, f"goals: no goal for vehicles {missing}")
+            ckpt = Path(checked["checkpoint"])
+            ckpt = ckpt if ckpt.is_absolute() else path.parent / ckpt
+            if not ckpt.is_file():
+                raise _fail(path, where, f"checkpoint: file not found: {ckpt}")
+            checked["checkpoint"] = str(ckpt)
         if kind == "auto_mission":
             wpl_path = (path.parent / checked["file"]) if not Path(checked["file"]).is_absolute() else \
                 Path(checked["file"])

@@ -59,7 +59,8 @@ class MissionRunner:
             "land": lambda v, s, r: v.land(timeout_sim_s=s.timeout_s),
             "rtl": lambda v, s, r: v.rtl(timeout_sim_s=s.timeout_s),
         }
-        self.swarm_handlers: dict[str, Callable[[Step, MissionRunner], None]] = {"hold": _hold}
+        self.swarm_handlers: dict[str, Callable[[Step, MissionRunner], None]] = {"hold": _hold,
+                                                                                "run_policy": _run_policy}
         self._lock = threading.Lock()
         self._formations: dict[int, dict[int, list[float]]] = {}
 
@@ -221,3 +222,33 @@ def _hold(step: Step, runner: MissionRunner) -> None:
             v.check_alive()
         time.sleep(0.02)
 
+
+
+def policy_goals(spec, vehicles: list[Vehicle]) -> np.ndarray:
+    """Goals of a run_policy step: a mapping sysid -> [x, y, z], or "swap" (each vehicle to the point opposite
+    it about the swarm's centroid, at its own altitude)."""
+    pos = np.array([v.state.pos_enu_m for v in vehicles])
+    if spec == "swap":
+        centre = pos.mean(axis=0)
+        goals = 2 * centre - pos
+        goals[:, 2] = pos[:, 2]
+        return goals
+    return np.array([spec[v.sysid] for v in vehicles], dtype=float)
+
+
+def _run_policy(step: Step, runner: MissionRunner) -> None:
+    from ground_station.planner import Planner
+    from rl_agents.policy import load_policy
+    opts = step.options
+    vehicles = runner.targets(step)
+    policy = load_policy(opts["checkpoint"], task=opts["task"])
+    goals = policy_goals(opts.get("goals", "swap"), vehicles)
+    runner.gs.add_scene([], goals.tolist())
+    on_failure = "land_all" if runner.mission.on_failure == "abort_all" else "continue"
+    result = Planner(runner.gs, vehicles, policy, goals, on_failure=on_failure).run(
+        duration_sim_s=opts.get("duration", step.timeout_s), until_success=opts.get("until_success", True))
+    for sysid, reason in result.failed.items():
+        runner.failed[sysid] = f"{step.where()}: {reason}"
+    runner.active = [v for v in runner.active if v.sysid not in result.failed]
+    if not result.success and not result.failed:
+        raise TimeoutError(f"run_policy: {result.reason} (min separation {result.min_separation_m:.2f} m)")

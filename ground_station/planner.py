@@ -107,6 +107,11 @@ class Planner:
                 if closing > 0:
                     out = out - closing * u - 0.3 * u         # stop closing, and ease apart
                     self._count("separation", sysid, {"other": self.vehicles[j].sysid, "distance_m": d})
+        vmax, vz_max = self.meta["max_speed_m_s"], self.meta["max_climb_m_s"]
+        h = float(np.linalg.norm(out[:2]))
+        if h > vmax:                                        # the same limits the autopilot applies in training
+            out[:2] *= vmax / h
+        out[2] = float(np.clip(out[2], -vz_max, vz_max))
         lo, hi = np.asarray(s.fence_lo_m), np.asarray(s.fence_hi_m)
         ahead = pos[i] + out * 1.0
         outside = ((ahead < lo) & (out < 0)) | ((ahead > hi) & (out > 0))

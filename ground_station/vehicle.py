@@ -126,7 +126,14 @@ class Vehicle:
         self.wait_until(lambda s: not s.armed, timeout_sim_s, "disarmed")
 
     def takeoff(self, alt_m: float, wait: bool = True, timeout_sim_s: float = 30.0) -> None:
-        self.command(mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, 0, 0, alt_m])
+        try:
+            self.command(mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, 0, 0, alt_m])
+        except CommandError:
+            # on a lossy link the first try may have worked and only its ACK was lost: a retry is then
+            # refused ("already flying"); accept that when telemetry shows the climb
+            time.sleep(0.3)
+            if self.state.landed_state not in ("TAKEOFF", "IN_AIR") and not self.state.relative_alt_m > 0.1:
+                raise
         if wait:
             self.wait_until(lambda s: s.relative_alt_m >= alt_m * 0.9, timeout_sim_s, f"altitude {alt_m:g} m")
 

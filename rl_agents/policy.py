@@ -107,3 +107,22 @@ def load_policy(path: str | Path, task: str | None = None, obs_spec: Observation
         raise PolicyError(f"{path}: action spec mismatch: checkpoint has act_dim {meta['act_dim']} "
                           f"({meta['action_level']}), task has act_dim {act_dim}")
     return Policy(path, meta, spec, load_actor(path))
+
+
+def scripted_baseline(task: str, n_agents: int, seed: int = 0) -> Policy:
+    """The task's scripted baseline (potential field / PID) wrapped as a Policy with the task's metadata, so
+    the planner can fly it over MAVLink exactly as it flies a trained actor."""
+    from rl_agents.baselines import scripted_policy
+    from rl_agents.registry import make_vec_env
+    env = make_vec_env(task, num_envs=1, seed=seed, n_agents=n_agents)
+    try:
+        core = env.core
+        act = scripted_policy(core)
+        meta, spec = policy_metadata(core), core.obs_spec
+    finally:
+        env.close()
+
+    class Baseline(torch.nn.Module):
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:      # (A, D) -> (A, act_dim)
+            return torch.as_tensor(act(obs.numpy()[None])[0], dtype=torch.float32)
+    return Policy(Path(f"<scripted {task} baseline>"), meta, spec, Baseline())

@@ -8,20 +8,16 @@ task succeeds, lands, disarms, stops the simulator, and prints a summary with th
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
+from ground_station.cooperative import fly_swap
 from ground_station.flightlog import info, plot
-from ground_station.mission_file import assign_targets
-from ground_station.planner import Planner, SafetyConfig
 from ground_station.station import GroundStation, sitl_urls
-from rl_agents.policy import Policy, PolicyError, load_policy
+from rl_agents.policy import PolicyError, load_policy, scripted_baseline
 
 POLICIES_DIR = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
 
@@ -32,7 +28,7 @@ class DemoError(Exception):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicles", type=int, default=4)
-    p.add_argument("--task", default="swap", help="cooperative task (a shipped policy must exist for it)")
+    p.add_argument("--task", default="swap", choices=["swap"], help="cooperative task the demo flies")
     p.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one for --task)")
     p.add_argument("--baseline", action="store_true", help="fly the scripted potential-field baseline instead")
     p.add_argument("--speedup", type=float, default=4.0, help="sim speed; 1 = real time, to watch in QGC")
@@ -48,35 +44,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def shipped_checkpoint(task: str, vehicles: int) -> Path:
     return POLICIES_DIR / f"{task}_{vehicles}.pt" if (POLICIES_DIR / f"{task}_{vehicles}.pt").exists() \
         else POLICIES_DIR / f"{task}.pt"
-
-
-def baseline_policy(task: str, vehicles: int, seed: int) -> Policy:
-    """The scripted potential-field baseline, wrapped as a Policy with the task's own metadata."""
-    import torch
-
-    from rl_agents.baselines import scripted_policy
-    from rl_agents.policy import policy_metadata
-    from rl_agents.registry import make_vec_env
-    env = make_vec_env(task, num_envs=1, seed=seed, n_agents=vehicles)
-    core = env.core
-    act = scripted_policy(core)
-
-    class Baseline(torch.nn.Module):
-        def forward(self, obs):                         # obs (A, D) -> actions (A, act_dim)
-            return torch.as_tensor(act(obs.numpy()[None])[0], dtype=torch.float32)
-    policy = Policy(Path("<scripted baseline>"), policy_metadata(core), core.obs_spec, Baseline())
-    env.close()
-    return policy
-
-
-def start_positions(policy: Policy, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Start ring and goals (opposite points) of the swap task, as the training env lays them out."""
-    opts = policy.meta["task_options"]
-    radius = opts.get("radius_m") or max(1.2, 0.3 * n)
-    alt = opts.get("altitude_m", 1.5)
-    ang = np.random.default_rng(seed).uniform(-math.pi, math.pi) + 2 * math.pi * np.arange(n) / n
-    ring = np.stack([radius * np.cos(ang), radius * np.sin(ang), np.full(n, alt)], axis=1)
-    return ring, np.roll(ring, n // 2, axis=0) if n % 2 == 0 else -ring * np.array([1, 1, -1]) + [0, 0, 2 * alt]
 
 
 def _start_sim(args: argparse.Namespace) -> subprocess.Popen:
@@ -112,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     if args.vehicles < 2:
         raise ValueError("--vehicles must be at least 2 for a cooperative task")
     if args.baseline:
-        policy = baseline_policy(args.task, args.vehicles, args.seed)
+        policy = scripted_baseline(args.task, args.vehicles, args.seed)
     else:
         path = Path(args.checkpoint) if args.checkpoint else shipped_checkpoint(args.task, args.vehicles)
         try:
@@ -129,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         meta = {"task": args.task, "checkpoint": str(policy.path), "vehicles": args.vehicles, "seed": args.seed,
                 "speedup": args.speedup, "scenario": "empty"}
         with GroundStation(sitl_urls(args.vehicles, args.udp_base), log_path, meta) as gs:
-            result, landed = _fly(gs, policy, args)
+            result, landed = fly_swap(gs, policy, args.seed, args.timeout)
     finally:
         _stop_sim(sim)
     wall = time.monotonic() - t0
@@ -155,23 +122,3 @@ def run(args: argparse.Namespace) -> int:
 
 def _collisions(summary: dict) -> int:
     return int(summary.get("collisions", 0))
-
-
-def _fly(gs: GroundStation, policy: Policy, args: argparse.Namespace):
-    n = args.vehicles
-    gs.wait_ready(timeout_sim_s=60)
-    starts, goals = start_positions(policy, n, args.seed)
-    gs.each(lambda v: v.set_mode("GUIDED"))
-    gs.each(lambda v: v.arm())
-    gs.each(lambda v: v.takeoff(float(starts[0, 2])))
-    here = [v.state.pos_enu_m.tolist() for v in gs.vehicles]
-    order = assign_targets(here, starts.tolist())
-    starts, goals = starts[order], goals[order]
-    gs.add_scene([], goals.tolist())
-    gs.each(lambda v: v.goto(starts[gs.vehicles.index(v)], tolerance_m=0.15, timeout_sim_s=60))
-    gs.event("demo/start", {"starts": starts.tolist(), "goals": goals.tolist()}, level="info")
-    planner = Planner(gs, gs.vehicles, policy, goals, safety=SafetyConfig())
-    result = planner.run(duration_sim_s=args.timeout)
-    gs.each(lambda v: v.land(timeout_sim_s=60))
-    landed = all(not v.state.armed for v in gs.vehicles)
-    return result, landed

@@ -13,7 +13,7 @@ from ground_station.missions import MissionFileError
 from ground_station.vehicle import CommandError
 from rl_agents.policy import PolicyError
 from sitl.validation import ConfigError
-from swarm_cli import demo_cmd, fly_cmd, log_cmd, sim_cmd
+from swarm_cli import demo_cmd, eval_cmd, fly_cmd, log_cmd, sim_cmd, train_cmd
 
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
     "sim": ("serve simulated quadrotors as ArduCopter-compatible MAVLink vehicles", sim_cmd.add_arguments,
@@ -23,6 +23,10 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callab
     "log": ("inspect, plot, export or recover an MCAP flight log", log_cmd.add_arguments, log_cmd.run),
     "demo": ("the main job: trained agents fly a SITL swarm over MAVLink, logged to MCAP", demo_cmd.add_arguments,
              demo_cmd.run),
+    "train": ("train MAPPO on a task: progress, metrics CSV, learning curve, checkpoints", train_cmd.add_arguments,
+              train_cmd.run),
+    "eval": ("evaluate a checkpoint on fresh-seed episodes against the scripted baseline", eval_cmd.add_arguments,
+             eval_cmd.run),
 }
 USER_ERRORS = (demo_cmd.DemoError, PolicyError, ValueError, OSError, ConfigError, MissionFileError, LogError,
                LinkError, CommandError, TimeoutError)

@@ -1,0 +1,61 @@
+"""`swarm train TASK`: MAPPO on a task, with progress, metrics CSV, PNG curve and checkpoints (rl_agents.training)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+from rl_agents.mappo import backends
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("task", help="task name or id (swap, swarm/Swap-v0, goto, ...)")
+    p.add_argument("--agents", type=int, default=None, help="vehicles (multi-agent tasks; default: the task's)")
+    p.add_argument("--steps", type=int, default=1_000_000, help="agent steps to train to (env steps x agents)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--envs", type=int, default=None,
+                   help="env copies in total, split over the workers (default: a full 64-vehicle world each)")
+    p.add_argument("--out", default=None, help="output directory (default: runs/TASK_N_sSEED)")
+    p.add_argument("--resume", default=None, metavar="CKPT", help="continue this checkpoint to --steps")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="task option or MAPPO config field, repeatable (e.g. physics_hz=120, lr_actor=3e-4)")
+    p.add_argument("--checkpoint-every", type=int, default=20, metavar="ITERS")
+    p.add_argument("--target-success", type=float, default=None,
+                   help="stop once the training success rate reaches this in 3 iterations in a row")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    if hasattr(backends, "add_backend_arguments"):
+        backends.add_backend_arguments(p)
+        p.set_defaults(workers=2)
+    else:  # pragma: no cover
+        p.add_argument("--workers", type=int, default=2, help="env processes (1: in-process)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rl_agents.training import parse_options, train_task
+
+    command = _command(args)
+    res = train_task(args.task, agents=args.agents, steps=args.steps, seed=args.seed, workers=args.workers,
+                     envs=args.envs, out=args.out, resume=args.resume, options=parse_options(args.option),
+                     command=command, checkpoint_every=args.checkpoint_every, target_success=args.target_success,
+                     log=None if args.quiet else sys.stderr, backend_args=args)
+    print(f"trained {res.agent_steps} agent steps in {res.wall_time_s:.1f} s "
+          f"({res.agent_steps_per_s:,.0f} agent-steps/s this run); training success {res.final_success_rate:.3f}")
+    print(f"checkpoint {res.checkpoint}; metrics {res.out_dir / 'metrics.csv'}; "
+          f"curve {res.out_dir / 'learning_curve.png'}")
+    return 0
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The canonical command line of these arguments (stored in the checkpoint)."""
+    parts = ["swarm", "train", args.task]
+    for flag, value in (("--agents", args.agents), ("--steps", args.steps), ("--seed", args.seed),
+                        ("--workers", args.workers), ("--envs", args.envs), ("--out", args.out),
+                        ("--resume", args.resume), ("--target-success", args.target_success)):
+        if value is not None:
+            parts += [flag, str(value)]
+    for opt in args.option:
+        parts += ["--option", opt]
+    if getattr(args, "backend", "local") != "local":
+        parts += ["--backend", args.backend] + (["--address", args.address] if args.address else [])
+    return " ".join(shlex.quote(p) for p in parts)

@@ -1,0 +1,140 @@
+"""The cooperative planner over real MAVLink: policies fly a `swarm sim` swarm on loopback, with a
+vehicle lost mid-mission and a lossy radio; the planner's safety layer on bad actions."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import free_ports
+from mcap.reader import make_reader
+from udp_relay import UdpRelay
+
+from ground_station.cooperative import fly_swap
+from ground_station.flightlog import info
+from ground_station.station import GroundStation, sitl_urls
+from rl_agents.policy import load_policy, scripted_baseline
+
+REPO = Path(__file__).resolve().parents[1]
+SWAP_4 = REPO / "rl_agents" / "policies" / "swap_4.pt"
+
+
+def _topics(log: Path) -> dict[str, str]:
+    with open(log, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return {ch.topic: summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
+            for ch in summary.channels.values()}
+
+
+def _events(log: Path, topic: str) -> list[dict]:
+    with open(log, "rb") as f:
+        return [json.loads(m.data) for _, _c, m in make_reader(f).iter_messages(topics=[topic])]
+
+
+def test_trained_swap_policy_flies_four_vehicles_over_mavlink(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(4, speedup=4)
+    policy = load_policy(SWAP_4, task="swap")
+    log = tmp_path / "swap.mcap"
+    with GroundStation(sitl_urls(4, sim.udp_base), log, {"task": "swap"}) as gs:
+        result, landed = fly_swap(gs, policy, seed=3, timeout_sim_s=40)
+    assert result.success, result
+    assert landed
+    assert result.min_separation_m >= 0.25
+    topics = _topics(log)
+    assert topics["/vehicle1/mavlink/in"] == "mavlink.ardupilotmega.frame" or "/vehicle1/mavlink/in" in topics
+    assert topics["/vehicle1/local_position_ned"]                  # decoded JSON with a schema
+    assert topics["/vehicle1/tf"] == "foxglove.FrameTransform"
+    assert topics["/scene"] == "foxglove.SceneUpdate"
+    setpoints = _events(log, "/planner/setpoint")
+    assert {s["sysid"] for s in setpoints} == {1, 2, 3, 4}
+    assert all(abs(s["vx"]) <= 1.0 + 1e-6 for s in setpoints)
+    assert _events(log, "/planner/result")[-1]["success"]
+
+
+def test_vehicle_killed_mid_mission_others_continue(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(3, speedup=4)
+    policy = scripted_baseline("swap", 3)
+    log = tmp_path / "killed.mcap"
+
+    def kill_vehicle_3_after_a_second(planner) -> None:
+        original = planner.tick
+        state = {"ticks": 0}
+
+        def tick() -> None:
+            state["ticks"] += 1
+            if state["ticks"] == 10:       # force-disarm vehicle 3 in flight: it drops out of the sky
+                planner.vehicles[2].command(400, [0, 21196])
+            original()
+        planner.tick = tick
+    with GroundStation(sitl_urls(3, sim.udp_base), log) as gs:
+        result, landed = fly_swap(gs, policy, seed=1, timeout_sim_s=40, planner_hook=kill_vehicle_3_after_a_second)
+        survivors_at_goal = [np.linalg.norm(v.state.pos_enu_m[:2]) for v in gs.vehicles[:2]]
+    assert list(result.failed) == [3] and "left GUIDED/armed" in result.failed[3]
+    assert not result.success
+    assert landed                                   # the two others finished and landed
+    assert all(d > 0.8 for d in survivors_at_goal)  # they ended on the ring, not in the middle
+    failures = _events(log, "/planner/failure")
+    assert [f["sysid"] for f in failures] == [3]
+
+
+def test_lossy_link_ends_in_success_or_a_clean_logged_abort(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(2, speedup=3)
+    relays, urls = [], {}
+    try:
+        for i in range(2):
+            port, _ = free_ports(1)
+            relays.append(UdpRelay(sim.udp_base + 10 * i, port, loss=0.10, seed=i))
+            urls[i + 1] = f"udpin:127.0.0.1:{port}"
+        log = tmp_path / "lossy.mcap"
+        with GroundStation(urls, log) as gs:
+            result, landed = fly_swap(gs, scripted_baseline("swap", 2), seed=2, timeout_sim_s=40)
+    finally:
+        for r in relays:
+            r.close()
+    assert sum(r.dropped for r in relays) > 20          # the radio really lost packets
+    assert result.reason in ("success", "vehicle failure", "duration elapsed")
+    assert landed
+    planner_result = _events(log, "/planner/result")[-1]
+    assert planner_result["success"] == result.success
+    assert info(log)["collisions"] == 0
+
+
+def test_safety_layer_never_puts_bad_actions_on_the_wire(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(2, speedup=4)
+    policy = scripted_baseline("swap", 2)
+    sent: list[np.ndarray] = []
+
+    def poison(planner) -> None:
+        good = planner.act
+        calls = {"n": 0}
+
+        def act(obs):
+            calls["n"] += 1
+            a = good(obs)
+            if calls["n"] % 3 == 0:
+                a = a.copy()
+                a[0] = [np.nan, 5.0, -np.inf][: a.shape[1]] + [0.0] * max(0, a.shape[1] - 3)
+            return a
+        planner.act = act
+        for v in planner.vehicles:
+            original = v.send_velocity
+
+            def spy(vel, _orig=original):
+                sent.append(np.asarray(vel, dtype=float))
+                _orig(vel)
+            v.send_velocity = spy
+    with GroundStation(sitl_urls(2, sim.udp_base), tmp_path / "safety.mcap") as gs:
+        result, landed = fly_swap(gs, policy, seed=0, timeout_sim_s=30, planner_hook=poison)
+    assert result.overrides["bad_action"] > 0
+    assert sent and all(np.all(np.isfinite(v)) and np.linalg.norm(v[:2]) <= 1.0 + 1e-6 for v in sent)
+    assert landed
+
+
+@pytest.mark.parametrize("n", [2])
+def test_planner_refuses_goal_shape_mismatch(n: int) -> None:
+    from ground_station.planner import Planner
+    policy = scripted_baseline("swap", n)
+    with pytest.raises(ValueError, match=r"goals must be shape \(2, 3\)"):
+        Planner(None, [object(), object()], policy, np.zeros((3, 3)))   # type: ignore[arg-type]
