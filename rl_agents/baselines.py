@@ -30,6 +30,7 @@ import numpy as np
 from rl_agents.envs.core import SwarmCore
 from rl_agents.observations import ObservationSpec
 from sitl.vehicle_model import GRAVITY_M_S2
+from sitl.world import MAX_VEHICLES
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 RANGE_DIRS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
@@ -237,6 +238,18 @@ def scripted_policy(core: SwarmCore) -> PolicyFn:
     return potential_field_policy(core, TASK_GAINS.get(core.task.name))
 
 
+def actor_policy(actor: Any, deterministic: bool = True) -> PolicyFn:
+    """A policy_fn from a MAPPO `Actor` (torch imported lazily): mean action by default."""
+    import torch
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return actor.act(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)),
+                             deterministic=deterministic)[0].numpy()
+
+    return policy
+
+
 # ---- evaluation ---------------------------------------------------------------------------------------------
 def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     """Aggregate metrics over episode dicts (as in `infos[e]["episode"]`)."""
@@ -270,8 +283,10 @@ def evaluate(task: str, policy_fn: PolicyFn | str | None = "baseline", episodes:
     `scripted_policy`. If it has a ``reset(done_mask)`` method, that is called with the envs that just finished.
     The result holds the metrics of `summarize` plus "episode_list".
     """
-    from rl_agents.registry import make_vec_env
-    num_envs = max(1, min(num_envs, episodes))
+    from rl_agents.registry import make_options, make_vec_env, resolve_task
+    cls = resolve_task(task)
+    per_env = make_options(cls, **options).n_agents + cls.n_npcs
+    num_envs = max(1, min(num_envs, episodes, MAX_VEHICLES // per_env))
     env = make_vec_env(task, num_envs=num_envs, seed=seed, **options)
     try:
         policy = scripted_policy(env.core) if policy_fn in (None, "baseline") else policy_fn

@@ -113,10 +113,11 @@ def test_observation_size_does_not_depend_on_swarm_size() -> None:
         sizes.add(obs.shape[-1])
     assert sizes == {spec.size}
     # with 2 vehicles, 1 real neighbour and 2 padded slots (mask 0, zeros)
-    nb = obs_two = build_observations(spec, np.array([[0, 0, 1.0], [1, 0, 1.0]]), np.zeros((2, 3)),
-                                      goal=np.zeros((2, 3)))[:, spec.slices()["neighbors"]].reshape(2, 3, 7)
+    obs_two = build_observations(spec, np.array([[0, 0, 1.0], [1, 0, 1.0]]), np.zeros((2, 3)),
+                                 goal=np.zeros((2, 3)))
+    nb = obs_two[:, spec.slices()["neighbors"]].reshape(2, 3, 7)
     np.testing.assert_allclose(nb[0, 0], [1, 0, 0, 0, 0, 0, 1])
-    assert (obs_two[:, 1:] == 0).all()
+    assert (nb[:, 1:] == 0).all()
     # same through the envs: one policy input size for 2 and 8 vehicles
     dims = {make_vec_env("swap", num_envs=1, n_agents=n).obs_dim for n in (2, 8)}
     assert len(dims) == 1
@@ -129,7 +130,7 @@ def test_observation_batches_neighbours_dead_agents_and_spec_round_trip() -> Non
     obs = build_observations(spec, pos, np.zeros_like(pos), goal=np.zeros_like(pos), alive=alive)
     nb = obs[..., spec.slices()["neighbors"]]
     np.testing.assert_allclose(nb[0, 0], [0.5, 0, 0, 0, 0, 0, 1])          # nearest live neighbour
-    np.testing.assert_allclose(nb[1, 0], np.zeros(7))                       # the near one is dead, the far one out of range
+    np.testing.assert_allclose(nb[1, 0], np.zeros(7))       # the near one is dead, the far one out of range
     again = ObservationSpec.from_dict(spec.to_dict())
     again.check_compatible(spec)
     other = ObservationSpec.from_config(ObservationConfig(k_neighbors=2))
@@ -188,20 +189,23 @@ def test_pettingzoo_removes_dead_agents() -> None:
 
 # --------------------------------------------------------------------------- baselines
 def test_goto_pid_baseline_reaches_the_goal() -> None:
-    r = evaluate("goto", "baseline", episodes=24, seed=11, num_envs=12)
-    assert r["episodes"] == 24 and r["success_rate"] >= 0.95          # measured 1.0 (seeds 1, 11)
+    r = evaluate("goto", "baseline", episodes=48, seed=11, num_envs=16)
+    assert r["episodes"] == 48 and r["success_rate"] >= 0.95          # measured 1.0 (100 episodes, seeds 100, 11)
     assert 0.5 < r["time_to_goal_s"] < 4.0
 
 
 def test_swap_potential_field_baseline_swaps_without_collisions() -> None:
-    r = evaluate("swap", "baseline", episodes=16, seed=11, num_envs=8, n_agents=4, physics_hz=120.0)
-    assert r["success_rate"] >= 0.85 and r["collision_episodes"] == 0  # measured 1.0 (seeds 1, 3, 11)
+    r = evaluate("swap", "baseline", episodes=32, seed=11, num_envs=8, n_agents=4)
+    assert r["success_rate"] >= 0.9 and r["collision_episodes"] == 0   # measured 1.0 (100 episodes, seed 100)
     assert r["min_separation_m"] >= 0.25
+    r8 = evaluate("swap", "baseline", episodes=8, seed=11, num_envs=8, n_agents=8, physics_hz=120.0)
+    assert r8["success_rate"] >= 0.75                                  # measured 0.99 (100 episodes, 240 Hz)
 
 
 # --------------------------------------------------------------------------- names and options
 def test_bad_task_name_lists_the_valid_ones() -> None:
-    with pytest.raises(UnknownTaskError, match="unknown task 'swpa'; valid tasks: hover .*goto .*swap \\(swarm/Swap-v0\\)"):
+    valid = "unknown task 'swpa'; valid tasks: hover .*goto .*swap \\(swarm/Swap-v0\\)"
+    with pytest.raises(UnknownTaskError, match=valid):
         resolve_task("swpa")
     assert resolve_task("swarm/SourceSeek-v0").name == "source_seek" and resolve_task("Swap").name == "swap"
 
@@ -228,4 +232,12 @@ def test_domain_randomisation_changes_the_vehicles() -> None:
     masses = {m.mass_kg for m in env.core.sim.world.models}
     assert len(masses) == 4 and all(0.027 * 0.89 < m < 0.027 * 1.11 for m in masses)
     assert (env.core.sim.motor_noise > 0).all()
+    env.close()
+
+
+def test_action_spec_mismatch_names_both() -> None:
+    env = make_vec_env("goto", num_envs=1)
+    env.core.check_action_spec(env.action_spec)
+    with pytest.raises(ValueError, match="checkpoint has .*'attitude'.* task has .*'velocity'"):
+        env.core.check_action_spec({**env.action_spec, "level": "attitude"})
     env.close()

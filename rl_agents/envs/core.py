@@ -6,6 +6,10 @@ holds, success, termination, timeout -> observations (from the estimator's view:
 global state (truth) for the centralised critic. Dead agents are parked; their observations are zeros and
 alive = False (death masking). Slots never auto-reset here; wrappers decide (`SwarmVecEnv` does).
 
+Global state (E, state_dim), truth: per agent [pos / pos_scale (3), vel / vel_scale (3), goal - pos (3, scaled and
+clipped like the observation), alive (1)] (zeros for dead agents), per scripted vehicle [pos, vel] (6), the
+task's extras (e.g. obstacle centres, waypoint progress), and the elapsed fraction of the episode (1).
+
 Action levels (``act_dim``), a in [-1, 1]:
 
 * velocity (D = 3, or 2 at fixed altitude): setpoint a * (max_speed, max_speed, max_climb) m/s ENU, horizontal
@@ -78,6 +82,25 @@ class SwarmCore:
         if o.wind_m_s > 0 or o.gust_m_s > 0:
             ang = np.random.default_rng([seed, 11]).uniform(-math.pi, math.pi)
             self.sim.set_wind(np.array([math.cos(ang), math.sin(ang), 0.0]) * o.wind_m_s, o.gust_m_s)
+
+    def action_spec(self) -> dict[str, Any]:
+        """What an action means (level, size, rate, scales): checkpoints carry it next to the observation spec."""
+        c = self.sim.cfg
+        spec: dict[str, Any] = {"level": self.o.action_level, "dim": self.act_dim, "policy_hz": self.o.policy_hz}
+        if self.o.action_level == "velocity":
+            spec.update(max_speed_m_s=self.o.max_speed_m_s, max_climb_m_s=self.o.max_climb_m_s)
+        elif self.o.action_level == "attitude":
+            spec.update(max_tilt_rad=c.max_tilt_rad, max_yaw_rate_rad_s=c.max_yaw_rate_rad_s,
+                        max_thrust_ratio=c.max_thrust_ratio)
+        else:
+            spec.update(hover_fraction=self.hover_nominal)
+        return spec
+
+    def check_action_spec(self, other: dict[str, Any], what: str = "checkpoint") -> None:
+        """Raise ValueError naming both when `other` (e.g. a checkpoint's action spec) differs from this env's."""
+        mine = self.action_spec()
+        if dict(other) != mine:
+            raise ValueError(f"action spec mismatch: {what} has {dict(other)}, task has {mine}")
 
     # ---- resets -------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -283,8 +306,8 @@ def _validate(task: type[Task], o: TaskOptions, n_slots: int) -> None:
     if n_slots < 1:
         raise ValueError(f"need at least one env, got {n_slots}")
     if n_slots * (o.n_agents + task.n_npcs) > MAX_VEHICLES:
-        raise ValueError(f"{n_slots} slots x {task.V} vehicles exceeds the world's {MAX_VEHICLES}; use fewer "
-                         "envs per world")
+        raise ValueError(f"{n_slots} envs x {o.n_agents + task.n_npcs} vehicles exceeds the world's {MAX_VEHICLES}; "
+                         "use fewer envs per world (more worlds or processes)")
     for name in ("episode_s", "max_speed_m_s", "max_climb_m_s", "physics_hz", "policy_hz"):
         if not getattr(o, name) > 0:
             raise ValueError(f"{name} must be > 0, got {getattr(o, name)}")

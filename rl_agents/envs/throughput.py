@@ -1,7 +1,8 @@
 """Env throughput in agent-steps/s, one process: ``python -m rl_agents.envs.throughput swap --envs 8``.
 
 Steps a `SwarmVecEnv` with random actions (or the scripted baseline) for a fixed wall time after a warm-up and
-reports agent-steps/s (env steps x agents per second), env steps/s and simulated seconds per wall second.
+reports agent-steps/s (env steps x agents per second) per wall second and per CPU second of this process (the
+fair figure on a shared machine), env steps/s and simulated seconds per wall second.
 """
 
 from __future__ import annotations
@@ -31,17 +32,18 @@ def measure(task: str, num_envs: int | None = None, seconds: float = 3.0, policy
         obs, _, _ = env.reset(seed)
         for _ in range(10):
             obs, *_ = env.step(act(obs))
-        steps, t0 = 0, time.perf_counter()
+        steps, t0, c0 = 0, time.perf_counter(), time.process_time()
         while time.perf_counter() - t0 < seconds:
             obs, *_ = env.step(act(obs))
             steps += 1
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         env.close()
     agent_steps = steps * env.num_envs * env.num_agents
     return {"task": cls.name, "envs": env.num_envs, "agents": env.num_agents, "policy": policy,
             "physics_hz": env.core.o.physics_hz, "policy_hz": env.core.o.policy_hz,
-            "agent_steps_per_s": agent_steps / wall, "env_steps_per_s": steps * env.num_envs / wall,
+            "agent_steps_per_s": agent_steps / wall, "agent_steps_per_cpu_s": agent_steps / max(cpu, 1e-9),
+            "env_steps_per_s": steps * env.num_envs / wall,
             "sim_speedup": steps * env.core.dt * env.num_envs / wall}
 
 

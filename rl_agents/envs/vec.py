@@ -25,6 +25,7 @@ class SwarmVecEnv:
         self.num_envs, self.num_agents = num_envs, self.core.A
         self.obs_dim, self.state_dim, self.act_dim = self.core.obs_dim, self.core.state_dim, self.core.act_dim
         self.obs_spec = self.core.obs_spec
+        self.action_spec = self.core.action_spec()
         self.seed = seed
 
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

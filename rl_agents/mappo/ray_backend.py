@@ -52,7 +52,7 @@ _DIMS = ("num_envs", "num_agents", "obs_dim", "state_dim", "act_dim")
 _ARRAYS = ("obs", "states", "actions", "log_probs", "rewards", "dones", "truncated", "alive", "next_states")
 
 
-def _DEATH_ERRORS(ray: Any) -> tuple[type[BaseException], ...]:  # noqa: N802 - reads as a constant
+def _death_errors(ray: Any) -> tuple[type[BaseException], ...]:
     """Errors that mean the worker process (or its node) is gone, as opposed to a bug in the env code."""
     e = ray.exceptions
     return (e.RayActorError, e.WorkerCrashedError, e.NodeDiedError)  # RayActorError: ActorDied/Unavailable
@@ -229,7 +229,8 @@ class RayRolloutPool(_PoolBase):
 
     # ----------------------------------------------------------------- collect
     def collect(self, actor_state_dict: Mapping[str, Any] | None, steps: int) -> RolloutBatch:
-        """Push the weights (one ray.put; None: the last pushed ones), play ``steps`` in every worker, merge.
+        """Push the weights (one ray.put; None: the last pushed ones, or each worker's initial random ones before
+        any push), play ``steps`` in every worker, merge.
 
         Batches of workers that died meanwhile are dropped (the worker is replaced); if every batch of a round
         is lost, the round is repeated with the replacements.
@@ -251,7 +252,7 @@ class RayRolloutPool(_PoolBase):
                     self._failures[k] = 0
                 except ray.exceptions.GetTimeoutError as exc:
                     self._drop(k, exc, replace=True)
-                except _DEATH_ERRORS(ray) as exc:
+                except _death_errors(ray) as exc:
                     self._drop(k, exc, replace=True)
                 except ray.exceptions.ObjectLostError as exc:  # result lost in transit; the actor may live
                     self._drop(k, exc, replace=False)

@@ -25,7 +25,7 @@ IterationCallback = Callable[[dict[str, Any]], Any]
 
 
 class MAPPOTrainer:
-    """CTDE PPO on any VecMAEnv (in-process or SubprocVecMAEnv).
+    """CTDE PPO on any VecMAEnv (in-process, SubprocVecMAEnv, or Ray rollout actors via a collector).
 
     ``train(total_agent_steps)`` runs iterations (collect ``rollout_steps`` per env, then ``epochs`` x
     ``num_minibatches`` PPO updates) until the trainer's cumulative agent-step count reaches the target,

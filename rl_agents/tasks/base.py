@@ -101,7 +101,7 @@ class Task:
     Options: ClassVar[type[TaskOptions]] = TaskOptions
     multi_agent: ClassVar[bool] = False
     levels: ClassVar[tuple[str, ...]] = ("velocity",)
-    fixed_altitude_m: ClassVar[float | None] = None      # 2-D actions and observations when set
+    fixed_altitude_m: float | None = None                  # 2-D actions and observations when set (the altitude)
     terminate_on_success: ClassVar[bool] = True
     hold_s: ClassVar[float] = 0.0                          # at-goal time before an agent counts as done
     n_npcs: ClassVar[int] = 0

@@ -57,6 +57,7 @@ class FollowLeader(TrackingTask):
 
     def __init__(self, options: TaskOptions, n_slots: int) -> None:
         super().__init__(options, n_slots)
+        self.fixed_altitude_m = float(options.altitude_m)  # type: ignore[attr-defined,misc]
         self.slots = v_slots(self.A)
         self.dt = 1.0 / float(options.policy_hz)  # type: ignore[arg-type]
         self.T = int(round(options.episode_s / self.dt))

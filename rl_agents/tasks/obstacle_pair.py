@@ -45,6 +45,10 @@ class ObstaclePair(ReachTask):
     hold_s = 0.5
     goal_radius_m = 0.2
 
+    def __init__(self, options: TaskOptions, n_slots: int) -> None:
+        super().__init__(options, n_slots)
+        self.fixed_altitude_m = float(options.altitude_m)  # type: ignore[attr-defined,misc]
+
     def obstacles(self) -> tuple[Obstacle, ...]:
         o = self.o
         return tuple(Obstacle("cylinder", (0.0, 0.0, 1.5), radius_m=o.obstacle_radius_m, height_m=3.0)  # type: ignore

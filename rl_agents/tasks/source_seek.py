@@ -42,6 +42,7 @@ class SourceSeek(ReachTask):
         self.room = load_scenario("room")
         super().__init__(options, n_slots)
         self.goal_radius_m = options.success_radius_m  # type: ignore[attr-defined]
+        self.fixed_altitude_m = float(options.altitude_m)  # type: ignore[attr-defined,misc]
         self.pillars = np.array([[*o.pos_m[:2], o.radius_m] for o in self.room.obstacles if o.kind == "cylinder"])
 
     def obstacles(self) -> tuple[Obstacle, ...]:
