@@ -173,9 +173,11 @@ class VehicleAutopilot:
         self._enter(new)   # AUTO on the ground waits for MISSION_START, as ArduCopter waits for throttle
         return True, ""
 
-    def prearm_failure(self) -> str | None:
+    def prearm_failure(self, check_mode: bool = True) -> str | None:
+        """Why arming would be refused now, or None. `check_mode=False` gives the pre-arm checks alone
+        (SYS_STATUS' PREARM bit): as in ArduPilot, the mode is checked only when arming."""
         p = self.params
-        if self.mode not in ARMABLE_MODES:
+        if check_mode and self.mode not in ARMABLE_MODES:
             return f"Mode {self.mode.name} not armable"
         if not self.landed:
             return "Vehicle not landed"

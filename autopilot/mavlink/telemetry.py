@@ -11,7 +11,37 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.control import POS, VEL, YAW_ANGLE
 from autopilot.modes import LandedState, Mode, VehicleAutopilot
-from frames import enu_to_ned, flu_to_frd, local_enu_to_global, quat_enu_flu_to_ned_frd, quat_to_euler
+from frames import EARTH_RADIUS_M, enu_to_ned, flu_to_frd
+
+# Scalar fast paths of the frames module's conversions for one vehicle (numpy's per-call overhead on 3- and
+# 4-element arrays cost more than the MAVLink packing); tests/test_mavlink_streams.py checks them against frames.
+
+
+def rpy_ned_of(q_enu_flu) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (NED/FRD) of an FLU body in ENU given as an xyzw quaternion: (roll, -pitch, pi/2 - yaw)."""
+    x, y, z, w = (float(c) for c in q_enu_flu)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    yaw_ned = math.remainder(math.pi / 2 - yaw, 2 * math.pi)
+    return roll, -pitch, yaw_ned
+
+
+def quat_wxyz_of(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Z-Y-X Euler angles -> (w, x, y, z) quaternion with w >= 0."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+         cr * cp * sy - sr * sp * cy)
+    return q if q[0] >= 0 else (-q[0], -q[1], -q[2], -q[3])
+
+
+def global_of_enu(p, lat0: float, lon0: float, alt0: float) -> tuple[float, float, float]:
+    """Local ENU (m) -> (lat deg, lon deg, alt m AMSL), the same flat-earth map as frames.local_enu_to_global."""
+    return (lat0 + math.degrees(float(p[1]) / EARTH_RADIUS_M),
+            lon0 + math.degrees(float(p[0]) / (EARTH_RADIUS_M * math.cos(math.radians(lat0)))), alt0 + float(p[2]))
+
 
 FIRMWARE_VERSION = (4, 6, 0)
 # MAV_SYS_STATUS_SENSOR bits we simulate: gyro, accel, mag, baro, GPS, AHRS, motors, battery, prearm
@@ -67,10 +97,25 @@ class TelemetryBuilder:
         self.origin = (origin_lat, origin_lon, origin_alt_m)
         self.boot_unix_s = boot_unix_s
         self.errors_comm = 0      # set by the endpoint: packets dropped
+        self._memo_view: VehicleView | None = None
+        self._memo: dict[str, object] = {}
+
+    def _cached(self, v: VehicleView, key: str, fn):
+        """Conversions several messages share (attitude, global position), computed once per view."""
+        if v is not self._memo_view:
+            self._memo_view, self._memo = v, {}
+        if key not in self._memo:
+            self._memo[key] = fn()
+        return self._memo[key]
+
+    def rpy_ned(self, v: VehicleView) -> tuple[float, float, float]:
+        return self._cached(v, "rpy", lambda: rpy_ned_of(v.quat))
+
+    def global_now(self, v: VehicleView) -> tuple[float, float, float]:
+        return self._cached(v, "global", lambda: self.global_of(v.pos_enu))
 
     def global_of(self, pos_enu: np.ndarray) -> tuple[float, float, float]:
-        lat, lon, alt = local_enu_to_global(pos_enu, *self.origin)
-        return float(lat), float(lon), float(alt)
+        return global_of_enu(pos_enu, *self.origin)
 
     def home_global(self) -> tuple[float, float, float]:
         return self.global_of(self.ap.home)
@@ -114,7 +159,7 @@ class TelemetryBuilder:
 
     def sys_status(self, v: VehicleView) -> list:
         ap = self.ap
-        ready = ap.armed or ap.prearm_failure() is None
+        ready = ap.armed or ap.prearm_failure(check_mode=False) is None
         healthy = SENSORS if ready else SENSORS & ~mav.MAV_SYS_STATUS_PREARM_CHECK
         enabled = SENSORS | (FENCE_BIT if ap.params["FENCE_ENABLE"] else 0)
         if not ap.fence_breached:
@@ -129,7 +174,7 @@ class TelemetryBuilder:
                                          min(self.errors_comm, 65535), 0, 0, 0, 0)]
 
     def gps_raw_int(self, v: VehicleView) -> list:
-        lat, lon, alt = self.global_of(v.pos_enu)
+        lat, lon, alt = self.global_now(v)
         ned = enu_to_ned(v.vel_enu)
         cog = (math.degrees(math.atan2(ned[1], ned[0])) % 360) * 100
         return [self.m.gps_raw_int_encode(int(v.time_s * 1e6), mav.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7),
@@ -137,9 +182,9 @@ class TelemetryBuilder:
                                           int(math.hypot(ned[0], ned[1]) * 100), int(cog), 16)]
 
     def global_position_int(self, v: VehicleView) -> list:
-        lat, lon, alt = self.global_of(v.pos_enu)
+        lat, lon, alt = self.global_now(v)
         ned = enu_to_ned(v.vel_enu) * 100
-        heading = (math.degrees(float(quat_to_euler(quat_enu_flu_to_ned_frd(v.quat))[2])) % 360) * 100
+        heading = (math.degrees(float(self.rpy_ned(v)[2])) % 360) * 100
         rel = (v.pos_enu[2] - self.ap.home[2]) * 1000
         return [self.m.global_position_int_encode(self.time_boot_ms(v), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
                                                   int(rel), int(ned[0]), int(ned[1]), int(ned[2]), int(heading))]
@@ -149,15 +194,15 @@ class TelemetryBuilder:
         return [self.m.local_position_ned_encode(self.time_boot_ms(v), *map(float, p), *map(float, vel))]
 
     def attitude(self, v: VehicleView) -> list:
-        rpy = quat_to_euler(quat_enu_flu_to_ned_frd(v.quat))
+        rpy = self.rpy_ned(v)
         rates = flu_to_frd(v.gyro_flu)
         return [self.m.attitude_encode(self.time_boot_ms(v), *map(float, rpy), *map(float, rates))]
 
     def vfr_hud(self, v: VehicleView) -> list:
         ned_v = enu_to_ned(v.vel_enu)
-        heading = int(math.degrees(float(quat_to_euler(quat_enu_flu_to_ned_frd(v.quat))[2])) % 360)
+        heading = int(math.degrees(float(self.rpy_ned(v)[2])) % 360)
         ground = float(math.hypot(ned_v[0], ned_v[1]))
-        alt = self.global_of(v.pos_enu)[2]
+        alt = self.global_now(v)[2]
         throttle = int(round(100 * float(np.mean(v.motor_cmd))))
         return [self.m.vfr_hud_encode(ground, ground, heading, throttle, alt, float(v.vel_enu[2]))]
 
@@ -216,19 +261,22 @@ class TelemetryBuilder:
                                                      mav.MAV_DISTANCE_SENSOR_LASER, k, orientation, 0))
         return out
 
+    def truth_ned(self, v: VehicleView):
+        """(quaternion NED/FRD, roll-pitch-yaw, global position) of the true state, for SIMSTATE and SIM_STATE."""
+        def make():
+            rpy = rpy_ned_of(v.truth_quat)
+            return quat_wxyz_of(*rpy), rpy, self.global_of(v.truth_pos_enu)
+        return self._cached(v, "truth", make)
+
     def simstate(self, v: VehicleView) -> list:
-        rpy = quat_to_euler(quat_enu_flu_to_ned_frd(v.truth_quat))
-        lat, lon, _ = self.global_of(v.truth_pos_enu)
+        _q, rpy, (lat, lon, _alt) = self.truth_ned(v)
         acc, gyro = flu_to_frd(v.accel_flu), flu_to_frd(v.truth_gyro_flu)
         return [self.m.simstate_encode(*map(float, rpy), *map(float, acc), *map(float, gyro),
                                        int(lat * 1e7), int(lon * 1e7))]
 
     def sim_state(self, v: VehicleView) -> list:
-        q_ned = quat_enu_flu_to_ned_frd(v.truth_quat)
-        rpy = quat_to_euler(q_ned)
-        lat, lon, alt = self.global_of(v.truth_pos_enu)
+        q_wxyz, rpy, (lat, lon, alt) = self.truth_ned(v)
         acc, gyro, vel = flu_to_frd(v.accel_flu), flu_to_frd(v.truth_gyro_flu), enu_to_ned(v.truth_vel_enu)
-        q_wxyz = [float(q_ned[3]), float(q_ned[0]), float(q_ned[1]), float(q_ned[2])]
         return [self.m.sim_state_encode(*q_wxyz, *map(float, rpy), *map(float, acc), *map(float, gyro), lat, lon,
                                         alt, 0.0, 0.0, *map(float, vel), int(lat * 1e7), int(lon * 1e7))]
 
