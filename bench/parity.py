@@ -44,6 +44,9 @@ def over_mavlink(policy, episodes: int, seed: int, n: int, speedup: float, udp_b
     try:
         time.sleep(3.0)
         with GroundStation(sitl_urls(n, udp_base)) as gs:
+            gs.wait_connected()
+            for v in gs.vehicles:        # many flights back to back: keep the simulated battery from running flat
+                v.set_param("SIM_BATT_DRAIN", 0)
             for k in range(episodes):
                 result, landed = fly_swap(gs, policy, seed=seed + k, timeout_sim_s=30)
                 results.append({"success": result.success and landed, "time_to_goal_s": result.time_to_goal_s,
