@@ -27,6 +27,8 @@ PARAM_SAVE_INTERVAL_S = 1.0     # wall seconds between saves of a changed parame
 
 @dataclass
 class SimConfig:
+    """What `swarm sim` was asked for (see swarm_cli.sim_cmd for the options)."""
+
     vehicles: int = 1
     scenario: str = "empty"
     model: str = "crazyflie2x"
@@ -47,6 +49,8 @@ class SimConfig:
 
 @dataclass
 class LoopStats:
+    """Loop timing: a deadline miss is a physics tick finished more than one tick period late."""
+
     ticks: int = 0
     deadline_misses: int = 0
     max_lateness_s: float = 0.0
@@ -59,6 +63,8 @@ class LoopStats:
 
 
 class SwarmServer:
+    """All vehicles of one `swarm sim`: the lockstep SimSwarm, one VehicleEndpoint per vehicle, its sockets."""
+
     def __init__(self, cfg: SimConfig) -> None:
         self.cfg = cfg
         params = [self._initial_params(i) for i in range(cfg.vehicles)]
@@ -67,6 +73,8 @@ class SwarmServer:
         home = self.swarm.world.scenario.home
         origin = (home.lat_deg, home.lon_deg, home.alt_m)
         boot = time.time()
+        self._saved_versions = [ap.params.version for ap in self.swarm.vehicles]
+        self._last_save_s = 0.0
         self.selector = selectors.DefaultSelector()
         self.endpoints: list[VehicleEndpoint] = []
         self.udp: list[UdpLink] = []
@@ -75,23 +83,22 @@ class SwarmServer:
             for i, ap in enumerate(self.swarm.vehicles):
                 ep = VehicleEndpoint(ap, self.sysid(i), origin, boot, cfg.signing_key)
                 udp = UdpLink(cfg.bind, [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i), *cfg.outs])
+                self.udp.append(udp)
                 tcp = TcpServerLink(cfg.bind, cfg.tcp_base + PORT_STRIDE * i if cfg.tcp_base else 0)
+                self.tcp.append(tcp)
                 ep.links = [udp, tcp]
                 self.selector.register(udp.sock, selectors.EVENT_READ, (udp, ep))
                 self.selector.register(tcp.server, selectors.EVENT_READ, (tcp, ep))
                 tcp.on_accept = lambda c, link=tcp, e=ep: self.selector.register(c, selectors.EVENT_READ, (link, e))
                 tcp.on_close = self.selector.unregister
                 self.endpoints.append(ep)
-                self.udp.append(udp)
-                self.tcp.append(tcp)
-        except OSError:
-            self.close()
+        except OSError:                    # e.g. a port in use: release what was opened, save nothing
+            self._close_links()
+            self.swarm.close()
             raise
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
         self.stats = LoopStats()
         self.running = False
-        self._saved_versions = [ap.params.version for ap in self.swarm.vehicles]
-        self._last_save_s = 0.0
 
     def sysid(self, i: int) -> int:
         return self.cfg.sysid_base + i
@@ -111,6 +118,7 @@ class SwarmServer:
         return table
 
     def vehicle_table(self) -> str:
+        """The table `swarm sim` prints on start: sysid, UDP push target, UDP local address, TCP server."""
         rows = ["sysid  udp push target        udp local          tcp server"]
         for i, (udp, tcp) in enumerate(zip(self.udp, self.tcp, strict=True)):
             host, port = udp.sock.getsockname()
@@ -124,20 +132,21 @@ class SwarmServer:
             link, ep = key.data
             link.receive(ep.handle_bytes)
 
-    def _views(self) -> list[VehicleView]:
+    def _view(self, i: int) -> VehicleView:
         w, fc = self.swarm.world, self.swarm.fc
         s, st = w.sensor_sample, w.state
-        views = []
-        for i in range(self.swarm.n):
-            views.append(VehicleView(
-                s.time_s, fc.pos_est[i], s.vel_m_s[i], s.att_quat[i], s.gyro_rad_s[i], s.accel_m_s2[i],
-                float(s.baro_alt_m[i]), s.ranges_m[i], float(w.range_max[i]), fc.motor_cmd[i],
-                float(fc.state.thrust_ratio[i]), st.pos_m[i], st.vel_m_s[i], st.quat[i], st.ang_vel_body_rad_s[i]))
-        return views
+        return VehicleView(
+            s.time_s, fc.pos_est[i], s.vel_m_s[i], s.att_quat[i], s.gyro_rad_s[i], s.accel_m_s2[i],
+            float(s.baro_alt_m[i]), s.ranges_m[i], float(w.range_max[i]), fc.motor_cmd[i],
+            float(fc.state.thrust_ratio[i]), st.pos_m[i], st.vel_m_s[i], st.quat[i], st.ang_vel_body_rad_s[i])
 
-    def _update_endpoints(self) -> None:
-        for ep, view in zip(self.endpoints, self._views(), strict=True):
-            ep.update(view)
+    def _update_endpoints(self, tick: int | None = None) -> None:
+        """Endpoint updates at telemetry_hz; with `tick`, only the vehicles whose turn it is (vehicle i on ticks
+        where (tick + i) % telemetry_every == 0), so a swarm's telemetry work is spread over the ticks."""
+        every = self.telemetry_every
+        for i, ep in enumerate(self.endpoints):
+            if tick is None or (tick + i) % every == 0:
+                ep.update(self._view(i))
         self._save_changed_params()
 
     def _save_changed_params(self, force: bool = False) -> None:
@@ -185,8 +194,7 @@ class SwarmServer:
                 self._service_io(0.0)
             self.swarm.step()
             self.stats.ticks += 1
-            if self.stats.ticks % self.telemetry_every == 0:
-                self._update_endpoints()
+            self._update_endpoints(self.stats.ticks)
             if period > 0:
                 lateness = time.perf_counter() - deadline
                 if lateness > period:
@@ -197,19 +205,24 @@ class SwarmServer:
         return self.stats
 
     def stop(self) -> None:
+        """Ask a running `run()` to return after the current tick (signal handlers call this)."""
         self.running = False
 
     def save_params(self) -> None:
         """Write every vehicle's parameters to --param-dir (on shutdown)."""
         self._save_changed_params(force=True)
 
+    def _close_links(self) -> None:
+        for link in [*self.udp, *self.tcp]:
+            link.close()
+        self.selector.close()
+
     def close(self) -> None:
+        """Save parameters, close every socket and the physics world."""
         try:
             self.save_params()
         finally:
-            for link in [*self.udp, *self.tcp]:
-                link.close()
-            self.selector.close()
+            self._close_links()
             self.swarm.close()
 
 

@@ -16,6 +16,7 @@ def _udp_target(text: str) -> tuple[str, int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `swarm sim`."""
     p.add_argument("--vehicles", type=int, default=1, help="number of vehicles (1-64)")
     p.add_argument("--scenario", default="empty", help="scenario name (empty, room, obstacle_course) or YAML file")
     p.add_argument("--frame", default="crazyflie2x", help="vehicle model name (crazyflie2x, quad_x500) or YAML file")
@@ -35,6 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Validate, start the server, print the vehicle table, run until stopped, save and close."""
     if not 1 <= args.vehicles <= 64:
         raise ValueError(f"--vehicles must be 1..64, got {args.vehicles}")
     if not 1 <= args.sysid_base <= 255 - args.vehicles + 1:

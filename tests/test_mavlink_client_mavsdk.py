@@ -36,7 +36,7 @@ def item(lat: float, lon: float, alt: float, speed: float = 1.0) -> MissionItem:
 
 
 def test_mavsdk_connect_health_arm_takeoff_offboard_mission_land(sim_process) -> None:
-    sim: SimProcess = sim_process(1, speedup=2)
+    sim: SimProcess = sim_process(1, speedup=4)
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         assert m.add_any_connection(f"udpin://127.0.0.1:{sim.udp_base}") == mavsdk.ConnectionResult.SUCCESS
@@ -71,8 +71,13 @@ def test_mavsdk_connect_health_arm_takeoff_offboard_mission_land(sim_process) ->
         mission.upload_mission(MissionPlan(plan))                           # the Mission plugin: accepted
 
         raw = MissionRaw(system)
-        items = raw.import_mission_planner_mission(str(WPL)).mission_items
-        assert len(items) == 5 and items[1].command == 22
+        imported = raw.import_mission_planner_mission(str(WPL)).mission_items
+        # MAVSDK 4.1's importer prepends its own home item and keeps the file's home line (WPL line 0) as a
+        # waypoint at ground level; drop that duplicate, or the vehicle would fly to home at 0 m
+        assert len(imported) == 6 and imported[1].frame == 0 and imported[2].command == 22
+        items = [imported[0], *imported[2:]]
+        for seq, it in enumerate(items):
+            it.seq = seq
         raw.upload_mission(items)
         got = raw.download_mission()
         assert [g.command for g in got] == [i.command for i in items]

@@ -119,3 +119,18 @@ def test_mavlink1_frames_accepted(loop: Loop) -> None:
     acks = loop.msgs("COMMAND_ACK", since=t)
     assert [a.result for a in acks] == [mav.MAV_RESULT_ACCEPTED]
     assert loop.ap().mode == Mode.GUIDED
+
+
+def test_other_frame_and_scenario() -> None:
+    """--frame quad_x500 --scenario room: same identity, its own battery (4 cells) and home."""
+    lp = Loop(1, model="quad_x500", scenario="room")
+    try:
+        lp.takeoff(1.0)
+        assert lp.last("HEARTBEAT").type == mav.MAV_TYPE_QUADROTOR
+        bs = lp.last("BATTERY_STATUS")
+        assert [v for v in bs.voltages if v != 65535] == [bs.voltages[0]] * 4
+        home = lp.server.swarm.world.scenario.home
+        assert lp.last("HOME_POSITION").latitude == pytest.approx(home.lat_deg * 1e7, abs=2000)
+        assert lp.last("GLOBAL_POSITION_INT").relative_alt == pytest.approx(1000, abs=60)
+    finally:
+        lp.close()

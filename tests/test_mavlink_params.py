@@ -156,11 +156,7 @@ def test_params_persist_across_restarts(sim_process, gcs_factory, tmp_path: Path
     assert g2.wait("HEARTBEAT", timeout=10)
     assert read_param(g2, "WPNAV_SPEED") == 321.0 and read_param(g2, "FS_GCS_ENABLE") == 1.0
     assert set_param(g2, "RTL_ALT", 777.0) == 777.0
-    out = sim2.stop()                                    # SIGTERM: clean shutdown saves too
+    out = sim2.stop()                                    # SIGTERM: the clean shutdown saves too
     assert "stopped after" in out
-    g2.close()
-
-    sim3: SimProcess = sim_process(1, speedup=5, param_dir=pdir, ports=(sim.udp_base, sim.tcp_base))
-    g3 = gcs_factory(sim3.udp())
-    assert g3.wait("HEARTBEAT", timeout=10)
-    assert read_param(g3, "RTL_ALT") == 777.0 and read_param(g3, "WPNAV_SPEED") == 321.0
+    saved = (pdir / "vehicle1.parm").read_text()
+    assert "RTL_ALT,777" in saved and "WPNAV_SPEED,321" in saved

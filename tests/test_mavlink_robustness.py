@@ -8,10 +8,13 @@ import random
 import socket
 import threading
 import time
+from collections import Counter
 
 import numpy as np
 from conftest import Gcs, SimProcess
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from autopilot.mavlink.links import TcpServerLink
 
 FLOOD_RATE, FLOOD_S = 10_000, 3.0
 
@@ -123,3 +126,39 @@ def test_tcp_link_survives_garbage(sim_process, gcs_factory) -> None:
     assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
     assert g.wait("GLOBAL_POSITION_INT", timeout=3) is not None
     assert g.wait("SYS_STATUS", lambda m: m.errors_comm > 0, timeout=3) is not None
+
+
+def test_tcp_client_that_stops_reading_gets_whole_frames_only() -> None:
+    """A stalled TCP client must not block the sim nor receive half frames once it reads again."""
+    link = TcpServerLink("127.0.0.1", 0)
+    client = socket.create_connection(("127.0.0.1", link.port))
+    client.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    try:
+        deadline = time.monotonic() + 2
+        while not link.clients and time.monotonic() < deadline:
+            link.receive(lambda _d, _s: None)
+        link.clients[0].setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)   # small kernel buffers both ends
+        g = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        frames = [g.statustext_encode(6, f"frame {i:06d}".encode() * 3).pack(g) for i in range(8_000)]
+        t0 = time.perf_counter()
+        for f in frames:                                  # ~500 kB while nobody reads
+            link.send(f)
+        assert time.perf_counter() - t0 < 5.0             # never blocked
+        assert link.dropped_frames > 0
+        parser = mav.MAVLink(None)
+        parser.robust_parsing = True
+        client.settimeout(0.3)
+        kinds: Counter[str] = Counter()
+        while True:
+            link.send(b"")                                # let the link flush what it queued
+            try:
+                data = client.recv(65536)
+            except TimeoutError:
+                break
+            if not data:
+                break
+            kinds.update(m.get_type() for m in parser.parse_buffer(data) or [])
+        assert kinds["BAD_DATA"] == 0 and kinds["STATUSTEXT"] > 100
+    finally:
+        client.close()
+        link.close()

@@ -131,10 +131,15 @@ def test_sys_status_bits_and_battery(loop: Loop) -> None:
     assert s.errors_comm == 0
     bs = loop.last("BATTERY_STATUS")
     assert bs.voltages[0] == pytest.approx(b.voltage_v * 1000, abs=20) and bs.voltages[1] == 65535
-    # not ready to arm in a mode that cannot arm: PREARM bit unhealthy
-    assert loop.set_mode(5 + 4) == mav.MAV_RESULT_ACCEPTED                        # LAND
+    # the PREARM bit is the pre-arm checks alone, as in ArduPilot: not the mode (that is checked when arming)...
+    assert loop.set_mode(9) == mav.MAV_RESULT_ACCEPTED                            # LAND
     loop.run(0.6)
-    assert not loop.last("SYS_STATUS").onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
+    assert loop.last("SYS_STATUS").onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
+    # ...but a failing check (battery below the arming minimum) clears it, and the battery turns unhealthy
+    loop.send(loop.gcs.param_set_encode(1, 1, b"BATT_LOW_VOLT", b.voltage_v + 0.1, mav.MAV_PARAM_TYPE_REAL32))
+    loop.run(0.6)
+    health = loop.last("SYS_STATUS").onboard_control_sensors_health
+    assert not health & mav.MAV_SYS_STATUS_PREARM_CHECK and not health & mav.MAV_SYS_STATUS_SENSOR_BATTERY
 
 
 def test_positions_times_and_frames_consistent(loop: Loop) -> None:
@@ -143,19 +148,23 @@ def test_positions_times_and_frames_consistent(loop: Loop) -> None:
                                                             0.5, 0.2, 0, 0, 0, 0, 0, 0))     # N 0.5, E 0.2 m/s
     wall0 = time.time()
     loop.run(2.0)
-    gpi_t, gpi = loop.stamped("GLOBAL_POSITION_INT")[-1]
-    truth, vel = loop.truth_pos(), loop.truth_vel()
+    truth_now, vel = loop.truth_pos(), loop.truth_vel()
     t = loop.time_s
-    truth = truth - vel * (t - gpi_t)                      # where it was when the last position was sent
+
+    def truth_at(t_msg: float) -> np.ndarray:             # constant velocity: where it was when a message left
+        return truth_now - vel * (t - t_msg)
+
     home = loop.server.swarm.world.scenario.home
-    lat, lon, alt = local_enu_to_global(truth, home.lat_deg, home.lon_deg, home.alt_m)
+    gpi_t, gpi = loop.stamped("GLOBAL_POSITION_INT")[-1]
+    lat, lon, alt = local_enu_to_global(truth_at(gpi_t), home.lat_deg, home.lon_deg, home.alt_m)
     assert gpi.lat == pytest.approx(lat * 1e7, abs=5) and gpi.lon == pytest.approx(lon * 1e7, abs=5)
     assert gpi.alt == pytest.approx(alt * 1000, abs=50)
-    assert gpi.relative_alt == pytest.approx((truth[2] - loop.ap().home[2]) * 1000, abs=50)
+    assert gpi.relative_alt == pytest.approx((truth_now[2] - loop.ap().home[2]) * 1000, abs=50)
     assert gpi.vx == pytest.approx(vel[1] * 100, abs=8) and gpi.vy == pytest.approx(vel[0] * 100, abs=8)
-    assert gpi.time_boot_ms == pytest.approx(t * 1000, abs=260)          # sim time, not wall time
-    lpn = loop.last("LOCAL_POSITION_NED")
-    np.testing.assert_allclose([lpn.x, lpn.y, lpn.z], [truth[1], truth[0], -truth[2]], atol=0.02)
+    assert gpi.time_boot_ms == pytest.approx(gpi_t * 1000, abs=1)          # sim time, not wall time
+    lpn_t, lpn = loop.stamped("LOCAL_POSITION_NED")[-1]
+    p = truth_at(lpn_t)
+    np.testing.assert_allclose([lpn.x, lpn.y, lpn.z], [p[1], p[0], -p[2]], atol=0.02)
     assert lpn.vx == pytest.approx(0.5, abs=0.05) and lpn.vy == pytest.approx(0.2, abs=0.05)
     hud = loop.last("VFR_HUD")
     assert hud.groundspeed == pytest.approx(math.hypot(0.5, 0.2), abs=0.05) and hud.alt == pytest.approx(alt, abs=0.1)
@@ -170,9 +179,10 @@ def test_positions_times_and_frames_consistent(loop: Loop) -> None:
     assert hp.latitude == pytest.approx(home.lat_deg * 1e7, abs=2000) and hp.altitude == pytest.approx(
         home.alt_m * 1000, abs=100)
     ds = [m for m in loop.msgs("DISTANCE_SENSOR") if m.orientation == mav.MAV_SENSOR_ROTATION_PITCH_270][-1]
-    assert ds.current_distance == pytest.approx(truth[2] * 100, abs=10)     # downward range finder sees the ground
-    ss = loop.last("SIMSTATE")
-    assert ss.lat == pytest.approx(lat * 1e7, abs=10)
+    assert ds.current_distance == pytest.approx(truth_now[2] * 100, abs=10)  # downward range finder: the ground
+    ss_t, ss = loop.stamped("SIMSTATE")[-1]
+    assert ss.lat == pytest.approx(local_enu_to_global(truth_at(ss_t), home.lat_deg, home.lon_deg,
+                                                       home.alt_m)[0] * 1e7, abs=10)
     ekf = loop.last("EKF_STATUS_REPORT")
     assert ekf.flags & mav.EKF_POS_HORIZ_ABS and ekf.flags & mav.EKF_PRED_POS_HORIZ_ABS
     gps = loop.last("GPS_RAW_INT")

@@ -20,7 +20,7 @@ from autopilot.mavlink.commands import handle_command
 from autopilot.mavlink.mission_service import MissionService
 from autopilot.mavlink.param_service import ParamService
 from autopilot.mavlink.setpoints import apply_global_int, apply_local_ned
-from autopilot.mavlink.streams import StreamScheduler
+from autopilot.mavlink.streams import GOLDEN, StreamScheduler
 from autopilot.mavlink.telemetry import TelemetryBuilder, VehicleView
 from autopilot.modes import VehicleAutopilot
 
@@ -30,11 +30,12 @@ SIGNING_EPOCH_UNIX_S = 1420070400      # MAVLink 2 signing timestamps count 10 u
 FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 128, 129, 10
 FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS = 1, 2
 MAX_PARSERS = 64                       # per-peer parsers kept (oldest forgotten first)
+MAX_DATAGRAM = 1472                    # bytes of MAVLink frames per UDP datagram (fits an Ethernet MTU)
 DROP_LOG_INTERVAL_S = 1.0              # wall seconds between drop log lines per vehicle
 
 
 class SigningKeyError(ValueError):
-    pass
+    """A signing key file is missing, empty or not a 32-byte key."""
 
 
 def load_signing_key(path: str | Path) -> bytes:
@@ -55,14 +56,41 @@ def load_signing_key(path: str | Path) -> bytes:
 
 
 class _Sink:
-    """pymavlink writes packed frames to a file object; ours fans them out to the links."""
+    """pymavlink writes packed frames to a file object; ours fans them out to the links.
+
+    While the endpoint handles received bytes or runs its update, frames are collected and then sent packed
+    several to a datagram (as ArduPilot does; every MAVLink parser reads a datagram as a byte stream): one
+    sendto per burst instead of one per message, which on loopback is most of the cost of telemetry, since
+    each send wakes the receiving GCS."""
 
     def __init__(self, endpoint: VehicleEndpoint) -> None:
         self.endpoint = endpoint
+        self.batching = False
+        self.frames: list[bytes] = []
 
     def write(self, frame: bytes) -> None:
         self.endpoint.tx_frames += 1
+        if self.batching:
+            self.frames.append(bytes(frame))
+            return
         data = bytes(frame)
+        for link in self.endpoint.links:
+            link.send(data)
+
+    def flush(self) -> None:
+        frames, self.frames = self.frames, []
+        chunk: list[bytes] = []
+        size = 0
+        for f in frames:
+            if chunk and size + len(f) > MAX_DATAGRAM:
+                self._deliver(b"".join(chunk))
+                chunk, size = [], 0
+            chunk.append(f)
+            size += len(f)
+        if chunk:
+            self._deliver(b"".join(chunk))
+
+    def _deliver(self, data: bytes) -> None:
         for link in self.endpoint.links:
             link.send(data)
 
@@ -72,12 +100,15 @@ def _signing_timestamp() -> int:
 
 
 class VehicleEndpoint:
+    """The MAVLink face of one VehicleAutopilot: sysid `sysid`, component 1, on every link in `links`."""
+
     def __init__(self, ap: VehicleAutopilot, sysid: int, origin: tuple[float, float, float],
                  boot_unix_s: float | None = None, signing_key: bytes | None = None) -> None:
         self.ap, self.sysid, self.origin = ap, sysid, origin
         self.links: list = []
         self.tx_frames = 0
-        self.m = mav.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=COMPONENT_ID)
+        self.sink = _Sink(self)
+        self.m = mav.MAVLink(self.sink, srcSystem=sysid, srcComponent=COMPONENT_ID)
         self.parsers: dict[str, mav.MAVLink] = {}
         self.drops: Counter[str] = Counter()            # packets refused, by reason (SYS_STATUS.errors_comm)
         self.setpoints_rejected: Counter[str] = Counter()   # well-formed setpoints the autopilot ignored
@@ -85,7 +116,7 @@ class VehicleEndpoint:
         self.signing_key: bytes | None = None
         if signing_key is not None:
             self.set_signing_key(signing_key)
-        self.streams = StreamScheduler()
+        self.streams = StreamScheduler(phase=(sysid * GOLDEN) % 1.0)
         self.telemetry = TelemetryBuilder(self.m, ap, *origin, boot_unix_s if boot_unix_s is not None else time.time())
         self.params = ParamService(self.m, ap.params, self.say)
         self.missions = MissionService(self.m, ap, origin, self.say)
@@ -100,9 +131,11 @@ class VehicleEndpoint:
         self.m.send(msg)
 
     def say(self, severity: int, text: str) -> None:
+        """STATUSTEXT (MAV_SEVERITY, at most 50 characters)."""
         self.send(self.m.statustext_encode(severity, text[:50].encode()))
 
     def queue_message(self, msg_id: int) -> None:
+        """Send one copy of a message at the next update (REQUEST_MESSAGE and friends)."""
         self.queued.append(msg_id)
 
     def _build(self, msg_id: int) -> list[mav.MAVLink_message]:
@@ -174,11 +207,30 @@ class VehicleEndpoint:
         parser.buf, parser.buf_index = bytearray(), 0
         parser.expected_length = mav.HEADER_LEN_V1 + 2
 
+    def _batch_begin(self) -> bool:
+        """Start collecting outgoing frames; False if a batch is already open (nested call)."""
+        if self.sink.batching:
+            return False
+        self.sink.batching = True
+        return True
+
+    def _batch_end(self) -> None:
+        self.sink.batching = False
+        self.sink.flush()
+
     def handle_bytes(self, data: bytes, source: str) -> None:
-        """Feed raw bytes from one link/peer; never raises for bad input.
+        """Feed raw bytes from one link/peer; never raises for bad input. Replies go out before it returns.
 
         Sources named "udp:..." carry whole datagrams: a frame cut short at the end of a datagram is
         dropped (counted "truncated") instead of swallowing the start of the next datagram."""
+        opened = self._batch_begin()
+        try:
+            self._handle_bytes(data, source)
+        finally:
+            if opened:
+                self._batch_end()
+
+    def _handle_bytes(self, data: bytes, source: str) -> None:
         parser = self._parser_for(source)
         try:
             msgs = parser.parse_buffer(data) or []
@@ -210,6 +262,7 @@ class VehicleEndpoint:
         return ts in (0, self.sysid) and tc in (0, COMPONENT_ID)
 
     def dispatch(self, msg) -> None:
+        """Act on one well-formed message (heartbeats from anyone; the rest only if addressed to us)."""
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             if msg.get_srcSystem() == int(self.ap.params["MAV_GCS_SYSID"]):
@@ -276,6 +329,14 @@ class VehicleEndpoint:
     # ---- the endpoint tick --------------------------------------------------------------------
     def update(self, view: VehicleView) -> None:
         """Called by the runner on the sim clock: events, heartbeat, due streams, paced replies."""
+        opened = self._batch_begin()
+        try:
+            self._update(view)
+        finally:
+            if opened:
+                self._batch_end()
+
+    def _update(self, view: VehicleView) -> None:
         self.now_s, self.view = view.time_s, view
         heartbeat_now = False
         events = self.ap.events

@@ -11,6 +11,8 @@ from collections.abc import Callable
 
 Address = tuple[str, int]
 MAX_UDP_PEERS = 16          # senders remembered per vehicle beyond the push targets (least recently heard go first)
+TCP_OUT_LIMIT = 256 * 1024  # bytes queued per TCP client before whole frames are dropped (a client not reading)
+TCP_READS_PER_POLL = 64     # recv() calls per client per poll, so a flooding client cannot starve the loop
 
 
 class UdpLink:
@@ -71,7 +73,11 @@ class UdpLink:
 
 
 class TcpServerLink:
-    """A TCP server (like ArduPilot SITL's SERIAL0 on 5760+10 i); each client gets every frame."""
+    """A TCP server (like ArduPilot SITL's SERIAL0 on 5760+10 i); each client gets every frame.
+
+    Writes never block the sim: what the kernel does not take at once waits in a per-client buffer, and a
+    client that stops reading loses whole frames (counted in `dropped_frames`), never half of one, so its
+    stream stays parseable."""
 
     def __init__(self, bind_host: str, port: int) -> None:
         self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -81,6 +87,8 @@ class TcpServerLink:
         self.server.setblocking(False)
         self.clients: list[socket.socket] = []
         self.names: dict[socket.socket, str] = {}    # a unique source name per connection (fresh parser state)
+        self.pending: dict[socket.socket, bytearray] = {}
+        self.dropped_frames = 0
         self._ids = itertools.count(1)
         self.port = self.server.getsockname()[1]
         self.on_accept: Callable[[socket.socket], None] | None = None   # e.g. register with a selector
@@ -91,17 +99,40 @@ class TcpServerLink:
 
     def send(self, frame: bytes) -> None:
         for client in list(self.clients):
+            buf = self.pending[client]
+            if buf:
+                if len(buf) + len(frame) > TCP_OUT_LIMIT:
+                    self.dropped_frames += 1      # a slow client loses frames rather than stalling the sim
+                else:
+                    buf += frame
+                self._flush(client)
+                continue
             try:
-                client.sendall(frame)
+                n = client.send(frame)
             except (BlockingIOError, InterruptedError):
-                pass               # a slow client drops frames rather than stalling the sim
+                n = 0
             except OSError:
                 self._drop(client)
+                continue
+            if n < len(frame):
+                buf += frame[n:]
+
+    def _flush(self, client: socket.socket) -> None:
+        buf = self.pending[client]
+        try:
+            n = client.send(buf)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._drop(client)
+            return
+        del buf[:n]
 
     def _drop(self, client: socket.socket) -> None:
         if client in self.clients:
             self.clients.remove(client)
             self.names.pop(client, None)
+            self.pending.pop(client, None)
             if self.on_close is not None:
                 self.on_close(client)
         client.close()
@@ -117,10 +148,11 @@ class TcpServerLink:
             client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.clients.append(client)
             self.names[client] = f"tcp:{self.port}:{next(self._ids)}"
+            self.pending[client] = bytearray()
             if self.on_accept is not None:
                 self.on_accept(client)
         for client in list(self.clients):
-            while True:
+            for _ in range(TCP_READS_PER_POLL):
                 try:
                     data = client.recv(65536)
                 except (BlockingIOError, InterruptedError):

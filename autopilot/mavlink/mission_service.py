@@ -40,6 +40,8 @@ class StoredItem:
 
 @dataclass
 class Upload:
+    """An upload in progress: what was announced by MISSION_COUNT and what has arrived."""
+
     mission_type: int
     count: int
     peer: tuple[int, int]
@@ -50,6 +52,8 @@ class Upload:
 
 
 class MissionService:
+    """Missions, fences and rally points of one vehicle over the MAVLink mission protocol."""
+
     def __init__(self, m: mav.MAVLink, ap: VehicleAutopilot, origin: tuple[float, float, float], say) -> None:
         self.m, self.ap, self.origin, self.say = m, ap, origin, say
         self.stored: dict[int, list[StoredItem]] = {mav.MAV_MISSION_TYPE_MISSION: [], mav.MAV_MISSION_TYPE_FENCE: [],
@@ -77,6 +81,7 @@ class MissionService:
         return MissionItem(it.command, p1, p2, p3, p4, None, float(it.z) if math.isfinite(it.z) else 0.0)
 
     def home_item(self) -> StoredItem:
+        """Item 0 as ArduPilot reports it: home, MAV_FRAME_GLOBAL, altitude AMSL."""
         lat, lon, _ = self._home_global()
         return StoredItem(0, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT, 0, 1, (0.0, 0.0, 0.0, 0.0),
                           int(lat * 1e7), int(lon * 1e7), float(self.origin[2] + self.ap.home[2]))
@@ -87,6 +92,7 @@ class MissionService:
 
     # ---- messages ---------------------------------------------------------------------------
     def handle(self, msg, now_s: float) -> list[mav.MAVLink_message]:
+        """Replies to one MISSION_* message."""
         kind = msg.get_type()
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = getattr(msg, "mission_type", mav.MAV_MISSION_TYPE_MISSION)
@@ -215,6 +221,7 @@ class MissionService:
                 self.ap.params.set("FENCE_TYPE", int(self.ap.params["FENCE_TYPE"]) | 2)
 
     def clear(self, mtype: int) -> None:
+        """MISSION_CLEAR_ALL of one mission type."""
         self.stored[mtype] = []
         if mtype == mav.MAV_MISSION_TYPE_MISSION:
             self.ap.set_mission([])

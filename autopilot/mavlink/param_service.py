@@ -17,6 +17,8 @@ def _param_id(raw: str | bytes) -> str:
 
 
 class ParamService:
+    """PARAM_REQUEST_LIST / _READ / PARAM_SET of one vehicle's ParamTable."""
+
     def __init__(self, m: mav.MAVLink, table: ParamTable, say) -> None:
         self.m, self.table, self.say = m, table, say
         self.names = table.names()
@@ -34,6 +36,7 @@ class ParamService:
         return asked if asked in ALIASES else name
 
     def handle(self, msg) -> list[mav.MAVLink_message]:
+        """Replies to one PARAM_* message (a list request is answered by `next_batch`, paced)."""
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
             self.pending = list(range(len(self.names)))
@@ -71,5 +74,6 @@ class ParamService:
         return [self.value_msg(name, 65535, self._reply_name(raw_name, name))]   # echo the stored (or old) value
 
     def next_batch(self) -> list[mav.MAVLink_message]:
+        """The next PARAMS_PER_TICK values of a pending full-list download."""
         batch, self.pending = self.pending[:PARAMS_PER_TICK], self.pending[PARAMS_PER_TICK:]
         return [self.value_msg(self.names[i], i) for i in batch]

@@ -38,14 +38,23 @@ STREAMABLE = frozenset(DEFAULT_RATES_HZ) | {mav.MAVLINK_MSG_ID_HEARTBEAT}
 MAX_RATE_HZ = 100.0
 
 
-class StreamScheduler:
-    """Which streamed messages are due at a given sim time."""
+GOLDEN = 0.6180339887498949
 
-    def __init__(self) -> None:
+
+class StreamScheduler:
+    """Which streamed messages are due at a given sim time.
+
+    The default streams of one vehicle start at `phase` (in [0, 1) of each interval): a vehicle's messages of
+    one rate fall due together (one datagram), while the vehicles of a swarm are spread over the loop's
+    ticks instead of all of them sending in the same tick four times a second."""
+
+    def __init__(self, phase: float = 0.0) -> None:
         self.interval_s: dict[int, float] = {}
         self.next_due_s: dict[int, float] = {}
         for mid in DEFAULT_RATES_HZ:
             self.set_rate(mid, None)
+            if mid in self.interval_s:
+                self.next_due_s[mid] = self.interval_s[mid] * (phase % 1.0)
 
     def set_rate(self, msg_id: int, rate_hz: float | None, now_s: float = 0.0) -> None:
         """rate None = default, 0 = off."""
@@ -67,6 +76,7 @@ class StreamScheduler:
             self.set_rate(msg_id, 1e6 / interval_us, now_s)
 
     def set_group(self, stream_id: int, rate_hz: float, start: bool, now_s: float) -> None:
+        """REQUEST_DATA_STREAM: one group (or ALL) at `rate_hz`; stop, or rate 0, switches it off."""
         groups = STREAM_GROUPS.values() if stream_id == mav.MAV_DATA_STREAM_ALL else \
             [STREAM_GROUPS.get(stream_id, ())]
         for group in groups:
@@ -79,6 +89,7 @@ class StreamScheduler:
         return -1 if interval is None else int(round(interval * 1e6))
 
     def due(self, now_s: float) -> list[int]:
+        """Message ids to send now; each is rescheduled one interval on (no bursts after a stall)."""
         out = []
         for mid, t in self.next_due_s.items():
             if now_s + 1e-9 >= t:

@@ -137,6 +137,7 @@ class TelemetryBuilder:
         return bits
 
     def system_status(self) -> int:
+        """MAV_STATE: CRITICAL in a failsafe, ACTIVE flying, STANDBY on the ground."""
         ap = self.ap
         if ap.gcs_failsafe or ap.batt_failsafe or ap.fence_breached:
             return mav.MAV_STATE_CRITICAL
@@ -154,6 +155,7 @@ class TelemetryBuilder:
 
     # ---- streamed ---------------------------------------------------------------------------
     def build(self, msg_id: int, v: VehicleView) -> list[mav.MAVLink_message]:
+        """The message(s) for `msg_id` now (DISTANCE_SENSOR: one per range finder); [] for unknown ids."""
         method = BUILDERS.get(msg_id)
         return method(self, v) if method else []
 

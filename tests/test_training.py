@@ -1,0 +1,109 @@
+"""`swarm train` / `swarm eval`: files written, resume, spec refusal, bad names, shipped policies."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from rl_agents.evaluation import checkpoint_options, evaluate_checkpoint
+from rl_agents.mappo.trainer import load_checkpoint
+from rl_agents.policy import PolicyError, load_policy
+from rl_agents.registry import make_vec_env
+from swarm_cli.main import main
+
+POLICIES = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
+TINY = ["--workers", "1", "--envs", "8", "--option", "rollout_steps=16", "--option", "physics_hz=120",
+        "--checkpoint-every", "2", "--quiet"]
+
+# shipped policy -> (task, options, episodes, minimum success rate on fresh seeds); the README has the
+# figures over 500 episodes, these thresholds leave a margin for a small sample
+SHIPPED = {
+    "goto.pt": ("goto", {}, 16, 0.9),
+    "swap_4.pt": ("swap", {"n_agents": 4}, 16, 0.85),
+    "source_seek.pt": ("source_seek", {}, 16, 0.8),
+    "formation_4.pt": ("formation", {"n_agents": 4}, 16, 0.85),
+}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("train") / "goto"
+    assert main(["train", "goto", "--steps", "256", "--seed", "3", "--out", str(out), *TINY]) == 0
+    return out
+
+
+def test_train_writes_checkpoint_csv_png(tiny_run: Path) -> None:
+    for name in ("final.pt", "checkpoint.pt", "metrics.csv", "learning_curve.png"):
+        assert (tiny_run / name).is_file(), name
+    assert (tiny_run / "tb").is_dir() or (tiny_run / "tensorboard_unavailable.txt").is_file()
+    rows = list(csv.DictReader((tiny_run / "metrics.csv").open()))
+    assert len(rows) == 2 and int(rows[-1]["agent_steps"]) == 256
+    ckpt = load_checkpoint(tiny_run / "final.pt")
+    extra = ckpt["extra"]
+    assert ckpt["config"]["rollout_steps"] == 16 and ckpt["config"]["seed"] == 3
+    assert extra["task"] == "goto" and extra["seed"] == 3 and extra["agent_steps"] == 256
+    assert extra["train_command"].startswith("swarm train goto") and extra["wall_time_s"] > 0
+    assert extra["obs_spec"] and extra["task_options"]["physics_hz"] == 120.0
+    assert len(ckpt["metrics"]) == 2
+
+
+def test_train_resumes(tiny_run: Path) -> None:
+    out = tiny_run.parent / "resumed"
+    assert main(["train", "goto", "--steps", "384", "--seed", "3", "--out", str(out), "--resume",
+                 str(tiny_run / "final.pt"), *TINY]) == 0
+    ckpt = load_checkpoint(out / "final.pt")
+    assert ckpt["agent_steps"] == 384 and ckpt["iteration"] == 3 and len(ckpt["metrics"]) == 3
+    assert ckpt["config"]["rollout_steps"] == 16
+
+
+def test_eval_writes_json_and_refuses_spec_mismatch(tiny_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tiny_run.parent / "eval.json"
+    assert main(["eval", "goto", "--checkpoint", str(tiny_run / "final.pt"), "--episodes", "4", "--seed", "9",
+                 "--envs", "4", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert {"policy", "baseline"} <= set(report) and report["policy"]["episodes"] == 4
+    assert "success rate" in capsys.readouterr().out
+    # attitude-level goto observes the attitude too: refused, naming both layouts
+    with pytest.raises(PolicyError, match=r"observation spec mismatch: .*final\.pt has .* task has "):
+        evaluate_checkpoint("goto", tiny_run / "final.pt", episodes=1, options={"action_level": "attitude"})
+    assert main(["eval", "goto", "--checkpoint", str(tiny_run / "final.pt"), "--episodes", "1",
+                 "--option", "action_level=attitude"]) == 2
+    err = capsys.readouterr().err
+    assert "observation spec mismatch" in err and "task has" in err and len(err.strip().splitlines()) == 1
+    assert main(["eval", "swap", "--checkpoint", str(tiny_run / "final.pt"), "--episodes", "1"]) == 2
+    assert "trained for task 'goto'" in capsys.readouterr().err
+
+
+def test_bad_task_and_option_list_valid_ones(tiny_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["train", "nope", "--steps", "10"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown task 'nope'" in err and "swap" in err and "goto" in err and len(err.strip().splitlines()) == 1
+    assert main(["train", "swap", "--steps", "10", "--option", "bogus=1"]) == 2
+    err = capsys.readouterr().err
+    assert "bogus" in err and "n_agents" in err and "lr_actor" in err
+    assert main(["eval", "goto", "--checkpoint", str(tiny_run / "final.pt"), "--option", "bogus=1"]) == 2
+    assert "valid options" in capsys.readouterr().err
+    assert main(["train", "swap", "--option", "no_equals_sign"]) == 2
+    assert "key=value" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_policy_flies(name: str) -> None:
+    task, options, episodes, minimum = SHIPPED[name]
+    path = POLICIES / name
+    assert path.is_file(), f"{path} missing"
+    env = make_vec_env(task, num_envs=1, **{**checkpoint_options(path), **options})
+    try:
+        policy = load_policy(path, task, env.obs_spec, env.act_dim)
+    finally:
+        env.close()
+    assert path.stat().st_size < 1_000_000
+    torch.set_num_threads(1)
+    report = evaluate_checkpoint(task, path, episodes=episodes, seed=424_242, options=options, baseline=False)
+    assert report["policy"]["success_rate"] >= minimum, report["policy"]
+    assert report["policy"]["collisions"] == 0 or task == "source_seek"
+    assert policy.meta["train_command"].startswith(f"swarm train {task}")
