@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -35,6 +35,14 @@ class MissionItem:
         if self.pos_enu is not None:
             return np.asarray(self.pos_enu, dtype=float)
         return np.array([current_pos[0], current_pos[1], home[2] + self.alt_m])
+
+
+def with_default_params(item: MissionItem) -> MissionItem:
+    """The item with NaN params (MAVLink's "unchanged / default") replaced by 0, the default of every
+    param this autopilot reads (hold time, acceptance radius, speed)."""
+    params = {f"param{k}": getattr(item, f"param{k}") for k in range(1, 5)}
+    clean = {k: 0.0 if not np.isfinite(v) else v for k, v in params.items()}
+    return item if clean == params else replace(item, **clean)
 
 
 def validate_mission(items: list[MissionItem]) -> str | None:

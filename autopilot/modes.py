@@ -266,16 +266,19 @@ class VehicleAutopilot:
         return None
 
     def _bad_setpoint(self, what: str) -> Result:
+        """Refuse a setpoint; a vehicle flying in GUIDED stops and holds (one on the ground stays put)."""
         self.say(WARNING, f"Guided: bad {what} setpoint, stopping")
-        self.guided_kind = "hold"
-        self._hold_here()
+        if self.flying and self.mode == Mode.GUIDED:
+            self.guided_kind = "hold"
+            self._hold_here()
         return False, f"bad {what} setpoint (NaN or out of range): stopping"
 
     def guided_position(self, pos_enu: Sequence[float], yaw: float | None = None,
                         yaw_rate: float | None = None, vel_ff: Sequence[float] | None = None) -> Result:
         if (why := self._guided_ready()) is not None:
             return False, why
-        if not _finite(pos_enu) or not _finite(vel_ff) or np.max(np.abs(pos_enu)) > 1e6:
+        if not _finite(pos_enu) or not _finite(vel_ff) or not _finite([yaw or 0.0, yaw_rate or 0.0]) or \
+                np.max(np.abs(pos_enu)) > 1e6:
             return self._bad_setpoint("position")
         if vel_ff is not None and np.max(np.abs(vel_ff)) > MAX_SETPOINT:
             return self._bad_setpoint("velocity")
@@ -306,7 +309,7 @@ class VehicleAutopilot:
                      yaw_rate: float | None = None) -> Result:
         if (why := self._guided_ready()) is not None:
             return False, why
-        if not _finite(acc_enu) or np.max(np.abs(acc_enu)) > MAX_SETPOINT:
+        if not _finite(acc_enu) or not _finite([yaw or 0.0, yaw_rate or 0.0]) or np.max(np.abs(acc_enu)) > MAX_SETPOINT:
             return self._bad_setpoint("acceleration")
         self.guided_kind, self.guided_last_s = "acc", self.time_s
         self._row(MOTORS_FLYING, ACC, ACC)
@@ -342,6 +345,7 @@ class VehicleAutopilot:
 
     # ---- missions ---------------------------------------------------------------------------
     def set_mission(self, items: list[m.MissionItem]) -> Result:
+        items = [m.with_default_params(it) for it in items]     # NaN params mean "unchanged" in MAVLink
         reason = m.validate_mission(items)
         if reason is not None:
             return False, reason
