@@ -44,6 +44,7 @@ def test_nan_yaw_is_refused_and_the_vehicle_holds() -> None:
 def test_nan_mission_params_mean_default() -> None:
     with SimSwarm(1) as s:
         v = s.vehicles[0]
+        v.params.set("WPNAV_RADIUS", 10)          # cm: fly to the waypoint, not merely near it
         items = [MissionItem(NAV_WAYPOINT), MissionItem(NAV_TAKEOFF, param4=math.nan, alt_m=1.0),
                  MissionItem(NAV_WAYPOINT, math.nan, math.nan, math.nan, math.nan, (0.5, 0.0, 1.0)),
                  MissionItem(NAV_LAND, param4=math.nan)]
