@@ -71,7 +71,10 @@ class GroundStation:
             w.add_fix(sysid, now, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            w.add_log(now, SEVERITY_LEVEL.get(msg.severity, "info"), text.rstrip("\x00"), f"vehicle{sysid}")
+            text = text.rstrip("\x00")
+            w.add_log(now, SEVERITY_LEVEL.get(msg.severity, "info"), text, f"vehicle{sysid}")
+            if text.startswith("Collision:"):
+                w.add_event(now, "sim/collision", {"sysid": sysid, "text": text})
 
     def event(self, topic: str, payload: Mapping[str, object], level: str | None = None) -> None:
         """A planner/mission decision into the log (and a foxglove Log line when `level` is given)."""

@@ -92,7 +92,8 @@ def downwash_on(i: int, pos: np.ndarray, thrust_total: np.ndarray, mass: np.ndar
         alpha = dw[j, 0] * (prop_r[j] / (4.0 * dz)) ** 2
         sigma = max(dw[j, 1] * dz + dw[j, 2], 0.5 * prop_r[j])
         load = thrust_total[j] / (mass[j] * GRAVITY_M_S2)
-        f -= alpha * np.exp(-0.5 * (dx * dx + dy * dy) / (sigma * sigma)) * load
+        # the fit diverges as dz -> 0; the wake cannot push down harder than the upper vehicle's thrust
+        f -= min(alpha * np.exp(-0.5 * (dx * dx + dy * dy) / (sigma * sigma)) * load, thrust_total[j])
     return f
 
 

@@ -98,6 +98,7 @@ class SwarmServer:
             raise
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
         self.stats = LoopStats()
+        self.collisions = 0
         self.running = False
 
     def sysid(self, i: int) -> int:
@@ -194,6 +195,8 @@ class SwarmServer:
                 self._service_io(0.0)
             self.swarm.step()
             self.stats.ticks += 1
+            if self.swarm.world.events:
+                self._report_collisions()
             self._update_endpoints(self.stats.ticks)
             if period > 0:
                 lateness = time.perf_counter() - deadline
@@ -203,6 +206,19 @@ class SwarmServer:
         self.stats.wall_s += time.perf_counter() - start_wall
         self.stats.sim_s += self.swarm.time_s - start_sim
         return self.stats
+
+    def _report_collisions(self) -> None:
+        """Contacts with obstacles or other vehicles, and crashes, as STATUSTEXT from the vehicles involved
+        (touching the ground to land is not reported)."""
+        for e in self.swarm.world.pop_events():
+            if e.kind == "ground" and not e.crashed:
+                continue
+            what = {"vehicle": f"vehicle {self.sysid(e.other)}" if e.other is not None else "vehicle",
+                    "obstacle": f"obstacle {e.other}", "ground": "ground"}[e.kind]
+            text = f"Collision: {what} at {e.impact_speed_m_s:.1f} m/s{' (crash)' if e.crashed else ''}"
+            self.collisions += 1
+            self.endpoints[e.vehicle].say(2 if e.crashed else 4, text)   # once per collision
+            log.warning("vehicle %d: %s", self.sysid(e.vehicle), text)
 
     def stop(self) -> None:
         """Ask a running `run()` to return after the current tick (signal handlers call this)."""

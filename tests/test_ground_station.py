@@ -275,3 +275,22 @@ def test_bad_wpl_lines_name_the_line(tmp_path: Path) -> None:
 def test_sitl_url_layout() -> None:
     assert sitl_urls(3, 14550) == {1: "udpin:127.0.0.1:14550", 2: "udpin:127.0.0.1:14560",
                                    3: "udpin:127.0.0.1:14570"}
+
+
+def test_collision_is_reported_over_mavlink_and_counted_in_the_log(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(1, speedup=4, extra=["--scenario", "room"])     # starts at (-8, -8), walls at +-10
+    log = tmp_path / "crash.mcap"
+    with GroundStation(sitl_urls(1, sim.udp_base), log) as gs:
+        gs.wait_ready()
+        v = gs.vehicles[0]
+        v.set_mode("GUIDED")
+        v.arm()
+        v.takeoff(1.0)
+        v.stream_velocity([-1.0, 0.0, 0.0])               # into the west wall
+        v.wait_until(lambda s: any(t.startswith("Collision:") for _, _, t in s.statustexts), 20, "a collision")
+        v.stream_velocity(None)
+    texts = [t for _, _, t in v.state.statustexts if t.startswith("Collision:")]
+    assert texts[0].startswith("Collision: obstacle "), texts
+    speed = float(texts[0].split(" at ")[1].split(" m/s")[0])
+    assert 0.5 < speed < 1.5
+    assert info(log)["collisions"] >= 1
