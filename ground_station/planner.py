@@ -30,7 +30,9 @@ ActFn = Callable[[np.ndarray], np.ndarray]
 class SafetyConfig:
     stale_after_s: float = 0.5          # sim seconds without a position sample: that vehicle holds
     lost_after_s: float = 3.0           # sim seconds without a position sample: that vehicle has failed
-    guard_distance_m: float = 0.3       # closer than this to another vehicle: closing speed is removed
+    guard_distance_m: float = 0.3       # closer than this (plus braking distance) to another vehicle: no closing
+    brake_accel_m_s2: float = 2.0       # the vehicles' horizontal braking (WPNAV_ACCEL)
+    latency_s: float = 0.2              # telemetry age + one planner tick
     fence_lo_m: tuple[float, float, float] = (-20.0, -20.0, 0.3)
     fence_hi_m: tuple[float, float, float] = (20.0, 20.0, 6.0)
     altitude_gain: float = 1.0          # fixed-altitude tasks: vz = gain * (altitude - z)
@@ -92,6 +94,17 @@ class Planner:
                                  obstacles=None if self.obstacle_rows is None else self.obstacle_rows[None])[0]
         return obs, pos_clean, vel_clean, fresh
 
+    def _on_collision_course(self, rel: np.ndarray, rel_vel: np.ndarray) -> bool:
+        """Closest approach (constant velocities) nearer than the guard distance, within the time the
+        vehicles need to brake plus the telemetry latency."""
+        s = self.safety
+        w2 = float(rel_vel @ rel_vel)
+        if w2 < 1e-6:
+            return False
+        t_cpa = -float(rel @ rel_vel) / w2
+        horizon = np.sqrt(w2) / (2 * s.brake_accel_m_s2) + s.latency_s
+        return 0.0 < t_cpa < horizon and float(np.linalg.norm(rel + rel_vel * t_cpa)) < s.guard_distance_m
+
     def safe_velocity(self, i: int, v_cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
         """Separation guard and geofence clamp on vehicle i's velocity command."""
         s, sysid = self.safety, self.vehicles[i].sysid
@@ -101,8 +114,10 @@ class Planner:
                 continue
             rel = pos[j] - pos[i]
             d = float(np.linalg.norm(rel))
-            if 1e-6 < d < s.guard_distance_m:
-                u = rel / d
+            if d < 1e-6:
+                continue
+            u = rel / d
+            if d < s.guard_distance_m or self._on_collision_course(rel, vel[j] - vel[i]):
                 closing = float(out @ u)
                 if closing > 0:
                     out = out - closing * u - 0.3 * u         # stop closing, and ease apart

@@ -168,9 +168,19 @@ class Vehicle:
              wait: bool = True) -> None:
         target = np.asarray(pos_enu_m, dtype=float)
         self.send_position(target)
-        if wait:
-            self.wait_until(lambda s: bool(np.linalg.norm(s.pos_enu_m - target) <= tolerance_m), timeout_sim_s,
-                            f"position {target.round(2).tolist()}")
+        if not wait:
+            return
+        start = self.state.sim_time_s
+        what = f"position {target.round(2).tolist()}"
+        while True:     # re-send each sim second: a setpoint is a message, not a command, and may be lost
+            try:
+                self.wait_until(lambda s: bool(np.linalg.norm(s.pos_enu_m - target) <= tolerance_m), 1.0, what)
+                return
+            except TimeoutError:
+                if self.state.sim_time_s - start > timeout_sim_s:
+                    raise TimeoutError(f"vehicle {self.sysid}: timed out after {timeout_sim_s:g} s waiting for "
+                                       f"{what}") from None
+                self.send_position(target)
 
     def stream_velocity(self, vel_enu_m_s: Sequence[float] | None, rate_hz: float = 10.0) -> None:
         """Set the velocity that a background thread re-sends at `rate_hz` (None stops the stream)."""

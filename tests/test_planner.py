@@ -98,7 +98,8 @@ def test_lossy_link_ends_in_success_or_a_clean_logged_abort(sim_process, tmp_pat
     assert landed
     planner_result = _events(log, "/planner/result")[-1]
     assert planner_result["success"] == result.success
-    assert info(log)["collisions"] == 0
+    summary = info(log)
+    assert summary["collisions"] == 0, [e for e in _events(log, "/sim/collision")]
 
 
 def test_safety_layer_never_puts_bad_actions_on_the_wire(sim_process, tmp_path: Path) -> None:
