@@ -51,7 +51,7 @@ def evaluate_checkpoint(task: str, checkpoint: str | Path, *, episodes: int = 10
     o = make_options(cls, **opts)  # unknown options: ValueError listing the valid ones
     probe = make_vec_env(cls.name, num_envs=1, seed=seed, **opts)
     try:
-        spec, act_dim, action_spec = probe.obs_spec, probe.act_dim, probe.action_spec
+        spec, act_dim = probe.obs_spec, probe.act_dim
         policy = load_policy(checkpoint, task=cls.name, obs_spec=spec, act_dim=act_dim)
         theirs = policy.meta.get("action_spec")
         if theirs is not None:

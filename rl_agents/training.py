@@ -1,7 +1,8 @@
 """`swarm train` logic: envs, MAPPO config, progress, metrics CSV / TensorBoard / PNG, checkpoints, resume.
 
-``train_task("swap", agents=4, steps=2_000_000, seed=0, workers=2)`` builds ``workers`` env processes (a
-`SubprocVecMAEnv` over `rl_agents.registry.vec_env_factory`; in-process when ``workers`` is 1), a
+``train_task("swap", agents=4, steps=2_000_000, seed=0, workers=1)`` builds ``workers`` env processes (a
+`SubprocVecMAEnv` over `rl_agents.registry.vec_env_factory`; in-process when ``workers`` is 1, the default:
+on the shared 2-core machine in-process was faster, 6.6k vs 5.4k agent-steps/s for swap-4), a
 `MAPPOConfig` from the task preset (`TASK_PRESETS`) plus ``--option`` overrides, and trains. Every iteration
 prints one progress line to stderr and appends a row to ``<out>/metrics.csv``; TensorBoard event files go to
 ``<out>/tb`` when ``torch.utils.tensorboard`` works (else ``<out>/tensorboard_unavailable.txt`` says why);
@@ -17,6 +18,7 @@ unknown key raises ValueError listing both.
 from __future__ import annotations
 
 import ast
+import collections
 import csv
 import dataclasses
 import math
@@ -36,9 +38,12 @@ TASK_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "goto": {"task": {"physics_hz": 120.0},
              "config": {"rollout_steps": 32, "num_minibatches": 4, "epochs": 5, "lr_actor": 1e-3,
                         "lr_critic": 1e-3, "ent_coef_start": 0.0, "gamma": 0.98, "log_std_init": -0.7}},
-    "swap": {"task": {"physics_hz": 120.0},
+    # swap: a stronger safety-distance penalty (reward only; success still needs 0.25 m) and a narrower initial
+    # policy; without them the agents learn to pass within 0.1 m and success stays near 0 (runs/swap_4_try1)
+    "swap": {"task": {"physics_hz": 120.0, "proximity_penalty": 1.0, "safe_distance_m": 0.5},
              "config": {"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
-                        "lr_critic": 5e-4, "ent_coef_start": 0.003, "gamma": 0.99, "hidden_sizes": (128, 128)}},
+                        "lr_critic": 5e-4, "ent_coef_start": 0.001, "gamma": 0.99, "hidden_sizes": (128, 128),
+                        "log_std_init": -1.0}},
     "source_seek": {"task": {"physics_hz": 120.0},
                     "config": {"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
                                "lr_critic": 5e-4, "ent_coef_start": 0.003, "gamma": 0.99,
@@ -51,6 +56,7 @@ TASK_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                              "lr_critic": 5e-4, "ent_coef_start": 0.003, "hidden_sizes": (128, 128)}},
 }
 VEHICLES_PER_WORLD = 64  # sitl.world.MAX_VEHICLES
+TARGET_WINDOW_EPISODES = 100  # --target-success judges at least this many recent training episodes
 CSV_FIELDS = ("iteration", "agent_steps", "wall_time_s", "episodes", "success_rate", "mean_return", "mean_length",
               "policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "explained_variance", "std", "lr",
               "ent_coef", "collect_time", "update_time", "fps")
@@ -176,7 +182,7 @@ class TrainResult:
     metrics: list[dict[str, Any]]
 
 
-def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, seed: int = 0, workers: int = 2,
+def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, seed: int = 0, workers: int = 1,
                envs: int | None = None, out: str | Path | None = None, resume: str | Path | None = None,
                options: dict[str, Any] | None = None, command: str = "", checkpoint_every: int = 20,
                target_success: float | None = None, log: TextIO | None = sys.stderr,
@@ -184,7 +190,7 @@ def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, 
     """Train MAPPO on ``task`` to ``steps`` agent steps; see the module docstring for files written.
 
     ``envs`` is the total number of env slots (split over ``workers`` processes); ``target_success`` stops once
-    the success rate of the training episodes (stochastic actions) reaches it in 3 iterations in a row.
+    the success rate of the latest ``TARGET_WINDOW_EPISODES`` training episodes (stochastic actions) reaches it.
     """
     from rl_agents.mappo.trainer import MAPPOTrainer, load_checkpoint
     from rl_agents.registry import resolve_task, vec_env_factory
@@ -246,7 +252,7 @@ def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, 
     rows: list[dict[str, Any]] = _rows_from_metrics(trainer.metrics)
     t_start = time.perf_counter()
     steps_start = trainer.agent_steps
-    streak = [0]
+    window: collections.deque[tuple[int, float]] = collections.deque()  # (episodes, successes) per iteration
     title = f"{task} ({n_agents} agent{'s' if n_agents > 1 else ''}), seed {seed}"
 
     def extra_now() -> dict[str, Any]:
@@ -274,8 +280,11 @@ def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, 
             trainer.save(out_dir / "checkpoint.pt", extra=extra_now())
             plot_learning_curve(rows, out_dir / "learning_curve.png", title)
         if target_success is not None and m["episodes"] > 0:
-            streak[0] = streak[0] + 1 if m["success_rate"] >= target_success else 0
-            if streak[0] >= 3:
+            window.append((int(m["episodes"]), float(m["success_rate"]) * int(m["episodes"])))
+            while sum(n for n, _ in window) - window[0][0] >= TARGET_WINDOW_EPISODES:
+                window.popleft()
+            n_eps = sum(n for n, _ in window)
+            if n_eps >= TARGET_WINDOW_EPISODES and sum(s for _, s in window) / n_eps >= target_success:
                 return True
         return False
 

@@ -22,13 +22,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="task option or MAPPO config field, repeatable (e.g. physics_hz=120, lr_actor=3e-4)")
     p.add_argument("--checkpoint-every", type=int, default=20, metavar="ITERS")
     p.add_argument("--target-success", type=float, default=None,
-                   help="stop once the training success rate reaches this in 3 iterations in a row")
+                   help="stop once the success rate of the latest 100 or more training episodes reaches this")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     if hasattr(backends, "add_backend_arguments"):
-        backends.add_backend_arguments(p)
-        p.set_defaults(workers=2)
+        backends.add_backend_arguments(p)  # --workers defaults to 1: in-process measured faster here (benchmarks.md)
     else:  # pragma: no cover
-        p.add_argument("--workers", type=int, default=2, help="env processes (1: in-process)")
+        p.add_argument("--workers", type=int, default=1, help="env processes (1: in-process)")
 
 
 def run(args: argparse.Namespace) -> int:

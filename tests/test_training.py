@@ -107,3 +107,13 @@ def test_shipped_policy_flies(name: str) -> None:
     assert report["policy"]["success_rate"] >= minimum, report["policy"]
     assert report["policy"]["collisions"] == 0 or task == "source_seek"
     assert policy.meta["train_command"].startswith(f"swarm train {task}")
+
+
+def test_target_success_waits_for_a_window_of_episodes(tmp_path: Path) -> None:
+    from rl_agents.training import TARGET_WINDOW_EPISODES, train_task
+    result = train_task("goto", steps=200_000, seed=5, envs=8, out=tmp_path / "t", target_success=0.0, log=None,
+                        options={"rollout_steps": 16, "physics_hz": 120, "episode_s": 1.0}, checkpoint_every=0)
+    episodes = [int(r["episodes"]) for r in result.metrics]
+    assert result.agent_steps < 200_000                       # it stopped early ...
+    assert sum(episodes) >= TARGET_WINDOW_EPISODES            # ... but only once 100 episodes had been judged
+    assert sum(episodes[:-1]) < TARGET_WINDOW_EPISODES

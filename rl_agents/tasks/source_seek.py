@@ -6,8 +6,9 @@
   ``min_start_source_m`` apart.
 * Observation: four horizontal range finders (front, back, left, right; / 4 m, 1 = nothing in range), the
   distance (/ 5 m, clipped at 3) and bearing (sin, cos) to the source, and the own velocity (2).
-* Reward: progress toward the source, 0.1 per step at full speed; ``-0.05 clip((0.5 - nearest range) / 0.35, 0, 1)``
-  per step near obstacles; -5 on any contact (the episode ends); +5 on success.
+* Reward: progress toward the source, 0.1 per step at full speed;
+  ``-obstacle_penalty clip((obstacle_safe_m - nearest range) / (obstacle_safe_m - 0.15), 0, 1)`` per step near
+  obstacles (defaults 0.05 and 0.5 m); -5 on any contact (the episode ends); +5 on success.
 * Termination: success, any contact, leaving the room; truncation at ``episode_s`` (60 s).
 * Success: within ``success_radius_m`` (1 m) of the source, horizontally, without any contact.
 """
@@ -30,6 +31,8 @@ class SourceSeekOptions(TaskOptions):
     clearance_m: float = 0.6
     min_start_source_m: float = 3.0
     success_radius_m: float = 1.0
+    obstacle_penalty: float = 0.05
+    obstacle_safe_m: float = 0.5
 
 
 class SourceSeek(ReachTask):
@@ -79,5 +82,8 @@ class SourceSeek(ReachTask):
 
     def reward(self, ctx: StepContext) -> tuple[np.ndarray, np.ndarray]:
         r, near = super().reward(ctx)
+        o = self.o
         closest = ctx.ranges[:, :1, :4].min(-1)
-        return r - 0.05 * np.clip((0.5 - closest) / 0.35, 0.0, 1.0) * (ctx.dt / REFERENCE_DT), near
+        safe = o.obstacle_safe_m  # type: ignore[attr-defined]
+        near_obstacle = np.clip((safe - closest) / max(safe - 0.15, 1e-3), 0.0, 1.0)
+        return r - o.obstacle_penalty * near_obstacle * (ctx.dt / REFERENCE_DT), near  # type: ignore[attr-defined]
