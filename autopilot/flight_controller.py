@@ -51,6 +51,17 @@ class FlightController:
         self._mode_in = np.zeros((self.n, 3))
         self.ticks = 0
 
+    def reset_rows(self, rows: np.ndarray, vel_enu_m_s: np.ndarray, yaw_rad: np.ndarray) -> None:
+        """Clear the controller memory of vehicles `rows` (integrators, shaped commands), as at a fresh hover
+        moving at `vel_enu_m_s` (len(rows), 3) with heading `yaw_rad` (len(rows),)."""
+        st = self.state
+        for arr in vars(st).values():
+            if isinstance(arr, np.ndarray):
+                arr[rows] = 0
+        st.vel_shaped[rows] = vel_enu_m_s
+        st.yaw_cmd[rows] = yaw_rad
+        st.thrust_ratio[rows] = 1.0
+
     def _refresh_gains(self) -> None:
         for i, p in enumerate(self.params):
             if p.version != self._param_versions[i]:

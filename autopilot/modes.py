@@ -98,6 +98,23 @@ class VehicleAutopilot:
         self._set_idle_targets()
 
     # ---- helpers ----------------------------------------------------------------------------
+    def start_in_air(self, pos_enu_m: np.ndarray, vel_enu_m_s: np.ndarray, yaw_rad: float, time_s: float) -> None:
+        """Take the state a finished GUIDED takeoff leaves: armed, in the air at `pos_enu_m`, holding
+        `vel_enu_m_s`, home below; events, landing/crash timers and battery use cleared (episode resets)."""
+        self.pos, self.vel = np.array(pos_enu_m, dtype=float), np.array(vel_enu_m_s, dtype=float)
+        self.yaw, self.has_position = float(yaw_rad), True
+        self.thrust_ratio, self.tilt_rad = 1.0, 0.0
+        self.mode, self.armed, self.landed_state, self.phase = Mode.GUIDED, True, LandedState.IN_AIR, ""
+        self.home = self.pos.copy()
+        self.home[2] = 0.0
+        self.crash_since = self.land_detect_since = None
+        self.time_s = time_s
+        self.battery.used_mah = 0.0
+        self.events.clear()
+        ok, why = self.guided_velocity(self.vel, yaw=self.yaw)
+        if not ok:
+            raise RuntimeError(f"vehicle {self.i}: velocity refused when starting in the air: {why}")
+
     def say(self, severity: int, text: str) -> None:
         self.events.append(("text", severity, text))
 

@@ -161,6 +161,25 @@ class World:
         self.vel_prev = self.state.vel_m_s.copy()
         self.sensor_sample = self.sensors.update(0, 0.0, self.state, self.vel_prev, self.cast_ranges)
 
+    def teleport(self, i: int, pos_m: np.ndarray, quat_xyzw: np.ndarray, vel_m_s: np.ndarray | None = None) -> None:
+        """Move vehicle i to a pose and velocity (no rotation), rotors at hover speed, no longer crashed.
+
+        Call `refresh_state` before the next `step` (one refresh serves several teleports).
+        """
+        vel = [0.0, 0.0, 0.0] if vel_m_s is None else np.asarray(vel_m_s, dtype=float).tolist()
+        p.resetBasePositionAndOrientation(self.bodies[i], np.asarray(pos_m, dtype=float).tolist(),
+                                          np.asarray(quat_xyzw, dtype=float).tolist(), physicsClientId=self.cid)
+        p.resetBaseVelocity(self.bodies[i], vel, [0.0, 0.0, 0.0], physicsClientId=self.cid)
+        self.rpm[i] = self.models[i].hover_rpm
+        self.crashed[i] = False
+
+    def refresh_state(self) -> None:
+        """After teleports: re-read the true state and take a fresh sensor sample (no stale position fix)."""
+        self._read_state()
+        self.vel_prev = self.state.vel_m_s.copy()
+        self.sensors.sample = None
+        self.sensor_sample = self.sensors.update(self.tick, self.time_s, self.state, self.vel_prev, self.cast_ranges)
+
     @property
     def time_s(self) -> float:
         return self.tick * self.dt

@@ -27,7 +27,6 @@ import pybullet as p
 from numba import njit
 
 from autopilot.control import ACC, MOTORS_FLYING, POS, VEL, YAW_ANGLE, YAW_RATE
-from autopilot.modes import LandedState, Mode
 from frames import euler_to_quat, quat_to_matrix
 from sitl.physics import Effects
 from sitl.scenario import Obstacle, Scenario, Wind
@@ -137,17 +136,14 @@ class PackedSim:
         rpy = np.stack([np.zeros(self.V), np.zeros(self.V), yaw], axis=1) if rpy is None else np.asarray(rpy)
         quats = euler_to_quat(rpy[:, 0], rpy[:, 1], rpy[:, 2])
         for k, i in enumerate(rows):
-            p.resetBasePositionAndOrientation(w.bodies[i], pos_w[k].tolist(), quats[k].tolist(), physicsClientId=w.cid)
-            p.resetBaseVelocity(w.bodies[i], vel[k].tolist(), [0.0, 0.0, 0.0], physicsClientId=w.cid)
-            w.rpm[i] = w.models[i].hover_rpm
+            w.teleport(i, pos_w[k], quats[k], vel[k])
             self.hover_frac[i] = w.models[i].hover_rpm / w.models[i].max_rpm
-        w.crashed[rows] = False
         if refresh:
             self.refresh()
-        self._reset_cascade(rows, vel, rpy[:, 2])
+        self.fc.reset_rows(rows, vel, rpy[:, 2])
         self.motor_cmd[rows] = self.hover_frac[rows, None]
         for k, i in enumerate(rows):
-            self._airborne(i, pos_w[k], vel[k], float(rpy[k, 2]))
+            self.swarm.vehicles[i].start_in_air(pos_w[k], vel[k], float(rpy[k, 2]), w.time_s)
         self.active[rows] = True
         self.alt_hold[rows] = np.nan
         if c.level == "velocity":
@@ -155,39 +151,9 @@ class PackedSim:
             t.speed_xy[rows], t.speed_up[rows], t.speed_dn[rows] = c.max_speed_m_s, c.max_climb_m_s, c.max_climb_m_s
         self.min_sep[slot] = np.inf
 
-    def _reset_cascade(self, rows: np.ndarray, vel: np.ndarray, yaw: np.ndarray) -> None:
-        """Clear every controller memory row (integrators, shaped commands), as at a fresh hover."""
-        st = self.fc.state
-        for arr in vars(st).values():
-            if isinstance(arr, np.ndarray):
-                arr[rows] = 0
-        st.vel_shaped[rows] = vel
-        st.yaw_cmd[rows] = yaw
-        st.thrust_ratio[rows] = 1.0
-
-    def _airborne(self, i: int, pos_w: np.ndarray, vel: np.ndarray, yaw: float) -> None:
-        """Put vehicle i's autopilot in the state a finished GUIDED takeoff leaves it in, holding velocity."""
-        v = self.swarm.vehicles[i]
-        v.pos, v.vel, v.yaw, v.has_position = pos_w.copy(), vel.copy(), yaw, True
-        v.thrust_ratio, v.tilt_rad = 1.0, 0.0
-        v.mode, v.armed, v.landed_state, v.phase = Mode.GUIDED, True, LandedState.IN_AIR, ""
-        v.home = pos_w.copy()
-        v.home[2] = 0.0
-        v.crash_since = v.land_detect_since = None
-        v.time_s = self.world.time_s
-        v.battery.used_mah = 0.0
-        v.events.clear()
-        ok, why = v.guided_velocity(vel, yaw=yaw)
-        if not ok:
-            raise RuntimeError(f"vehicle {i}: guided_velocity refused at reset: {why}")
-
     def refresh(self) -> None:
         """After teleports: re-read the true state and take a fresh sensor sample (no stale position fix)."""
-        w = self.world
-        w._read_state()
-        w.vel_prev = w.state.vel_m_s.copy()
-        w.sensors.sample = None
-        w.sensor_sample = w.sensors.update(w.tick, w.time_s, w.state, w.vel_prev, w.cast_ranges)
+        self.world.refresh_state()
 
     def reseed(self, seed: int) -> None:
         """Restart the world's clock, sensor noise, wind gusts and motor noise from `seed` (slots must be placed
@@ -211,16 +177,13 @@ class PackedSim:
         rows = self.rows(slot)[agents]
         for k, i in zip(agents, rows, strict=True):
             spot = self._park_spot(slot, int(k))
-            p.resetBasePositionAndOrientation(w.bodies[i], spot.tolist(), [0, 0, 0, 1], physicsClientId=w.cid)
-            p.resetBaseVelocity(w.bodies[i], [0, 0, 0], [0, 0, 0], physicsClientId=w.cid)
-            w.rpm[i] = w.models[i].hover_rpm
-            w.crashed[i] = False
+            w.teleport(i, spot, np.array([0.0, 0.0, 0.0, 1.0]))
         if refresh:
             self.refresh()
-        self._reset_cascade(rows, np.zeros((rows.size, 3)), np.zeros(rows.size))
+        self.fc.reset_rows(rows, np.zeros((rows.size, 3)), np.zeros(rows.size))
         for k, i in zip(agents, rows, strict=True):
             spot = self._park_spot(slot, int(k))
-            self._airborne(i, spot, np.zeros(3), 0.0)
+            self.swarm.vehicles[i].start_in_air(spot, np.zeros(3), 0.0, w.time_s)
             self.swarm.vehicles[i].guided_position(spot, yaw=0.0)
             self.motor_cmd[i] = self.hover_frac[i]
         self.active[rows] = False
