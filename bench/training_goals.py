@@ -22,6 +22,8 @@ POLICIES = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
 RUNS = (
     ("goto", "goto.pt", "goto", {}),
     ("goto@240Hz", "goto.pt", "goto", {"physics_hz": 240.0}),
+    ("goto_motor", "goto_motor.pt", "goto", {}),
+    ("goto_motor@240Hz", "goto_motor.pt", "goto", {"physics_hz": 240.0}),
     ("swap_4", "swap_4.pt", "swap", {}),
     ("swap_4@240Hz", "swap_4.pt", "swap", {"physics_hz": 240.0}),
     ("swap_4 on 8", "swap_4.pt", "swap", {"n_agents": 8}),

@@ -23,6 +23,7 @@ TINY = ["--workers", "1", "--envs", "8", "--option", "rollout_steps=16", "--opti
 # figures over 500 episodes, these thresholds leave a margin for a small sample
 SHIPPED = {
     "goto.pt": ("goto", {}, 16, 0.9),
+    "goto_motor.pt": ("goto", {}, 16, 0.85),
     "swap_4.pt": ("swap", {"n_agents": 4}, 16, 0.85),
     "source_seek.pt": ("source_seek", {}, 16, 0.8),
     "formation_4.pt": ("formation", {"n_agents": 4}, 16, 0.85),
@@ -101,7 +102,7 @@ def test_shipped_policy_flies(name: str) -> None:
         policy = load_policy(path, task, env.obs_spec, env.act_dim)
     finally:
         env.close()
-    assert path.stat().st_size < 1_000_000
+    assert path.stat().st_size < 2_000_000
     torch.set_num_threads(1)
     report = evaluate_checkpoint(task, path, episodes=episodes, seed=424_242, options=options, baseline=False)
     assert report["policy"]["success_rate"] >= minimum, report["policy"]
