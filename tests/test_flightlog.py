@@ -331,6 +331,24 @@ def test_plot_writes_png(flight: Path, tmp_path: Path) -> None:
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
 
 
+def test_plot_time_axis_is_sim_time_for_a_speedup_flight(tmp_path: Path) -> None:
+    from ground_station.flightlog.tools import _LogData
+    path = tmp_path / "speedup.mcap"
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    with FlightLogWriter(path, {}) as w:
+        for k in range(10):           # --speedup 4: 0.4 sim s per 0.1 s of log (wall) time
+            msg = mav.local_position_ned_encode(1000 + 400 * k, 0.0, 0.0, -1.0, 0, 0, 0)
+            w.add_mavlink(1, "in", msg.pack(mav), msg, log_time_ns=T0 + k * 100_000_000)
+    to_s, label = _LogData(path).time_axis()
+    assert label == "sim time [s]"
+    assert to_s([T0, T0 + 900_000_000, T0 + 1_000_000_000]).tolist() == pytest.approx([0.0, 3.6, 4.0])
+    plain = tmp_path / "no_lpn.mcap"
+    with FlightLogWriter(plain, {}) as w:
+        _heartbeats(w, 3)
+    to_s, label = _LogData(plain).time_axis()
+    assert label == "log time [s]" and to_s([T0 + 2_000_000]).tolist() == pytest.approx([0.002])
+
+
 # --- flushing, truncation and recovery ---------------------------------------------------------
 
 

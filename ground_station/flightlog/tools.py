@@ -9,6 +9,7 @@ import math
 import re
 import struct
 from collections import Counter, defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +96,8 @@ class _LogData:
         self.mission_result: Any = None
         self.scene: Any = None
         self._names: dict[str, dict[int, str]] = {}
+        # per vehicle: (log time ns, its sim time s) from LOCAL_POSITION_NED time_boot_ms
+        self.sim_clock: defaultdict[int | None, list[tuple[int, float]]] = defaultdict(list)
         for m in self.log.messages():
             self._take(m)
 
@@ -139,6 +142,8 @@ class _LogData:
             self.pos["state"][sysid].add(t, _xyz(d.get("pos")))
             self.vel["state"][sysid].add(t, _xyz(d.get("vel")))
         elif _LPN_RE.match(topic):
+            if isinstance(d.get("time_boot_ms"), (int, float)):
+                self.sim_clock[sysid].append((t, float(d["time_boot_ms"]) / 1e3))
             self.pos["lpn"][sysid].add(t, _ned_to_enu(d.get("x"), d.get("y"), d.get("z")))
             self.vel["lpn"][sysid].add(t, _ned_to_enu(d.get("vx"), d.get("vy"), d.get("vz")))
         elif _SPT_OUT_RE.match(topic):
@@ -156,6 +161,30 @@ class _LogData:
                 self.collision_logs.append({"t_ns": t, "message": d.get("message", "")})
         elif _is_collision_topic(topic):
             self.collision_events.append({"t_ns": t, "topic": topic, "payload": d})
+
+    def time_axis(self) -> tuple[Callable[[np.ndarray], np.ndarray], str]:
+        """Log time (ns) -> seconds for plots: sim time (from the vehicles' time_boot_ms) when the log has it,
+        so `--speedup` flights plot at their true rates; else wall-clock seconds since the log start."""
+        t0 = self.start_ns or 0
+
+        def since_start_s(t: Any) -> np.ndarray:   # int64 first: epoch ns do not fit a float's mantissa
+            return (np.asarray(t, dtype=np.int64) - t0).astype(float) / 1e9
+
+        clock = self.sim_clock[min(self.sim_clock, key=lambda k: -1 if k is None else k)] if self.sim_clock else []
+        if len(clock) >= 2:   # one vehicle's clock: separate autopilots need not share one
+            clock.sort()
+            log_s, sim_s = since_start_s([c[0] for c in clock]), np.array([c[1] for c in clock])
+            rate = (sim_s[-1] - sim_s[0]) / max(log_s[-1] - log_s[0], 1e-9)   # sim s per log s, for the ends
+
+            def to_sim(t: Any) -> np.ndarray:
+                x = since_start_s(t)
+                inside = np.interp(x, log_s, sim_s)
+                return np.where(x < log_s[0], sim_s[0] + (x - log_s[0]) * rate,
+                                np.where(x > log_s[-1], sim_s[-1] + (x - log_s[-1]) * rate, inside))
+
+            sim0 = float(to_sim(t0))
+            return (lambda t: to_sim(t) - sim0), "sim time [s]"
+        return since_start_s, "log time [s]"
 
     def positions(self, sysid: int) -> tuple[str, np.ndarray, np.ndarray] | None:
         """Best position source for a vehicle: pose channel, else state, else LOCAL_POSITION_NED."""
@@ -329,7 +358,7 @@ def plot(mcap_path: str | Path, png_path: str | Path, max_vehicle_panels: int = 
     vehicles = sorted(data.vehicles)
     if not vehicles:
         raise LogError(mcap_path, "no vehicles in log (no /vehicleN/... channels)")
-    t0 = data.start_ns or 0
+    to_s, t_label = data.time_axis()
     panels = vehicles[:max_vehicle_panels]
     rows = 1 + math.ceil(len(panels) / 3)
     fig = Figure(figsize=(16, 4.8 * rows))
@@ -343,7 +372,7 @@ def plot(mcap_path: str | Path, png_path: str | Path, max_vehicle_panels: int = 
         p = data.positions(s)
         if p is None:
             continue
-        t, xyz = (p[1] - t0) / 1e9, p[2]
+        t, xyz = to_s(p[1]), p[2]
         (line,) = ax_xy.plot(xyz[:, 0], xyz[:, 1], label=f"vehicle{s}")
         ax_xy.plot(xyz[:1, 0], xyz[:1, 1], "o", color=line.get_color())
         ax_xy.plot(xyz[-1:, 0], xyz[-1:, 1], "x", color=line.get_color())
@@ -353,17 +382,17 @@ def plot(mcap_path: str | Path, png_path: str | Path, max_vehicle_panels: int = 
     ax_xy.set_aspect("equal", adjustable="datalim")
     ax_xy.legend(fontsize=8)
     ax_3d.set(title="3-D trajectories", xlabel="x [m]", ylabel="y [m]", zlabel="z up [m]")
-    ax_alt.set(title="altitude", xlabel="t [s]", ylabel="z up [m]")
+    ax_alt.set(title="altitude", xlabel=t_label, ylabel="z up [m]")
     for i, s in enumerate(panels):
         ax = fig.add_subplot(gs[1 + i // 3, i % 3])
         vel, sp = data.velocities(s), data.setpoint(s)
         for k, (axis, color) in enumerate(zip("xyz", ("tab:red", "tab:green", "tab:blue"), strict=True)):
             if vel is not None:
-                ax.plot((vel[1] - t0) / 1e9, vel[2][:, k], color=color, label=f"v{axis}")
+                ax.plot(to_s(vel[1]), vel[2][:, k], color=color, label=f"v{axis}")
             if sp is not None:
-                ax.step((sp[1] - t0) / 1e9, sp[2][:, k], "--", where="post", color=color, label=f"v{axis} sp")
+                ax.step(to_s(sp[1]), sp[2][:, k], "--", where="post", color=color, label=f"v{axis} sp")
         src = f"{vel[0] if vel else '-'} / {sp[0] if sp else '-'}"
-        ax.set(title=f"vehicle{s}: velocity vs setpoint (ENU) [{src}]", xlabel="t [s]", ylabel="m/s")
+        ax.set(title=f"vehicle{s}: velocity vs setpoint (ENU) [{src}]", xlabel=t_label, ylabel="m/s")
         if vel is not None or sp is not None:
             ax.legend(fontsize=7, ncol=2)
         else:
