@@ -2,7 +2,7 @@
 
 Each policy under ``rl_agents/policies/`` runs ``--episodes`` fresh-seed episodes (seed 1000, never used in
 training) with deterministic actions, next to the scripted baseline on the same episodes, at the options it was
-trained with and at the default 240 Hz physics; ``swap_4.pt`` also flies 8 vehicles. The reports go to
+trained with and at the default 240 Hz physics; ``swap_4.pt`` also flies 8 vehicles and ``swap_8.pt`` 4. The reports go to
 ``rl_agents/policies/eval/<label>.eval.json`` (``--out-dir`` to change) and a table is printed.
 """
 
@@ -27,6 +27,8 @@ RUNS = (
     ("swap_4", "swap_4.pt", "swap", {}),
     ("swap_4@240Hz", "swap_4.pt", "swap", {"physics_hz": 240.0}),
     ("swap_4 on 8", "swap_4.pt", "swap", {"n_agents": 8}),
+    ("swap_8", "swap_8.pt", "swap", {}),
+    ("swap_8 on 4", "swap_8.pt", "swap", {"n_agents": 4}),
     ("source_seek", "source_seek.pt", "source_seek", {}),
     ("source_seek@240Hz", "source_seek.pt", "source_seek", {"physics_hz": 240.0}),
     ("formation_4", "formation_4.pt", "formation", {}),
