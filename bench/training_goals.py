@@ -2,8 +2,8 @@
 
 Each policy under ``rl_agents/policies/`` runs ``--episodes`` fresh-seed episodes (seed 1000, never used in
 training) with deterministic actions, next to the scripted baseline on the same episodes, at the options it was
-trained with and at the default 240 Hz physics; ``swap_4.pt`` also flies 8 vehicles and ``swap_8.pt`` 4. The reports go to
-``rl_agents/policies/eval/<label>.eval.json`` (``--out-dir`` to change) and a table is printed.
+trained with and at the default 240 Hz physics; ``swap_4.pt`` also flies 8 vehicles and ``swap_8.pt`` 4. The
+reports go to ``rl_agents/policies/eval/<label>.eval.json`` (``--out-dir`` to change) and a table is printed.
 """
 
 from __future__ import annotations

@@ -35,6 +35,10 @@ class CommandError(Exception):
     """A command was refused or never acknowledged."""
 
 
+class NoAckError(CommandError):
+    """A command got no COMMAND_ACK after every retry (the vehicle may still have carried it out)."""
+
+
 class Vehicle:
     def __init__(self, link: VehicleLink) -> None:
         self.link = link
@@ -88,7 +92,7 @@ class Vehicle:
         texts = [t for (w, sev, t) in self.state.statustexts if w >= since_wall_s - 0.05 and sev <= 4]
         return texts[-1] if texts else ""
 
-    def command(self, command: int, params: Sequence[float] = (), timeout_s: float = 1.0, retries: int = 3,
+    def command(self, command: int, params: Sequence[float] = (), timeout_s: float = 1.0, retries: int = 5,
                 check: bool = True) -> int:
         """COMMAND_LONG with retry until its COMMAND_ACK; raises CommandError unless ACCEPTED (check)."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -101,7 +105,7 @@ class Vehicle:
                     break
                 self.check_alive()
             else:
-                raise CommandError(f"vehicle {self.sysid} at {self.link.url}: {command_name(command)} not "
+                raise NoAckError(f"vehicle {self.sysid} at {self.link.url}: {command_name(command)} not "
                                    f"acknowledged after {retries + 1} tries")
         if check and ack.result != mavlink.MAV_RESULT_ACCEPTED:
             time.sleep(0.05)
@@ -118,12 +122,21 @@ class Vehicle:
         self.wait_until(lambda s: s.mode == name.upper(), timeout_sim_s, f"mode {name.upper()}")
 
     def arm(self, force: bool = False, timeout_sim_s: float = 5.0) -> None:
-        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1, 2989 if force else 0])
+        self._arm_disarm(True, force)
         self.wait_until(lambda s: s.armed, timeout_sim_s, "armed")
 
     def disarm(self, force: bool = False, timeout_sim_s: float = 5.0) -> None:
-        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0, 21196 if force else 0])
+        self._arm_disarm(False, force)
         self.wait_until(lambda s: not s.armed, timeout_sim_s, "disarmed")
+
+    def _arm_disarm(self, arm: bool, force: bool) -> None:
+        code = (2989 if arm else 21196) if force else 0
+        try:
+            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1 if arm else 0, code])
+        except NoAckError:
+            time.sleep(0.3)     # every ACK lost on a bad link: the heartbeat says whether it worked
+            if self.state.armed != arm:
+                raise
 
     def takeoff(self, alt_m: float, wait: bool = True, timeout_sim_s: float = 30.0) -> None:
         try:
