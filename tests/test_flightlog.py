@@ -342,6 +342,8 @@ def test_plot_time_axis_is_sim_time_for_a_speedup_flight(tmp_path: Path) -> None
     to_s, label = _LogData(path).time_axis()
     assert label == "sim time [s]"
     assert to_s([T0, T0 + 900_000_000, T0 + 1_000_000_000]).tolist() == pytest.approx([0.0, 3.6, 4.0])
+    assert info(path)["sim_duration_s"] == pytest.approx(3.6)
+    assert "0.90 s wall (3.60 s sim)" in format_info(info(path))
     plain = tmp_path / "no_lpn.mcap"
     with FlightLogWriter(plain, {}) as w:
         _heartbeats(w, 3)

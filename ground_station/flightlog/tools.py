@@ -261,6 +261,8 @@ def info(path: str | Path) -> dict[str, Any]:
         raise LogError(path, "no vehicles in log (no /vehicleN/... channels)")
     duration = (data.end_ns - data.start_ns) / 1e9 if data.start_ns is not None else 0.0
     n_events, n_logs = len(data.collision_events), len(data.collision_logs)
+    to_s, t_label = data.time_axis()
+    sim_duration = float(to_s(data.end_ns)) if t_label.startswith("sim") and data.end_ns is not None else None
     return {
         "path": str(data.log.path),
         "truncated": data.log.truncated,
@@ -269,6 +271,7 @@ def info(path: str | Path) -> dict[str, Any]:
         "start_ns": data.start_ns,
         "end_ns": data.end_ns,
         "duration_s": duration,
+        "sim_duration_s": sim_duration,     # None without a LOCAL_POSITION_NED stream
         "message_count": sum(data.channels.values()),
         "channels": dict(sorted(data.channels.items())),
         "schemas": dict(sorted(data.schemas.items())),
@@ -289,7 +292,9 @@ def format_info(summary: dict[str, Any]) -> str:
     for k, v in summary["metadata"].items():
         lines.append(f"  {k}: {v}")
     lines.append(f"vehicles    {', '.join(str(v) for v in summary['vehicles'])}")
-    lines.append(f"duration    {summary['duration_s']:.2f} s, {summary['message_count']} messages")
+    sim = summary.get("sim_duration_s")
+    sim_text = f" ({sim:.2f} s sim)" if sim is not None else ""
+    lines.append(f"duration    {summary['duration_s']:.2f} s wall{sim_text}, {summary['message_count']} messages")
     sep = summary["separation"]
     if sep:
         lines.append(
