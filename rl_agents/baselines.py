@@ -111,7 +111,12 @@ def potential_field_policy(core: SwarmCore, gains: FieldGains | None = None) -> 
         if "ranges" in f:
             r = f["ranges"][..., :4] * c.range_max_m
             rel = np.zeros(r.shape + (d,))
-            rel[..., :2] = RANGE_DIRS * r[..., None]
+            dirs = np.broadcast_to(RANGE_DIRS, r.shape + (2,))
+            if "heading_sin" in c.extra_names:     # rays turn with the body: rotate them into the world frame
+                k = c.extra_names.index("heading_sin")
+                sin, cos = f["extra"][..., k, None], f["extra"][..., k + 1, None]
+                dirs = np.stack([cos * dirs[..., 0] - sin * dirs[..., 1], sin * dirs[..., 0] + cos * dirs[..., 1]], -1)
+            rel[..., :2] = dirs * r[..., None]
             mask = (r < 0.999 * c.range_max_m).astype(float)
             v = _brake(v + _push(rel, mask, g.r_obstacle, g.k_obstacle, g), rel, mask, g)
         return np.clip(v / vmax, -1.0, 1.0)

@@ -241,3 +241,25 @@ def test_action_spec_mismatch_names_both() -> None:
     with pytest.raises(ValueError, match="checkpoint has .*'attitude'.* task has .*'velocity'"):
         env.core.check_action_spec({**env.action_spec, "level": "attitude"})
     env.close()
+
+
+def test_source_seek_yaw_to_travel_turns_the_front_ray_where_it_flies() -> None:
+    env = make_vec_env("source_seek", num_envs=1, seed=1, yaw_to_travel=True, physics_hz=120.0)
+    plain = make_vec_env("source_seek", num_envs=1, seed=1, physics_hz=120.0)
+    try:
+        assert env.obs_dim == plain.obs_dim + 2                      # heading (sin, cos) as extra features
+        obs, _, _ = env.reset()
+        assert abs(math.degrees(math.atan2(obs[0, 0, -2], obs[0, 0, -1]))) < 2.0
+        for _ in range(15):                                          # 1.5 s of "north" at 10 Hz
+            obs, *_ = env.step(np.array([[[0.0, 0.6]]]))
+        heading_deg = math.degrees(math.atan2(obs[0, 0, -2], obs[0, 0, -1]))
+        assert abs(heading_deg - 90.0) < 10.0, heading_deg
+    finally:
+        env.close()
+        plain.close()
+
+
+def test_source_seek_baseline_reads_turning_rays_in_the_world_frame() -> None:
+    r = evaluate("source_seek", "baseline", episodes=32, seed=77, num_envs=32, physics_hz=120.0,
+                 max_speed_m_s=0.5, yaw_to_travel=True)
+    assert r["success_rate"] >= 0.9, r      # 99.6 % over 500 episodes (rl_agents/policies/README.md)

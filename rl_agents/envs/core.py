@@ -214,7 +214,7 @@ class SwarmCore:
             vel[:, :self.A, :task.dims] = a * scale
             if task.n_npcs and self._ctx is not None:
                 vel[:, self.A:] = task.npc_velocity(self._ctx)
-            sim.command_velocity(vel)
+            sim.command_velocity(vel, yaw=task.velocity_yaw(self._ctx, vel))
         elif o.action_level == "attitude":
             tilt, yaw_rate, tmax = sim.cfg.max_tilt_rad, sim.cfg.max_yaw_rate_rad_s, sim.cfg.max_thrust_ratio
             thrust = np.where(a[..., 3] >= 0, 1.0 + a[..., 3] * (tmax - 1.0), 1.0 + a[..., 3])

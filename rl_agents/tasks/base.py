@@ -147,6 +147,10 @@ class Task:
         """(E, n_npcs, 3) velocity setpoints of the scripted vehicles."""
         return np.zeros((self.E, self.n_npcs, 3))
 
+    def velocity_yaw(self, ctx: StepContext | None, vel: np.ndarray) -> np.ndarray | None:
+        """Heading (E, V) rad to fly velocity setpoints `vel` (E, V, 3) with; None holds yaw 0."""
+        return None
+
     def reward(self, ctx: StepContext) -> tuple[np.ndarray, np.ndarray]:
         """(task reward (E, A), at-goal flags (E, A)) after a step."""
         raise NotImplementedError

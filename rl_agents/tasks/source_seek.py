@@ -6,6 +6,9 @@
   ``min_start_source_m`` apart.
 * Observation: four horizontal range finders (front, back, left, right; / 4 m, 1 = nothing in range), the
   distance (/ 5 m, clipped at 3) and bearing (sin, cos) to the source, and the own velocity (2).
+* ``yaw_to_travel``: the vehicle turns to face its velocity setpoint, so the front ray looks where it flies
+  (with a fixed heading the four rays leave the diagonals blind: a pillar at 45 degrees first enters a ray
+  0.21 m away); the heading (sin, cos) is then appended to the observation.
 * Reward: progress toward the source, 0.1 per step at full speed;
   ``-obstacle_penalty clip((obstacle_safe_m - nearest range) / (obstacle_safe_m - 0.15), 0, 1)`` per step near
   obstacles (defaults 0.05 and 0.5 m); -5 on any contact (the episode ends); +5 on success.
@@ -33,6 +36,7 @@ class SourceSeekOptions(TaskOptions):
     success_radius_m: float = 1.0
     obstacle_penalty: float = 0.05
     obstacle_safe_m: float = 0.5
+    yaw_to_travel: bool = False   # head where the velocity setpoint points (the front ray looks ahead)
 
 
 class SourceSeek(ReachTask):
@@ -55,8 +59,27 @@ class SourceSeek(ReachTask):
         return np.array([-10.5, -10.5, 0.15]), np.array([10.5, 10.5, 2.9])
 
     def obs_config(self) -> ObservationConfig:
+        heading = bool(self.o.yaw_to_travel)  # type: ignore[attr-defined]
         return ObservationConfig(dims=2, goal="polar", vel_scale_m_s=self.o.max_speed_m_s, n_ranges=4,
-                                 range_max_m=4.0, pos_scale_m=5.0)
+                                 range_max_m=4.0, pos_scale_m=5.0, extra_dim=2 if heading else 0,
+                                 extra_names=("heading_sin", "heading_cos") if heading else ())
+
+    def extra_obs(self, ctx: StepContext) -> np.ndarray | None:
+        if not self.o.yaw_to_travel:  # type: ignore[attr-defined]
+            return None
+        rot = ctx.rot[:, :self.A]
+        yaw = np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+        return np.stack([np.sin(yaw), np.cos(yaw)], axis=-1)
+
+    def velocity_yaw(self, ctx: StepContext | None, vel: np.ndarray) -> np.ndarray | None:
+        if not self.o.yaw_to_travel:  # type: ignore[attr-defined]
+            return None
+        travel = np.arctan2(vel[..., 1], vel[..., 0])
+        if ctx is None:
+            return travel
+        rot = ctx.rot
+        current = np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+        return np.where(np.linalg.norm(vel[..., :2], axis=-1) > 0.05, travel, current)
 
     def _free_point(self, rng: np.random.Generator) -> np.ndarray:
         c = self.o.clearance_m  # type: ignore[attr-defined]
