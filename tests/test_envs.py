@@ -247,13 +247,17 @@ def test_source_seek_yaw_to_travel_turns_the_front_ray_where_it_flies() -> None:
     env = make_vec_env("source_seek", num_envs=1, seed=1, yaw_to_travel=True, physics_hz=120.0)
     plain = make_vec_env("source_seek", num_envs=1, seed=1, physics_hz=120.0)
     try:
-        assert env.obs_dim == plain.obs_dim + 2                      # heading (sin, cos) as extra features
+        assert env.obs_dim == plain.obs_dim + 10                     # heading (sin, cos), world-frame rays (4 x 2)
+        h = plain.obs_dim                                            # extras: sin, cos, then front x, y, ...
         obs, _, _ = env.reset()
-        assert abs(math.degrees(math.atan2(obs[0, 0, -2], obs[0, 0, -1]))) < 2.0
+        assert abs(math.degrees(math.atan2(obs[0, 0, h], obs[0, 0, h + 1]))) < 2.0
         for _ in range(15):                                          # 1.5 s of "north" at 10 Hz
             obs, *_ = env.step(np.array([[[0.0, 0.6]]]))
-        heading_deg = math.degrees(math.atan2(obs[0, 0, -2], obs[0, 0, -1]))
+        heading_deg = math.degrees(math.atan2(obs[0, 0, h], obs[0, 0, h + 1]))
         assert abs(heading_deg - 90.0) < 10.0, heading_deg
+        front_x, front_y = obs[0, 0, h + 2], obs[0, 0, h + 3]       # the front ray's hit point, world frame
+        assert front_y > 0 and abs(front_x) < 0.2 * front_y
+        assert math.hypot(front_x, front_y) == pytest.approx(obs[0, 0, 5], abs=1e-5)   # = front range / 4 m
     finally:
         env.close()
         plain.close()

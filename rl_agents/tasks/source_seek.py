@@ -8,7 +8,8 @@
   distance (/ 5 m, clipped at 3) and bearing (sin, cos) to the source, and the own velocity (2).
 * ``yaw_to_travel``: the vehicle turns to face its velocity setpoint, so the front ray looks where it flies
   (with a fixed heading the four rays leave the diagonals blind: a pillar at 45 degrees first enters a ray
-  0.21 m away); the heading (sin, cos) is then appended to the observation.
+  0.21 m away); the heading (sin, cos) and each ray's hit point in the world frame (/ 4 m, x and y) are then
+  appended to the observation, so the policy need not learn the rotation between body rays and world bearing.
 * Reward: progress toward the source, 0.1 per step at full speed;
   ``-obstacle_penalty clip((obstacle_safe_m - nearest range) / (obstacle_safe_m - 0.15), 0, 1)`` per step near
   obstacles (defaults 0.05 and 0.5 m); -5 on any contact (the episode ends); +5 on success.
@@ -25,6 +26,8 @@ import numpy as np
 from rl_agents.observations import ObservationConfig
 from rl_agents.tasks.base import REFERENCE_DT, ReachTask, SlotInit, StepContext, TaskOptions
 from sitl.scenario import Obstacle, load_scenario
+
+RAY_DIRS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])   # front, back, left, right (body FLU)
 
 
 @dataclass
@@ -60,16 +63,20 @@ class SourceSeek(ReachTask):
 
     def obs_config(self) -> ObservationConfig:
         heading = bool(self.o.yaw_to_travel)  # type: ignore[attr-defined]
+        names = ("heading_sin", "heading_cos", *(f"ray_{r}_{a}" for r in ("front", "back", "left", "right")
+                                                 for a in ("x", "y"))) if heading else ()
         return ObservationConfig(dims=2, goal="polar", vel_scale_m_s=self.o.max_speed_m_s, n_ranges=4,
-                                 range_max_m=4.0, pos_scale_m=5.0, extra_dim=2 if heading else 0,
-                                 extra_names=("heading_sin", "heading_cos") if heading else ())
+                                 range_max_m=4.0, pos_scale_m=5.0, extra_dim=len(names), extra_names=names)
 
     def extra_obs(self, ctx: StepContext) -> np.ndarray | None:
         if not self.o.yaw_to_travel:  # type: ignore[attr-defined]
             return None
         rot = ctx.rot[:, :self.A]
         yaw = np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
-        return np.stack([np.sin(yaw), np.cos(yaw)], axis=-1)
+        sin, cos = np.sin(yaw)[..., None], np.cos(yaw)[..., None]
+        reach = ctx.ranges[:, :self.A, :4] / 4.0                       # / range_max_m, like the ranges field
+        rays = np.stack([cos * RAY_DIRS[:, 0] - sin * RAY_DIRS[:, 1], sin * RAY_DIRS[:, 0] + cos * RAY_DIRS[:, 1]], -1)
+        return np.concatenate([sin, cos, (rays * reach[..., None]).reshape(reach.shape[:-1] + (8,))], axis=-1)
 
     def velocity_yaw(self, ctx: StepContext | None, vel: np.ndarray) -> np.ndarray | None:
         if not self.o.yaw_to_travel:  # type: ignore[attr-defined]
