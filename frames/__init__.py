@@ -41,6 +41,17 @@ def yaw_enu_to_ned(yaw_enu_rad: np.ndarray | float) -> np.ndarray | float:
 yaw_ned_to_enu = yaw_enu_to_ned  # pi/2 - x is its own inverse
 
 
+def yaw_from_matrix(rot: np.ndarray) -> np.ndarray:
+    """Heading (rad, ENU: 0 = east, counter-clockwise) of body->world rotation matrices (..., 3, 3)."""
+    return np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+
+
+def rotate_xy(xy: np.ndarray, yaw: np.ndarray | float) -> np.ndarray:
+    """Rotate horizontal vectors (..., 2) counter-clockwise by `yaw` (rad; broadcast against xy[..., 0])."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], axis=-1)
+
+
 def wrap_pi(angle: np.ndarray | float) -> np.ndarray | float:
     out = (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
     return float(out) if np.ndim(out) == 0 else out

@@ -27,13 +27,15 @@ from typing import Any
 
 import numpy as np
 
+from frames import rotate_xy, yaw_from_matrix
 from rl_agents.envs.core import SwarmCore
 from rl_agents.observations import ObservationSpec
+from sitl.sensors import RANGE_DIRECTIONS
 from sitl.vehicle_model import GRAVITY_M_S2
 from sitl.world import MAX_VEHICLES
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
-RANGE_DIRS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+RANGE_DIRS = RANGE_DIRECTIONS[:4, :2]   # front, back, left, right (body FLU, horizontal)
 
 
 @dataclass(frozen=True)
@@ -114,8 +116,7 @@ def potential_field_policy(core: SwarmCore, gains: FieldGains | None = None) -> 
             dirs = np.broadcast_to(RANGE_DIRS, r.shape + (2,))
             if "heading_sin" in c.extra_names:     # rays turn with the body: rotate them into the world frame
                 k = c.extra_names.index("heading_sin")
-                sin, cos = f["extra"][..., k, None], f["extra"][..., k + 1, None]
-                dirs = np.stack([cos * dirs[..., 0] - sin * dirs[..., 1], sin * dirs[..., 0] + cos * dirs[..., 1]], -1)
+                dirs = rotate_xy(dirs, np.arctan2(f["extra"][..., k], f["extra"][..., k + 1])[..., None])
             rel[..., :2] = dirs * r[..., None]
             mask = (r < 0.999 * c.range_max_m).astype(float)
             v = _brake(v + _push(rel, mask, g.r_obstacle, g.k_obstacle, g), rel, mask, g)
@@ -175,7 +176,7 @@ def attitude_pid_policy(core: SwarmCore) -> PolicyFn:
     def policy(obs: np.ndarray) -> np.ndarray:
         f = _parse(spec, obs)
         rot = f["attitude"].reshape(obs.shape[:-1] + (3, 3))
-        yaw = np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+        yaw = yaw_from_matrix(rot)
         acc = pid(f)
         fx, fy, fz = acc[..., 0], acc[..., 1], acc[..., 2] + GRAVITY_M_S2
         cy, sy = np.cos(yaw), np.sin(yaw)

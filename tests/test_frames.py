@@ -19,8 +19,10 @@ from frames import (
     quat_to_euler,
     quat_to_matrix,
     quat_to_matrix_into,
+    rotate_xy,
     wrap_pi,
     yaw_enu_to_ned,
+    yaw_from_matrix,
     yaw_ned_to_enu,
 )
 
@@ -136,3 +138,15 @@ def test_local_global_round_trip() -> None:
     assert g1[2] == pytest.approx(498.0)
     g2 = local_enu_to_global(np.array([1000.0, 0.0, 0.0]), *home)
     assert g2[1] > home[1] and g2[0] == pytest.approx(home[0])
+
+
+def test_yaw_from_matrix_and_rotate_xy() -> None:
+    yaws = np.array([-3.0, -0.4, 0.0, 1.2, 3.1])
+    rot = quat_to_matrix(euler_to_quat(0.2, -0.1, yaws))
+    assert np.allclose(yaw_from_matrix(rot), yaws)
+    east = np.array([1.0, 0.0])
+    assert np.allclose(rotate_xy(east, np.pi / 2), [0.0, 1.0])                      # east -> north
+    turned = rotate_xy(np.array([[1.0, 0.0], [0.0, 1.0]]), yaws[:, None])            # (5, 2 vectors, 2)
+    assert turned.shape == (5, 2, 2)
+    assert np.allclose(turned[:, 0], np.stack([np.cos(yaws), np.sin(yaws)], -1))
+    assert np.allclose(turned[:, 1], np.stack([-np.sin(yaws), np.cos(yaws)], -1))

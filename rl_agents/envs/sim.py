@@ -27,7 +27,7 @@ import pybullet as p
 from numba import njit
 
 from autopilot.control import ACC, MOTORS_FLYING, POS, VEL, YAW_ANGLE, YAW_RATE
-from frames import euler_to_quat, quat_to_matrix
+from frames import euler_to_quat, quat_to_matrix, yaw_from_matrix
 from sitl.physics import Effects
 from sitl.scenario import Obstacle, Scenario, Wind
 from sitl.vehicle_model import GRAVITY_M_S2, VehicleModel, load_vehicle_model
@@ -233,7 +233,7 @@ class PackedSim:
         rows = np.flatnonzero(self.active)
         t = self.fc.targets
         rot = self.world.state.rot[rows]
-        yaw = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+        yaw = yaw_from_matrix(rot)
         phi, th = roll.reshape(self.N)[rows], pitch.reshape(self.N)[rows]
         cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(th), np.sin(th), np.cos(phi), np.sin(phi)
         b3 = np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=1)

@@ -23,11 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from frames import rotate_xy, yaw_from_matrix
 from rl_agents.observations import ObservationConfig
 from rl_agents.tasks.base import REFERENCE_DT, ReachTask, SlotInit, StepContext, TaskOptions
 from sitl.scenario import Obstacle, load_scenario
-
-RAY_DIRS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])   # front, back, left, right (body FLU)
+from sitl.sensors import RANGE_DIRECTIONS
 
 
 @dataclass
@@ -71,12 +71,11 @@ class SourceSeek(ReachTask):
     def extra_obs(self, ctx: StepContext) -> np.ndarray | None:
         if not self.o.yaw_to_travel:  # type: ignore[attr-defined]
             return None
-        rot = ctx.rot[:, :self.A]
-        yaw = np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
-        sin, cos = np.sin(yaw)[..., None], np.cos(yaw)[..., None]
+        yaw = yaw_from_matrix(ctx.rot[:, :self.A])
         reach = ctx.ranges[:, :self.A, :4] / 4.0                       # / range_max_m, like the ranges field
-        rays = np.stack([cos * RAY_DIRS[:, 0] - sin * RAY_DIRS[:, 1], sin * RAY_DIRS[:, 0] + cos * RAY_DIRS[:, 1]], -1)
-        return np.concatenate([sin, cos, (rays * reach[..., None]).reshape(reach.shape[:-1] + (8,))], axis=-1)
+        rays = rotate_xy(RANGE_DIRECTIONS[:4, :2], yaw[..., None])     # front, back, left, right in the world
+        hits = (rays * reach[..., None]).reshape(reach.shape[:-1] + (8,))
+        return np.concatenate([np.sin(yaw)[..., None], np.cos(yaw)[..., None], hits], axis=-1)
 
     def velocity_yaw(self, ctx: StepContext | None, vel: np.ndarray) -> np.ndarray | None:
         if not self.o.yaw_to_travel:  # type: ignore[attr-defined]
@@ -84,8 +83,7 @@ class SourceSeek(ReachTask):
         travel = np.arctan2(vel[..., 1], vel[..., 0])
         if ctx is None:
             return travel
-        rot = ctx.rot
-        current = np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+        current = yaw_from_matrix(ctx.rot)
         return np.where(np.linalg.norm(vel[..., :2], axis=-1) > 0.05, travel, current)
 
     def _free_point(self, rng: np.random.Generator) -> np.ndarray:
