@@ -33,8 +33,9 @@ def fly_swap(gs: GroundStation, policy: Policy, seed: int = 0, timeout_sim_s: fl
     gs.wait_ready(timeout_sim_s=60)
     starts, goals = swap_layout(policy, n, seed)
     gs.each(lambda v: v.set_mode("GUIDED"))
-    gs.each(lambda v: v.arm())
-    gs.each(lambda v: v.takeoff(float(starts[0, 2])))
+    # arm and take off per vehicle, with no barrier between: a vehicle left armed on the ground while
+    # the others' lost ACKs are retried would disarm itself after DISARM_DELAY (as ArduCopter does)
+    gs.each(lambda v: (v.arm(), v.takeoff(float(starts[0, 2]))))
     order = assign_targets([v.state.pos_enu_m.tolist() for v in gs.vehicles], starts.tolist())
     starts, goals = starts[order], goals[order]
     gs.add_scene([], goals.tolist())
