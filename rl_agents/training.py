@@ -288,6 +288,8 @@ def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, 
                 return True
         return False
 
+    if config.imitation_steps > 0 and resume is None:
+        meta["imitation"] = _imitate(trainer, factory, config, seed, log)
     try:
         trainer.train(int(steps), callback=on_iteration)
     finally:
@@ -303,6 +305,17 @@ def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, 
     last = [r["success_rate"] for r in rows[-5:] if r.get("episodes")]
     return TrainResult(out_dir, final, trainer.agent_steps, wall, done / max(time.perf_counter() - t_start, 1e-9),
                        float(sum(last) / len(last)) if last else math.nan, rows)
+
+
+def _imitate(trainer: Any, factory: Callable[[], Any], config: MAPPOConfig, seed: int,
+             log: TextIO | None) -> dict[str, Any]:
+    """DAgger warm start of the trainer's actor in an env of its own (`rl_agents.imitation`)."""
+    from rl_agents.imitation import dagger
+    env = factory()
+    try:
+        return dagger(trainer.actor, env, config.imitation_steps, rounds=config.imitation_rounds, seed=seed, log=log)
+    finally:
+        env.close()
 
 
 def _rows_from_metrics(metrics: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -111,6 +111,21 @@ def test_all_dead_batch_leaves_actor_unchanged_but_trains_critic() -> None:
     assert any(not torch.equal(c, p) for c, p in zip(critic_before, trainer.critic.parameters(), strict=True))
 
 
+def test_critic_warmup_iterations_train_only_the_critic() -> None:
+    trainer = MAPPOTrainer(PointNavVecEnv(4, 2, seed=0), MAPPOConfig(rollout_steps=16, seed=0,
+                                                                     critic_warmup_iterations=2))
+    actor_before = [p.detach().clone() for p in trainer.actor.parameters()]
+    critic_before = [p.detach().clone() for p in trainer.critic.parameters()]
+    trainer.train(2 * 16 * 4 * 2)                        # two iterations: the warm-up
+    assert trainer.iteration == 2
+    assert all(torch.equal(a, p) for a, p in zip(actor_before, trainer.actor.parameters(), strict=True))
+    assert any(not torch.equal(c, p) for c, p in zip(critic_before, trainer.critic.parameters(), strict=True))
+    trainer.train(3 * 16 * 4 * 2)                        # the third one moves the actor
+    assert any(not torch.equal(a, p) for a, p in zip(actor_before, trainer.actor.parameters(), strict=True))
+    with pytest.raises(ValueError, match="imitation"):
+        MAPPOConfig(imitation_rounds=0)
+
+
 def test_trainer_takes_a_factory_and_callback_can_stop() -> None:
     cfg = MAPPOConfig(rollout_steps=8, value_norm=False, adv_norm=False, ent_schedule="constant")
     trainer = MAPPOTrainer(lambda: PointNavVecEnv(2, 3, seed=0), cfg)

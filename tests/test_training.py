@@ -119,3 +119,29 @@ def test_target_success_waits_for_a_window_of_episodes(tmp_path: Path) -> None:
     assert result.agent_steps < 200_000                       # it stopped early ...
     assert sum(episodes) >= TARGET_WINDOW_EPISODES            # ... but only once 100 episodes had been judged
     assert sum(episodes[:-1]) < TARGET_WINDOW_EPISODES
+
+
+def test_imitation_warm_start_copies_the_baseline_before_ppo(tmp_path: Path) -> None:
+    from rl_agents.baselines import scripted_policy
+    from rl_agents.training import train_task
+    options = {"rollout_steps": 16, "physics_hz": 120, "imitation_steps": 6_000, "imitation_rounds": 2,
+               "critic_warmup_iterations": 1, "lr_actor": 1e-9}
+    result = train_task("goto", steps=128, seed=2, envs=8, out=tmp_path / "bc", log=None, options=options,
+                        checkpoint_every=0)
+    ckpt = load_checkpoint(result.checkpoint)
+    imitation = ckpt["extra"]["imitation"]
+    assert [r["driver"] for r in imitation["rounds"]] == ["expert", "student"]
+    assert imitation["agent_steps"] >= 6_000 and imitation["samples"] > 5_000
+    assert imitation["rounds"][-1]["mse"] < 0.05
+    assert result.agent_steps == 128                     # PPO's own count; the imitation steps are apart
+    # the warm-started actor acts like the baseline on observations it has never seen
+    env = make_vec_env("goto", num_envs=8, seed=99, **checkpoint_options(result.checkpoint))
+    try:
+        obs, _, _ = env.reset(99)
+        expert = scripted_policy(env.core)(obs)
+        policy = load_policy(result.checkpoint, "goto", env.obs_spec, env.act_dim)
+        with torch.no_grad():
+            student = policy.actor(torch.from_numpy(obs.astype("float32"))).numpy()
+    finally:
+        env.close()
+    assert float(((student.clip(-1, 1) - expert) ** 2).mean()) < 0.05

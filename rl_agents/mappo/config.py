@@ -37,6 +37,9 @@ class MAPPOConfig:
     huber_delta: float | None = 10.0  # None: plain MSE value loss
     target_kl: float | None = None  # stop the epochs of an iteration early once approx_kl exceeds it
     total_steps: int = 0  # schedule horizon in agent steps; 0: the target passed to train()
+    critic_warmup_iterations: int = 0  # first iterations update only the critic (e.g. after a warm start)
+    imitation_steps: int = 0  # `swarm train`: agent steps of DAgger from the scripted baseline before PPO
+    imitation_rounds: int = 4  # DAgger rounds those steps are split into (rl_agents.imitation)
     seed: int = 0
     torch_threads: int = 1
     extra: dict[str, Any] = field(default_factory=dict)  # free-form task settings, carried in checkpoints
@@ -50,6 +53,8 @@ class MAPPOConfig:
                 raise ValueError(f"{name} must be one of {SCHEDULES}, got {getattr(self, name)!r}")
         if self.rollout_steps < 1 or self.epochs < 1 or self.num_minibatches < 1:
             raise ValueError("rollout_steps, epochs and num_minibatches must be >= 1")
+        if self.imitation_steps < 0 or self.imitation_rounds < 1 or self.critic_warmup_iterations < 0:
+            raise ValueError("imitation_steps and critic_warmup_iterations must be >= 0, imitation_rounds >= 1")
         if not 0.0 < self.clip < 1.0:
             raise ValueError(f"clip must be in (0, 1), got {self.clip}")
 

@@ -172,6 +172,7 @@ class MAPPOTrainer:
         else:
             target = ret_t
         mb = max(n // cfg.num_minibatches, 1)
+        train_actor = self.iteration >= cfg.critic_warmup_iterations
         sums: dict[str, float] = {}
         count = 0
         for _ in range(cfg.epochs):
@@ -182,12 +183,13 @@ class MAPPOTrainer:
                     self.actor, obs[idx], actions[idx], old_logp[idx], adv_t[idx], alive[idx],
                     cfg.clip, ent_coef,
                 )
-                self.actor_opt.zero_grad(set_to_none=True)
-                loss_pi.backward()
-                st["actor_grad_norm"] = float(
-                    torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
-                )
-                self.actor_opt.step()
+                if train_actor:
+                    self.actor_opt.zero_grad(set_to_none=True)
+                    loss_pi.backward()
+                    st["actor_grad_norm"] = float(
+                        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
+                    )
+                    self.actor_opt.step()
                 loss_v = value_loss(self.critic(states[idx]), target[idx], cfg.huber_delta)
                 self.critic_opt.zero_grad(set_to_none=True)
                 loss_v.backward()
