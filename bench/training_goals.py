@@ -31,6 +31,8 @@ RUNS = (
     ("swap_8 on 4", "swap_8.pt", "swap", {"n_agents": 4}),
     ("source_seek", "source_seek.pt", "source_seek", {}),
     ("source_seek@240Hz", "source_seek.pt", "source_seek", {"physics_hz": 240.0}),
+    ("source_seek_ppo", "source_seek_ppo.pt", "source_seek", {}),
+    ("source_seek_ppo@240Hz", "source_seek_ppo.pt", "source_seek", {"physics_hz": 240.0}),
     ("formation_4", "formation_4.pt", "formation", {}),
     ("formation_4@240Hz", "formation_4.pt", "formation", {"physics_hz": 240.0}),
 )

@@ -4,7 +4,8 @@
 in an in-process vec env. Round 0 flies the expert (`rl_agents.baselines.scripted_policy`); later rounds fly the
 student (the actor's mean action plus Gaussian ``noise``), so the data covers the states the student reaches,
 not only those the expert does. Every observation of an alive agent is labelled with the expert's action, the
-data set grows over the rounds, and after each round the actor's mean is fitted to it by mean squared error.
+data set grows over the rounds, and after each round the actor's mean is fitted to it by mean squared error
+(Adam, learning rate falling linearly to 0 within each fit, so the fit ends precise rather than noisy).
 The log std is left alone: PPO then fine-tunes from there with its own exploration (``log_std_init``).
 
 The expert sees exactly the observation the actor sees (the baselines read only the observation), so the actor
@@ -31,6 +32,8 @@ def _fit(actor: Actor, obs: np.ndarray, target: np.ndarray, epochs: int, lr: flo
     x, y = torch.from_numpy(obs), torch.from_numpy(target)
     n = len(x)
     batch_size = max(256, min(batch_size, n // 16))     # small data sets still get 16 steps an epoch
+    total = epochs * math.ceil(n / batch_size)           # the learning rate falls linearly to 0 over the fit
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: max(0.0, 1.0 - k / total))
     loss_sum, batches = math.nan, 0
     for _ in range(epochs):
         perm = torch.from_numpy(rng.permutation(n))
@@ -41,6 +44,7 @@ def _fit(actor: Actor, obs: np.ndarray, target: np.ndarray, epochs: int, lr: flo
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            sched.step()
             loss_sum += float(loss.detach())
             batches += 1
     return loss_sum / max(batches, 1)

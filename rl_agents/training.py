@@ -11,6 +11,11 @@ prints one progress line to stderr and appends a row to ``<out>/metrics.csv``; T
 and the metrics, plus ``train_command``, ``seed``, ``wall_time_s`` and ``agent_steps``. ``resume`` continues a
 checkpoint towards the same ``steps`` target with its own config and task options.
 
+With ``imitation_steps`` > 0 a fresh run first warm-starts the actor by DAgger from the task's scripted baseline
+(`rl_agents.imitation`; its figures go into the checkpoint's ``imitation`` entry, its wall time into
+``wall_time_s``, its steps not into ``agent_steps``); ``critic_warmup_iterations`` then lets the critic catch up
+before PPO moves the actor. ``--steps 0`` keeps the imitated actor as it is.
+
 Options (``key=value``) are task options (`rl_agents.registry.option_names`) or `MAPPOConfig` fields; an
 unknown key raises ValueError listing both.
 """

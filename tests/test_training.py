@@ -26,7 +26,8 @@ SHIPPED = {
     "goto_motor.pt": ("goto", {}, 16, 0.85),
     "swap_4.pt": ("swap", {"n_agents": 4}, 16, 0.85),
     "swap_8.pt": ("swap", {"n_agents": 8}, 8, 0.85),
-    "source_seek.pt": ("source_seek", {}, 16, 0.8),
+    "source_seek.pt": ("source_seek", {}, 16, 0.9),
+    "source_seek_ppo.pt": ("source_seek", {}, 16, 0.8),
     "formation_4.pt": ("formation", {"n_agents": 4}, 16, 0.85),
 }
 
