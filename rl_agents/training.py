@@ -185,6 +185,7 @@ class TrainResult:
     agent_steps_per_s: float
     final_success_rate: float
     metrics: list[dict[str, Any]]
+    imitation: dict[str, Any] | None = None  # the DAgger warm start's figures, when one ran
 
 
 def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, seed: int = 0, workers: int = 1,
@@ -309,7 +310,7 @@ def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, 
     done = trainer.agent_steps - steps_start
     last = [r["success_rate"] for r in rows[-5:] if r.get("episodes")]
     return TrainResult(out_dir, final, trainer.agent_steps, wall, done / max(time.perf_counter() - t_start, 1e-9),
-                       float(sum(last) / len(last)) if last else math.nan, rows)
+                       float(sum(last) / len(last)) if last else math.nan, rows, meta.get("imitation"))
 
 
 def _imitate(trainer: Any, factory: Callable[[], Any], config: MAPPOConfig, seed: int,

@@ -38,8 +38,13 @@ def run(args: argparse.Namespace) -> int:
                      envs=args.envs, out=args.out, resume=args.resume, options=parse_options(args.option),
                      command=command, checkpoint_every=args.checkpoint_every, target_success=args.target_success,
                      log=None if args.quiet else sys.stderr, backend_args=args)
-    print(f"trained {res.agent_steps} agent steps in {res.wall_time_s:.1f} s "
-          f"({res.agent_steps_per_s:,.0f} agent-steps/s this run); training success {res.final_success_rate:.3f}")
+    if res.imitation is not None:
+        im, last = res.imitation, res.imitation["rounds"][-1]
+        print(f"imitation: {im['agent_steps']:,} agent steps of DAgger in {im['wall_time_s']:.1f} s; "
+              f"last round ({last['driver']} flew) success {last['success_rate']:.3f}, fit mse {last['mse']:.5f}")
+    success = f"; training success {res.final_success_rate:.3f}" if res.metrics else ""
+    print(f"trained {res.agent_steps} PPO agent steps in {res.wall_time_s:.1f} s wall in all "
+          f"({res.agent_steps_per_s:,.0f} agent-steps/s this run){success}")
     print(f"checkpoint {res.checkpoint}; metrics {res.out_dir / 'metrics.csv'}; "
           f"curve {res.out_dir / 'learning_curve.png'}")
     return 0

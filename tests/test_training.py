@@ -146,3 +146,13 @@ def test_imitation_warm_start_copies_the_baseline_before_ppo(tmp_path: Path) -> 
     finally:
         env.close()
     assert float(((student.clip(-1, 1) - expert) ** 2).mean()) < 0.05
+
+
+def test_train_cli_reports_an_imitation_only_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "bc_only"
+    assert main(["train", "goto", "--steps", "0", "--seed", "1", "--out", str(out), "--option", "imitation_steps=2000",
+                 "--option", "imitation_rounds=1", *TINY]) == 0
+    text = capsys.readouterr().out
+    assert "imitation: 2,000 agent steps of DAgger" in text and "expert flew" in text
+    assert "training success" not in text                  # no PPO episode was played
+    assert load_checkpoint(out / "final.pt")["extra"]["agent_steps"] == 0
