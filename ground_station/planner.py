@@ -5,6 +5,10 @@ At every control tick (the policy's rate, on the vehicles' sim clock) it reads e
 (`rl_agents.observations.build_observations`), runs the actor, and streams velocity setpoints. Between
 policy and link sits a safety layer: stale telemetry makes that vehicle hold, a separation guard and a
 geofence clamp override actions (counted and logged), and NaN or out-of-range actions never reach the wire.
+
+Policies that see range finders get them from DISTANCE_SENSOR (asked for at 20 Hz; a vehicle without fresh
+readings holds), and task-specific features and setpoint headings (source_seek's ``yaw_to_travel``) come from
+the training task itself, fed a `StepContext` built from telemetry (attitude from ATTITUDE).
 """
 
 from __future__ import annotations
@@ -15,12 +19,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from pymavlink import mavutil
 
+from frames import euler_to_quat, quat_to_matrix
 from ground_station.link import LinkError
 from ground_station.station import GroundStation
 from ground_station.vehicle import Vehicle
 from rl_agents.observations import build_observations, obstacle_array
 from rl_agents.policy import Policy
+from rl_agents.tasks.base import StepContext, Task
+
+RANGE_RATE_HZ = 20.0     # DISTANCE_SENSOR rate asked for when the policy sees range finders (the sim's rate)
 
 log = logging.getLogger("swarm.planner")
 ActFn = Callable[[np.ndarray], np.ndarray]
@@ -70,6 +79,13 @@ class Planner:
         self.overrides: dict[str, int] = {"stale_hold": 0, "separation": 0, "fence": 0, "bad_action": 0}
         self.failed: dict[int, str] = {}
         self.min_sep = np.inf
+        fields = {name for name, _ in policy.spec.fields}
+        self.uses_ranges = "ranges" in fields
+        # the training task computes task-specific observation features and setpoint headings from telemetry
+        # exactly as it does in the env (source_seek's yaw_to_travel); tasks without either need no instance
+        self.task = _task_for(policy, len(vehicles)) if fields & {"ranges", "extra"} else None
+        self.uses_extra = "extra" in fields
+        self._ctx: StepContext | None = None
 
     # ---- one tick -------------------------------------------------------------------------------
     def sim_now(self) -> float:
@@ -89,10 +105,31 @@ class Planner:
         alive = np.array([v.sysid not in self.failed for v in self.vehicles])
         pos_clean = np.where(np.isfinite(pos), pos, 0.0)
         vel_clean = np.where(np.isfinite(vel), vel, 0.0)
+        ranges = extra = None
+        if self.uses_ranges:
+            raw = np.array([v.state.ranges_m for v in self.vehicles])
+            fresh &= np.array([np.all(np.isfinite(v.state.ranges_m))
+                               and now - v.state.ranges_sim_s <= self.safety.stale_after_s for v in self.vehicles])
+            ranges = np.where(np.isfinite(raw), raw, self.policy.spec.config.range_max_m)
+        if self.task is not None:
+            self._ctx = self._context(pos_clean, vel_clean, alive, ranges)
+            extra = self.task.extra_obs(self._ctx) if self.uses_extra else None
         obs = build_observations(self.policy.spec, pos_clean[None], vel_clean[None], goal=self.goals[None],
-                                 alive=alive[None],
+                                 alive=alive[None], ranges=None if ranges is None else ranges[None], extra=extra,
                                  obstacles=None if self.obstacle_rows is None else self.obstacle_rows[None])[0]
         return obs, pos_clean, vel_clean, fresh
+
+    def _context(self, pos: np.ndarray, vel: np.ndarray, alive: np.ndarray, ranges: np.ndarray | None) -> StepContext:
+        """The task's view of one step (one env slot) from telemetry: attitude from ATTITUDE, ranges from
+        DISTANCE_SENSOR."""
+        n = len(self.vehicles)
+        rpy = np.array([v.state.rpy_rad for v in self.vehicles])
+        rpy = np.where(np.isfinite(rpy), rpy, 0.0)
+        rot = quat_to_matrix(euler_to_quat(rpy[:, 0], rpy[:, 1], rpy[:, 2]))
+        return StepContext(pos=pos[None], vel=vel[None], rot=rot[None], rates=np.zeros((1, n, 3)),
+                           alive=alive[None], t=np.array([self.sim_now()]), dt=1.0 / self.policy.policy_hz,
+                           actions=np.zeros((1, n, self.policy.act_dim)),
+                           ranges=np.zeros((1, n, 6)) if ranges is None else ranges[None])
 
     def _on_collision_course(self, rel: np.ndarray, rel_vel: np.ndarray) -> bool:
         """Closest approach (constant velocities) nearer than the guard distance, within the time the
@@ -151,6 +188,8 @@ class Planner:
             idx = [self.vehicles.index(v) for v in active]
             sub = d[np.ix_(idx, idx)] + np.eye(len(idx)) * 1e9
             self.min_sep = min(self.min_sep, float(sub.min()))
+        safe = np.zeros_like(cmd)
+        flying = []
         for i, v in enumerate(self.vehicles):
             if v.sysid in self.failed:
                 continue
@@ -160,10 +199,19 @@ class Planner:
                 self._count("stale_hold", v.sysid, {"age_s": self.sim_now() - v.state.position_sim_s})
                 v.send_velocity([0.0, 0.0, 0.0])
                 continue
-            safe = self.safe_velocity(i, cmd[i], pos, vel)
-            v.send_velocity(safe)
-            self.gs.event("planner/setpoint", {"sysid": v.sysid, "vx": float(safe[0]), "vy": float(safe[1]),
-                                               "vz": float(safe[2])})
+            safe[i] = self.safe_velocity(i, cmd[i], pos, vel)
+            flying.append(i)
+        yaw = None if self.task is None else self.task.velocity_yaw(self._ctx, safe[None])
+        for i in flying:
+            v = self.vehicles[i]
+            heading = None if yaw is None else float(yaw[0, i])
+            if heading is None:
+                v.send_velocity(safe[i])
+            else:
+                v.send_velocity(safe[i], heading)
+            self.gs.event("planner/setpoint", {"sysid": v.sysid, "vx": float(safe[i, 0]), "vy": float(safe[i, 1]),
+                                               "vz": float(safe[i, 2]), **({} if heading is None else
+                                                                           {"yaw": heading})})
 
     # ---- the loop -------------------------------------------------------------------------------
     def at_goal(self) -> bool:
@@ -204,6 +252,9 @@ class Planner:
         self.gs.event("planner/start", {"task": self.policy.task, "checkpoint": str(self.policy.path),
                                         "goals": self.goals.tolist(), "policy_hz": self.policy.policy_hz},
                       level="info")
+        if self.uses_ranges:
+            for v in self.vehicles:
+                v.request_interval(mavutil.mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR, RANGE_RATE_HZ)
         reason = "duration elapsed"
         while True:
             now = self.sim_now()
@@ -242,3 +293,11 @@ class Planner:
                                          "failed": {str(k): v for k, v in self.failed.items()}},
                       level="info" if success else "error")
         return result
+
+
+def _task_for(policy: Policy, n_vehicles: int) -> Task:
+    """The policy's training task, with its training options, sized for `n_vehicles` agents."""
+    from rl_agents.registry import make_options, resolve_task
+    cls = resolve_task(policy.task)
+    options = make_options(cls, **{**policy.meta["task_options"], "n_agents": n_vehicles})
+    return cls(options, 1)

@@ -16,6 +16,11 @@ from pymavlink import mavutil
 from frames import ned_to_enu, yaw_ned_to_enu
 
 LANDED_STATES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
+_m = mavutil.mavlink
+# DISTANCE_SENSOR orientation -> index in `VehicleState.ranges_m`: front, back, left, right, up, down
+RANGE_INDEX = {_m.MAV_SENSOR_ROTATION_NONE: 0, _m.MAV_SENSOR_ROTATION_YAW_180: 1,
+               _m.MAV_SENSOR_ROTATION_YAW_270: 2, _m.MAV_SENSOR_ROTATION_YAW_90: 3,
+               _m.MAV_SENSOR_ROTATION_PITCH_90: 4, _m.MAV_SENSOR_ROTATION_PITCH_270: 5}
 
 
 @dataclass
@@ -45,6 +50,9 @@ class VehicleState:
     position_sim_s: float = -1.0         # sim time of the last LOCAL_POSITION_NED
     last_message_wall_s: float = 0.0
     statustexts: list[tuple[float, int, str]] = field(default_factory=list)
+    # range finders (DISTANCE_SENSOR), metres, the sensor's maximum when nothing is in range; NaN until heard
+    ranges_m: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
+    ranges_sim_s: float = -1.0
 
     @property
     def has_position(self) -> bool:
@@ -100,6 +108,11 @@ def update_state(state: VehicleState, msg, now_wall_s: float) -> None:
         state.home_lat_lon_alt = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
     elif kind == "SYSTEM_TIME":
         state.sim_time_s = max(state.sim_time_s, msg.time_boot_ms / 1000.0)
+    elif kind == "DISTANCE_SENSOR":
+        k = RANGE_INDEX.get(msg.orientation)
+        if k is not None and msg.max_distance > 0:
+            state.ranges_m[k] = min(msg.current_distance, msg.max_distance) / 100.0
+            state.ranges_sim_s = msg.time_boot_ms / 1000.0
     elif kind == "MISSION_CURRENT":
         state.mission_seq, state.mission_total = msg.seq, msg.total
     elif kind == "MISSION_ITEM_REACHED":

@@ -17,6 +17,7 @@ from ground_station.state import VehicleState
 
 mavlink = mavutil.mavlink
 VEL_ONLY_MASK = 0x0DC7          # velocity only, yaw ignored
+YAW_IGNORE_BIT = 0x0400
 POS_ONLY_MASK = 0x0DF8          # position only; add 0x0400 to ignore yaw
 STALE_LINK_S = 3.0
 
@@ -170,11 +171,14 @@ class Vehicle:
                                                          n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0)
         self.setpoints_sent += 1
 
-    def send_velocity(self, vel_enu_m_s: Sequence[float]) -> None:
-        """One GUIDED velocity setpoint (renew it within GUID_TIMEOUT, or use a velocity stream)."""
+    def send_velocity(self, vel_enu_m_s: Sequence[float], yaw_enu_rad: float | None = None) -> None:
+        """One GUIDED velocity setpoint, with a heading if given (renew it within GUID_TIMEOUT, or use a
+        velocity stream)."""
         vn, ve, vd = enu_to_ned(np.asarray(vel_enu_m_s, dtype=float))
+        mask = VEL_ONLY_MASK if yaw_enu_rad is None else VEL_ONLY_MASK & ~YAW_IGNORE_BIT
+        yaw = 0.0 if yaw_enu_rad is None else float(yaw_enu_to_ned(yaw_enu_rad))
         self.link.mav.set_position_target_local_ned_send(0, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED,
-                                                         VEL_ONLY_MASK, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0)
+                                                         mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, 0)
         self.setpoints_sent += 1
 
     def goto(self, pos_enu_m: Sequence[float], tolerance_m: float = 0.2, timeout_sim_s: float = 60.0,

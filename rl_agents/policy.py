@@ -109,12 +109,12 @@ def load_policy(path: str | Path, task: str | None = None, obs_spec: Observation
     return Policy(path, meta, spec, load_actor(path))
 
 
-def scripted_baseline(task: str, n_agents: int, seed: int = 0) -> Policy:
-    """The task's scripted baseline (potential field / PID) wrapped as a Policy with the task's metadata, so
-    the planner can fly it over MAVLink exactly as it flies a trained actor."""
+def scripted_baseline(task: str, n_agents: int, seed: int = 0, **options: Any) -> Policy:
+    """The task's scripted baseline (potential field / PID) wrapped as a Policy with the task's metadata (and
+    task `options`), so the planner can fly it over MAVLink exactly as it flies a trained actor."""
     from rl_agents.baselines import scripted_policy
     from rl_agents.registry import make_vec_env
-    env = make_vec_env(task, num_envs=1, seed=seed, n_agents=n_agents)
+    env = make_vec_env(task, num_envs=1, seed=seed, **{**options, "n_agents": n_agents})
     try:
         core = env.core
         act = scripted_policy(core)

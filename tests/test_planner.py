@@ -139,3 +139,39 @@ def test_planner_refuses_goal_shape_mismatch(n: int) -> None:
     policy = scripted_baseline("swap", n)
     with pytest.raises(ValueError, match=r"goals must be shape \(2, 3\)"):
         Planner(None, [object(), object()], policy, np.zeros((3, 3)))   # type: ignore[arg-type]
+
+
+def test_source_seek_policy_flies_the_room_on_its_range_finders_over_mavlink(sim_process, tmp_path: Path) -> None:
+    from ground_station.planner import Planner
+    sim = sim_process(1, speedup=5, extra=["--scenario", "room"])
+    policy = load_policy(REPO / "rl_agents" / "policies" / "source_seek.pt", task="source_seek")
+    # from the start (-8, -8) the straight line passes 0.9 m from the pillar at (-4, -5.5) (0.4 m from its surface)
+    goal = np.array([[-1.0, -1.5, 1.0]])
+    log = tmp_path / "seek.mcap"
+    seen: list[np.ndarray] = []
+    with GroundStation(sitl_urls(1, sim.udp_base), log) as gs:
+        v = gs.vehicles[0]
+        gs.wait_ready(timeout_sim_s=60)
+        v.set_mode("GUIDED")
+        v.arm()
+        v.takeoff(1.0)
+        planner = Planner(gs, gs.vehicles, policy, goal)
+        observe = planner.observe
+
+        def spy():
+            out = observe()
+            seen.append(np.array([*v.state.ranges_m[:4], v.state.rpy_rad[2], *v.state.pos_enu_m[:2]]))
+            return out
+        planner.observe = spy
+        result = planner.run(duration_sim_s=60)
+        v.land(timeout_sim_s=60)
+    track = np.array(seen)
+    assert result.success, result
+    assert info(log)["collisions"] == 0
+    assert np.all(np.isfinite(track[:, :4]))
+    assert track[:, :4].min() < 1.0                  # the pillar came within range of a side ray ...
+    pillar_distance = np.linalg.norm(track[:, 5:7] - [-4.0, -5.5], axis=1)
+    assert pillar_distance.min() > 0.75              # ... and was passed well clear (in-process: 0.93 m)
+    assert np.abs(track[:, 4]).max() > 0.3           # it turned to face its travel (yaw_to_travel)
+    setpoints = _events(log, "/planner/setpoint")
+    assert setpoints and all("yaw" in s for s in setpoints)
