@@ -86,7 +86,7 @@ class SourceSeek(ReachTask):
         current = yaw_from_matrix(ctx.rot)
         return np.where(np.linalg.norm(vel[..., :2], axis=-1) > 0.05, travel, current)
 
-    def _free_point(self, rng: np.random.Generator) -> np.ndarray:
+    def free_point(self, rng: np.random.Generator) -> np.ndarray:
         c = self.o.clearance_m  # type: ignore[attr-defined]
         lim = 10.0 - c
         for _ in range(10_000):
@@ -98,9 +98,9 @@ class SourceSeek(ReachTask):
     def reset_slot(self, e: int, rng: np.random.Generator) -> SlotInit:
         o = self.o
         alt = o.altitude_m  # type: ignore[attr-defined]
-        source = self._free_point(rng)
+        source = self.free_point(rng)
         while True:
-            start = self._free_point(rng)
+            start = self.free_point(rng)
             if np.linalg.norm(start - source) >= o.min_start_source_m:  # type: ignore[attr-defined]
                 break
         self.goal[e, 0] = [source[0], source[1], alt]
