@@ -14,7 +14,7 @@ import numpy as np
 from ground_station.link import LinkError
 from ground_station.mission_file import MissionFile, Step, assign_targets, formation_positions
 from ground_station.missions import upload_mission
-from ground_station.station import GroundStation
+from ground_station.station import GroundStation, request_streams
 from ground_station.vehicle import CommandError, Vehicle
 
 log = logging.getLogger("swarm.fly")
@@ -47,7 +47,7 @@ class MissionRunner:
         self.active: list[Vehicle] = list(gs.vehicles)
         self.failed: dict[int, str] = {}
         self.handlers: dict[str, VehicleStep] = {
-            "wait_ready": lambda v, s, r: v.wait_ready(s.timeout_s),
+            "wait_ready": _wait_ready,
             "arm": lambda v, s, r: v.arm(force=s.options.get("force", False)),
             "disarm": lambda v, s, r: v.disarm(force=s.options.get("force", False)),
             "set_mode": lambda v, s, r: v.set_mode(s.options["mode"]),
@@ -234,6 +234,13 @@ def policy_goals(spec, vehicles: list[Vehicle]) -> np.ndarray:
         goals[:, 2] = pos[:, 2]
         return goals
     return np.array([spec[v.sysid] for v in vehicles], dtype=float)
+
+
+def _wait_ready(v: Vehicle, step: Step, runner: MissionRunner) -> None:
+    v.wait_heartbeat()
+    if runner.gs.request_streams:
+        request_streams(v)              # the telemetry rates the planner and goto legs rely on
+    v.wait_ready(step.timeout_s)
 
 
 def _run_policy(step: Step, runner: MissionRunner) -> None:

@@ -25,6 +25,12 @@ STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0, mavlink.MAVL
                    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 2.0}
 
 
+def request_streams(vehicle: Vehicle) -> None:
+    """Ask `vehicle` for the telemetry rates the ground station and the planner rely on (STREAM_RATES_HZ)."""
+    for msg_id, rate in STREAM_RATES_HZ.items():
+        vehicle.request_interval(msg_id, rate)
+
+
 def sitl_urls(n_vehicles: int, udp_base: int = 14550, sysid_base: int = 1) -> dict[int, str]:
     """The `swarm sim` / ArduPilot SITL layout: vehicle i pushes to UDP udp_base + 10 i."""
     return {sysid_base + i: f"udpin:127.0.0.1:{udp_base + 10 * i}" for i in range(n_vehicles)}
@@ -112,8 +118,7 @@ class GroundStation:
             v.wait_heartbeat(max(0.1, deadline - time.monotonic()))
         if self.request_streams:
             for v in self.vehicles:
-                for msg_id, rate in STREAM_RATES_HZ.items():
-                    v.request_interval(msg_id, rate)
+                request_streams(v)
 
     def each(self, fn: Callable[[Vehicle], object], vehicles: Sequence[Vehicle] | None = None) -> None:
         """Run `fn(vehicle)` for every vehicle in parallel threads; re-raise the first failure."""

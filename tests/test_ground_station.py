@@ -89,6 +89,10 @@ steps:
     summary = info(log)
     assert summary["vehicles"] == [1, 2, 3]
     assert summary["separation"]["min_3d_m"] > 0.5
+    # the wait_ready step asked for the ground station's stream rates (LOCAL_POSITION_NED at 50 Hz, not the
+    # vehicle's 4 Hz default)
+    positions = sum(1 for m in _raw_types(log, 1) if m.get_type() == "LOCAL_POSITION_NED")
+    assert positions > 30 * summary["sim_duration_s"] * 0.8, (positions, summary["sim_duration_s"])
     tlog = tmp_path / "flight.tlog"
     frames = export_tlog(log, tlog)
     raw = sum(n for topic, n in summary["channels"].items() if "/mavlink/" in topic)
@@ -294,3 +298,12 @@ def test_collision_is_reported_over_mavlink_and_counted_in_the_log(sim_process, 
     speed = float(texts[0].split(" at ")[1].split(" m/s")[0])
     assert 0.5 < speed < 1.5
     assert info(log)["collisions"] >= 1
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "missions").glob("*.yaml")), ids=lambda p: p.name)
+def test_shipped_missions_load(path: Path) -> None:
+    mission = load_mission_file(path)
+    assert mission.steps and mission.urls
+    for step in mission.steps:
+        if step.kind == "run_policy":
+            assert (path.parent / step.options["checkpoint"]).resolve().is_file()
