@@ -61,6 +61,25 @@ def over_mavlink(policy, episodes: int, seed: int, n: int, speedup: float, udp_b
             "min_separation_m": float(min(r["min_separation_m"] for r in results)), "episode_list": results}
 
 
+def print_report(label: str, episodes: int, policy_path, local: dict, remote: dict, wall_local_s: float,
+                 wall_remote_s: float, rows=(), json_path: str | None = None) -> None:
+    """The side-by-side table (success, time to goal and their goals, extra `rows` of (name, key, format))."""
+    dsucc = 100 * (remote["success_rate"] - local["success_rate"])
+    ratio = remote["time_to_goal_s"] / local["time_to_goal_s"] if local["time_to_goal_s"] else float("nan")
+    print(f"\nparity: {label}, {episodes} episodes per side, policy {policy_path}")
+    print(f"{'':22}{'in-process':>14}{'over MAVLink':>14}")
+    print(f"{'success rate':22}{local['success_rate']:>14.3f}{remote['success_rate']:>14.3f}   "
+          f"diff {dsucc:+.1f} points (goal within 2)")
+    print(f"{'mean time to goal s':22}{local['time_to_goal_s']:>14.2f}{remote['time_to_goal_s']:>14.2f}   "
+          f"ratio {ratio:.3f} (goal within 1.10)")
+    for name, key, fmt in rows:
+        print(f"{name:22}{local[key]:>14{fmt}}{remote[key]:>14{fmt}}")
+    print(f"{'wall s':22}{wall_local_s:>14.1f}{wall_remote_s:>14.1f}")
+    if json_path:
+        Path(json_path).write_text(json.dumps({"in_process": {k: v for k, v in local.items() if k != "episode_list"},
+                                               "mavlink": remote}, indent=1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=str(REPO / "rl_agents" / "policies" / "swap_4.pt"))
@@ -78,20 +97,8 @@ def main() -> None:
     t1 = time.monotonic()
     remote = over_mavlink(policy, args.episodes, args.seed, args.vehicles, args.speedup, args.udp_base)
     t2 = time.monotonic()
-    dsucc = 100 * (remote["success_rate"] - local["success_rate"])
-    ratio = remote["time_to_goal_s"] / local["time_to_goal_s"] if local["time_to_goal_s"] else float("nan")
-    print(f"\nparity: swap, {args.vehicles} vehicles, {args.episodes} episodes per side, policy {policy.path}")
-    print(f"{'':22}{'in-process':>14}{'over MAVLink':>14}")
-    print(f"{'success rate':22}{local['success_rate']:>14.3f}{remote['success_rate']:>14.3f}   "
-          f"diff {dsucc:+.1f} points (goal within 2)")
-    print(f"{'mean time to goal s':22}{local['time_to_goal_s']:>14.2f}{remote['time_to_goal_s']:>14.2f}   "
-          f"ratio {ratio:.3f} (goal within 1.10)")
-    print(f"{'min separation m':22}{local['min_separation_m']:>14.2f}{remote['min_separation_m']:>14.2f}")
-    print(f"{'wall s':22}{t1 - t0:>14.1f}{t2 - t1:>14.1f}")
-    if args.json:
-        Path(args.json).write_text(json.dumps({"in_process": {k: v for k, v in local.items() if k != "episode_list"},
-                                               "mavlink": remote}, indent=1))
-
+    print_report(f"swap, {args.vehicles} vehicles", args.episodes, policy.path, local, remote, t1 - t0, t2 - t1,
+                 rows=[("min separation m", "min_separation_m", ".2f")], json_path=args.json)
 
 if __name__ == "__main__":
     main()

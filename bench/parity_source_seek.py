@@ -13,7 +13,6 @@ contact (the simulator's "Collision" STATUSTEXT). Both sides run the SITL's phys
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import subprocess
 import sys
@@ -25,6 +24,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from bench.parity import print_report  # noqa: E402
 from ground_station.planner import Planner  # noqa: E402
 from ground_station.station import GroundStation, sitl_urls  # noqa: E402
 from rl_agents.baselines import evaluate  # noqa: E402
@@ -97,20 +97,8 @@ def main() -> None:
     t1 = time.monotonic()
     remote = over_mavlink(policy, options, args.episodes, args.seed, args.speedup, args.udp_base)
     t2 = time.monotonic()
-    dsucc = 100 * (remote["success_rate"] - local["success_rate"])
-    ratio = remote["time_to_goal_s"] / local["time_to_goal_s"] if local["time_to_goal_s"] else float("nan")
-    print(f"\nparity: source_seek, {args.episodes} episodes per side, policy {policy.path}")
-    print(f"{'':22}{'in-process':>14}{'over MAVLink':>14}")
-    print(f"{'success rate':22}{local['success_rate']:>14.3f}{remote['success_rate']:>14.3f}   "
-          f"diff {dsucc:+.1f} points (goal within 2)")
-    print(f"{'episodes with contact':22}{local['collision_episodes']:>14d}{remote['collision_episodes']:>14d}")
-    print(f"{'mean time to goal s':22}{local['time_to_goal_s']:>14.2f}{remote['time_to_goal_s']:>14.2f}   "
-          f"ratio {ratio:.3f} (goal within 1.10)")
-    print(f"{'wall s':22}{t1 - t0:>14.1f}{t2 - t1:>14.1f}")
-    if args.json:
-        Path(args.json).write_text(json.dumps({"in_process": {k: v for k, v in local.items() if k != "episode_list"},
-                                               "mavlink": remote}, indent=1))
-
+    print_report("source_seek", args.episodes, policy.path, local, remote, t1 - t0, t2 - t1,
+                 rows=[("episodes with contact", "collision_episodes", "d")], json_path=args.json)
 
 if __name__ == "__main__":
     main()
