@@ -74,7 +74,6 @@ def dagger(actor: Actor, env: Any, steps: int, rounds: int = 4, epochs: int = 10
     for r in range(rounds):
         driver = "expert" if r == 0 else "student"
         episodes: list[dict[str, Any]] = []
-        actor.eval()
         for _ in range(steps_per_round):
             obs = np.ascontiguousarray(obs, dtype=np.float32)
             label = np.clip(expert(obs), -1.0, 1.0).astype(np.float32)
@@ -92,15 +91,13 @@ def dagger(actor: Actor, env: Any, steps: int, rounds: int = 4, epochs: int = 10
                 expert.reset(dones)
             episodes += [infos[e]["episode"] for e in np.flatnonzero(dones) if "episode" in infos[e]]
             agent_steps += per_step
-        actor.train()
-        mse = _fit(actor, np.concatenate(data_obs), np.concatenate(data_act), epochs, lr, batch_size, rng)
+        samples = np.concatenate(data_obs)
+        mse = _fit(actor, samples, np.concatenate(data_act), epochs, lr, batch_size, rng)
         success = float(np.mean([bool(e.get("success")) for e in episodes])) if episodes else math.nan
         history.append({"round": r, "driver": driver, "episodes": len(episodes), "success_rate": success,
                         "mse": mse})
         if log is not None:
             print(f"imitation round {r + 1}/{rounds} ({driver} flew): {len(episodes)} episodes, success "
-                  f"{success:.3f}; fit on {sum(len(o) for o in data_obs):,} samples, mse {mse:.5f}",
-                  file=log, flush=True)
-    actor.eval()
-    return {"agent_steps": agent_steps, "samples": int(sum(len(o) for o in data_obs)), "rounds": history,
+                  f"{success:.3f}; fit on {len(samples):,} samples, mse {mse:.5f}", file=log, flush=True)
+    return {"agent_steps": agent_steps, "samples": sum(len(o) for o in data_obs), "rounds": history,
             "wall_time_s": time.perf_counter() - t0}

@@ -179,10 +179,11 @@ class MAPPOTrainer:
             perm = torch.from_numpy(self._rng.permutation(n))
             for start in range(0, mb * cfg.num_minibatches, mb):
                 idx = perm[start : start + mb]
-                loss_pi, st = actor_loss(
-                    self.actor, obs[idx], actions[idx], old_logp[idx], adv_t[idx], alive[idx],
-                    cfg.clip, ent_coef,
-                )
+                with torch.set_grad_enabled(train_actor):   # critic warm-up: the stats only, no graph
+                    loss_pi, st = actor_loss(
+                        self.actor, obs[idx], actions[idx], old_logp[idx], adv_t[idx], alive[idx],
+                        cfg.clip, ent_coef,
+                    )
                 if train_actor:
                     self.actor_opt.zero_grad(set_to_none=True)
                     loss_pi.backward()
