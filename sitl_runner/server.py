@@ -81,7 +81,7 @@ class SwarmServer:
         self.tcp: list[TcpServerLink] = []
         try:
             for i, ap in enumerate(self.swarm.vehicles):
-                ep = VehicleEndpoint(ap, self.sysid(i), origin, boot, cfg.signing_key)
+                ep = VehicleEndpoint(ap, self.sysid(i), origin, boot, cfg.signing_key, self._signing_state_path(i))
                 udp = UdpLink(cfg.bind, [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i), *cfg.outs])
                 self.udp.append(udp)
                 tcp = TcpServerLink(cfg.bind, cfg.tcp_base + PORT_STRIDE * i if cfg.tcp_base else 0)
@@ -92,7 +92,7 @@ class SwarmServer:
                 tcp.on_accept = lambda c, link=tcp, e=ep: self.selector.register(c, selectors.EVENT_READ, (link, e))
                 tcp.on_close = self.selector.unregister
                 self.endpoints.append(ep)
-        except OSError:                    # e.g. a port in use: release what was opened, save nothing
+        except (OSError, ValueError):      # a port in use, a bad signing state file: release what was opened
             self._close_links()
             self.swarm.close()
             raise
@@ -106,6 +106,12 @@ class SwarmServer:
 
     def _param_path(self, i: int) -> Path | None:
         return Path(self.cfg.param_dir) / f"vehicle{self.sysid(i)}.parm" if self.cfg.param_dir else None
+
+    def _signing_state_path(self, i: int) -> Path | None:
+        """Where vehicle i keeps its signing clock between runs (with a key and a --param-dir)."""
+        if not (self.cfg.param_dir and self.cfg.signing_key):
+            return None
+        return Path(self.cfg.param_dir) / f"vehicle{self.sysid(i)}.signing.json"
 
     def _initial_params(self, i: int) -> ParamTable:
         from sitl.vehicle_model import load_vehicle_model
@@ -238,6 +244,8 @@ class SwarmServer:
         try:
             self.save_params()
         finally:
+            for ep in self.endpoints:
+                ep.close()
             self._close_links()
             self.swarm.close()
 

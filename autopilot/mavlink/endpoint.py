@@ -2,12 +2,11 @@
 autopilot, and sends heartbeats, streams, replies and STATUSTEXTs, all on the sim clock.
 
 Bad input never escapes: a malformed, unsigned, mistargeted or unknown packet is counted and
-dropped (SYS_STATUS.errors_comm and a log line) and the vehicle flies on.
+dropped (SYS_STATUS.errors_comm and a log line) and the vehicle flies on. Signing: autopilot.mavlink.signing.
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import struct
 import time
@@ -20,39 +19,20 @@ from autopilot.mavlink.commands import handle_command
 from autopilot.mavlink.mission_service import MissionService
 from autopilot.mavlink.param_service import ParamService
 from autopilot.mavlink.setpoints import apply_global_int, apply_local_ned
+from autopilot.mavlink.signing import SigningError, SigningKeyError, VehicleSigning, load_signing_key
 from autopilot.mavlink.streams import GOLDEN, StreamScheduler
 from autopilot.mavlink.telemetry import TelemetryBuilder, VehicleView
 from autopilot.modes import VehicleAutopilot
 
 log = logging.getLogger("swarm.mavlink")
 COMPONENT_ID = mav.MAV_COMP_ID_AUTOPILOT1
-SIGNING_EPOCH_UNIX_S = 1420070400      # MAVLink 2 signing timestamps count 10 us units from 2015-01-01
 FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 128, 129, 10
 FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS = 1, 2
 MAX_PARSERS = 64                       # per-peer parsers kept (oldest forgotten first)
 MAX_DATAGRAM = 1472                    # bytes of MAVLink frames per UDP datagram (fits an Ethernet MTU)
 DROP_LOG_INTERVAL_S = 1.0              # wall seconds between drop log lines per vehicle
 
-
-class SigningKeyError(ValueError):
-    """A signing key file is missing, empty or not a 32-byte key."""
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """A key file holds 64 hex characters (the raw 32-byte key) or a passphrase (SHA-256 of it, as
-    MAVProxy's `signing setup` does)."""
-    path = Path(path)
-    if not path.is_file():
-        raise SigningKeyError(f"{path}: signing key file not found")
-    text = path.read_text().strip()
-    if not text:
-        raise SigningKeyError(f"{path}: signing key file is empty")
-    try:
-        if len(text) == 64:
-            return bytes.fromhex(text)
-    except ValueError:
-        pass
-    return hashlib.sha256(text.encode()).digest()
+__all__ = ["VehicleEndpoint", "SigningError", "SigningKeyError", "load_signing_key"]
 
 
 class _Sink:
@@ -95,15 +75,15 @@ class _Sink:
             link.send(data)
 
 
-def _signing_timestamp() -> int:
-    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
-
-
 class VehicleEndpoint:
-    """The MAVLink face of one VehicleAutopilot: sysid `sysid`, component 1, on every link in `links`."""
+    """The MAVLink face of one VehicleAutopilot: sysid `sysid`, component 1, on every link in `links`.
+
+    With `signing_key`, every link requires MAVLink 2 signing; `signing_state` (a file) keeps the signing clock
+    across runs."""
 
     def __init__(self, ap: VehicleAutopilot, sysid: int, origin: tuple[float, float, float],
-                 boot_unix_s: float | None = None, signing_key: bytes | None = None) -> None:
+                 boot_unix_s: float | None = None, signing_key: bytes | None = None,
+                 signing_state: str | Path | None = None) -> None:
         self.ap, self.sysid, self.origin = ap, sysid, origin
         self.links: list = []
         self.tx_frames = 0
@@ -113,9 +93,7 @@ class VehicleEndpoint:
         self.drops: Counter[str] = Counter()            # packets refused, by reason (SYS_STATUS.errors_comm)
         self.setpoints_rejected: Counter[str] = Counter()   # well-formed setpoints the autopilot ignored
         self.rx_messages = 0
-        self.signing_key: bytes | None = None
-        if signing_key is not None:
-            self.set_signing_key(signing_key)
+        self.signing = VehicleSigning(self.m.signing, signing_key, signing_state)
         self.streams = StreamScheduler(phase=(sysid * GOLDEN) % 1.0)
         self.telemetry = TelemetryBuilder(self.m, ap, *origin, boot_unix_s if boot_unix_s is not None else time.time())
         self.params = ParamService(self.m, ap.params, self.say)
@@ -145,27 +123,13 @@ class VehicleEndpoint:
             return []
         return self.telemetry.build(msg_id, self.view)
 
-    # ---- signing ----------------------------------------------------------------------------
-    def set_signing_key(self, key: bytes | None, timestamp: int | None = None) -> None:
-        """Sign outgoing and require signed incoming packets; None (or an all-zero key) turns signing off."""
-        if key is not None and not any(key):
-            key = None
-        if key is not None and len(key) != 32:
-            raise SigningKeyError(f"signing key must be 32 bytes, got {len(key)}")
-        self.signing_key = key
-        self.m.signing.secret_key = key
-        self.m.signing.sign_outgoing = key is not None
-        self.m.signing.timestamp = max(timestamp or 0, _signing_timestamp())
-        for parser in self.parsers.values():
-            self._configure_parser(parser)
+    @property
+    def signing_key(self) -> bytes | None:
+        return self.signing.key
 
-    def _configure_parser(self, parser: mav.MAVLink) -> None:
-        parser.signing.secret_key = self.signing_key
-        if self.signing_key is not None:
-            parser.signing.timestamp = max(parser.signing.timestamp, _signing_timestamp())
-            parser.signing.allow_unsigned_callback = lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS
-        else:
-            parser.signing.allow_unsigned_callback = None
+    def close(self) -> None:
+        """Keep what must outlive the run (the signing clock)."""
+        self.signing.close()
 
     # ---- incoming ---------------------------------------------------------------------------
     def _drop(self, reason: str) -> None:
@@ -179,10 +143,6 @@ class VehicleEndpoint:
     @staticmethod
     def _bad_data_reason(msg) -> str:
         reason = str(getattr(msg, "reason", "")).lower()
-        if "signature" in reason:
-            data = bytes(getattr(msg, "data", b""))
-            signed = len(data) > 2 and data[0] == mav.PROTOCOL_MARKER_V2 and data[2] & mav.MAVLINK_IFLAG_SIGNED
-            return "bad_signature" if signed else "unsigned"
         if "prefix" in reason:
             return "garbage"
         if "crc" in reason:
@@ -196,9 +156,8 @@ class VehicleEndpoint:
         if parser is None:
             if len(self.parsers) >= MAX_PARSERS:
                 del self.parsers[next(iter(self.parsers))]
-            parser = mav.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPONENT_ID)
-            parser.robust_parsing = True
-            self._configure_parser(parser)
+            parser = mav.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPONENT_ID)   # framing only: no key,
+            parser.robust_parsing = True                      # signatures are checked by self.signing
             self.parsers[source] = parser
         return parser
 
@@ -249,6 +208,12 @@ class VehicleEndpoint:
             if kind.startswith("UNKNOWN_"):
                 self._drop("unknown_id")
                 continue
+            if self.signing.key is not None:
+                refused = self.signing.check(msg.get_msgbuf(), msg.get_srcSystem(), msg.get_srcComponent(),
+                                             msg.get_msgId())
+                if refused:
+                    self._drop(refused)
+                    continue
             self.rx_messages += 1
             try:
                 self.dispatch(msg)
@@ -300,12 +265,11 @@ class VehicleEndpoint:
         elif kind == "FILE_TRANSFER_PROTOCOL":
             self._ftp_nak(msg)
         elif kind == "SETUP_SIGNING":
-            if self.ap.armed:
+            if self.ap.armed:                               # ArduPilot: "Won't setup signing when armed"
                 self.say(4, "Signing: refused while armed")
             else:
-                key = bytes(msg.secret_key)
-                self.set_signing_key(key, int(msg.initial_timestamp))
-                self.say(6, "Signing: key set" if any(key) else "Signing: disabled")
+                done, text = self.signing.setup(bytes(msg.secret_key), int(msg.initial_timestamp))
+                self.say(6 if done else 4, text)
 
     def _setpoint_result(self, result: tuple[bool, str]) -> None:
         """A well-formed setpoint the autopilot refused (not GUIDED, not flying, bad values): counted apart from
@@ -338,6 +302,7 @@ class VehicleEndpoint:
 
     def _update(self, view: VehicleView) -> None:
         self.now_s, self.view = view.time_s, view
+        self.signing.tick()
         heartbeat_now = False
         events = self.ap.events
         while events:
