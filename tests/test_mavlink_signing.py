@@ -17,6 +17,7 @@ from conftest import Gcs, Loop, ThreadedSim, free_ports, wait_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.mavlink.endpoint import SigningKeyError, load_signing_key
+from autopilot.mavlink.signing import MAX_STREAMS, NEW_STREAM_WINDOW_S, TICKS_PER_S, VehicleSigning
 from autopilot.modes import Mode
 from sitl_runner.server import SimConfig, SwarmServer
 from swarm_cli.main import main
@@ -193,9 +194,6 @@ def test_cli_signing_key_with_pymavlink_signing(sim_process, gcs_factory, tmp_pa
 
 
 # ---- attacks on signing, with real pymavlink senders on loopback sockets ---------------------------
-TICKS_PER_S = 100_000                  # signing timestamps count 10 us units
-
-
 def now_ticks(offset_s: float = 0.0) -> int:
     return int((time.time() + offset_s - EPOCH) * TICKS_PER_S)
 
@@ -375,3 +373,32 @@ def test_bad_signing_state_file_is_a_start_up_error(tmp_path: Path) -> None:
     with pytest.raises(SigningKeyError, match="vehicle1.signing.json: unreadable signing state"):
         SwarmServer(SimConfig(vehicles=1, speedup=0, udp_base=udp, tcp_base=0, param_dir=str(pdir),
                               signing_key=KEY))
+
+
+def signed_frame(key: bytes, ts: int, compid: int = 190, link_id: int = 1) -> bytes:
+    g = mav.MAVLink(None, srcSystem=255, srcComponent=compid)
+    g.signing.secret_key, g.signing.sign_outgoing, g.signing.link_id, g.signing.timestamp = key, True, link_id, ts
+    return bytes(g.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(g))
+
+
+def check(vs: VehicleSigning, frame: bytes, compid: int = 190) -> str | None:
+    return vs.check(frame, 255, compid, mav.MAVLINK_MSG_ID_HEARTBEAT)
+
+
+def test_new_stream_window_and_stream_table_limit() -> None:
+    """On a vehicle that has run for a minute: a new stream may start up to NEW_STREAM_WINDOW_S behind the
+    clock; the table holds MAX_STREAMS streams, forgets stale ones to make room, else refuses new ones."""
+    vs = VehicleSigning(mav.MAVLinkSigning(), KEY)
+    vs.start_floor -= 60 * TICKS_PER_S                       # as if started a minute ago
+    window = int(NEW_STREAM_WINDOW_S * TICKS_PER_S)
+    assert check(vs, signed_frame(KEY, now_ticks() - window // 2, compid=1), compid=1) is None
+    assert check(vs, signed_frame(KEY, now_ticks() - 2 * window, compid=2), compid=2) == "stale"
+    assert check(vs, signed_frame(OTHER, now_ticks(), compid=3), compid=3) == "bad_signature"
+    assert len(vs.streams) == 1
+    for c in range(10, 10 + MAX_STREAMS - 1):
+        assert check(vs, signed_frame(KEY, now_ticks(), compid=c), compid=c) is None
+    assert len(vs.streams) == MAX_STREAMS
+    assert check(vs, signed_frame(KEY, now_ticks(), compid=200), compid=200) == "too_many_streams"
+    vs.newest = now_ticks(3 * NEW_STREAM_WINDOW_S)          # a key holder moved the clock ahead: all stale now
+    assert check(vs, signed_frame(KEY, now_ticks(3 * NEW_STREAM_WINDOW_S), compid=200), compid=200) is None
+    assert list(vs.streams) == [(1, 255, 200)]
