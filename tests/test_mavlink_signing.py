@@ -15,6 +15,7 @@ from typing import Any
 import pytest
 from conftest import Gcs, Loop, ThreadedSim, free_ports, wait_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
+from test_mavlink_client_mavproxy import MAVPROXY, MavProxy
 
 from autopilot.mavlink.endpoint import SigningKeyError, load_signing_key
 from autopilot.mavlink.signing import MAX_STREAMS, NEW_STREAM_WINDOW_S, TICKS_PER_S, VehicleSigning
@@ -402,3 +403,36 @@ def test_new_stream_window_and_stream_table_limit() -> None:
     vs.newest = now_ticks(3 * NEW_STREAM_WINDOW_S)          # a key holder moved the clock ahead: all stale now
     assert check(vs, signed_frame(KEY, now_ticks(3 * NEW_STREAM_WINDOW_S), compid=200), compid=200) is None
     assert list(vs.streams) == [(1, 255, 200)]
+
+
+@pytest.mark.skipif(not MAVPROXY.exists(), reason="mavproxy.py is not installed in this environment")
+def test_mavproxy_signs_and_rotates_the_key(sim_process, gcs_factory, tmp_path: Path) -> None:
+    """MAVProxy with `signing key PASSPHRASE` commands a vehicle started with that passphrase; its `signing setup
+    NEWPASS` (sent signed with the old key) moves the vehicle to the new key, and the old key is refused."""
+    keyfile = tmp_path / "swarm.key"
+    keyfile.write_text("swarmpass\n")
+    sim = sim_process(1, speedup=5, extra=["--signing-key", str(keyfile)])
+    observer: Gcs = gcs_factory(sim.tcp())                        # no key: reads signed frames, cannot command
+    assert observer.wait("HEARTBEAT", lambda m: m._header.incompat_flags & mav.MAVLINK_IFLAG_SIGNED, timeout=10)
+    mp = MavProxy(sim.udp())
+    try:
+        mp.expect(r"Detected vehicle 1:1", 30)
+        mark = mp.send("signing key swarmpass")
+        mp.expect(r"Setup signing key", 5, mark)
+        mp.expect(r"Received \d+ parameters", 20, mark)            # its signed PARAM_REQUEST_LIST was answered
+        for passphrase, value in (("swarmpass", 900), ("newpass", 1100)):
+            if passphrase == "newpass":
+                mp.send("signing setup newpass")
+                text = observer.wait("STATUSTEXT", lambda m: m.text.startswith("Signing"), timeout=5)
+                assert text is not None and text.text == "Signing: key set"
+            mp.send(f"param set RTL_ALT {value}")
+            echo = observer.wait("PARAM_VALUE", lambda m: m.param_id == "RTL_ALT" and m.param_index == 65535, 5)
+            assert echo is not None and echo.param_value == value
+        old: Gcs = gcs_factory(sim.tcp())
+        old.conn.setup_signing(hashlib.sha256(b"swarmpass").digest(), sign_outgoing=True)
+        old.mav.param_set_send(1, 1, b"RTL_ALT", 1300, mav.MAV_PARAM_TYPE_REAL32)
+        assert observer.wait("SYS_STATUS", lambda m: m.errors_comm >= 1, timeout=5)
+        assert observer.wait("PARAM_VALUE", lambda m: m.param_id == "RTL_ALT", timeout=1) is None
+    finally:
+        out = mp.close()
+    assert "Traceback" not in out
