@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.mission import MissionItem
 from autopilot.modes import VehicleAutopilot
+from autopilot.params import ParamError
 from frames import global_to_local_enu, local_enu_to_global, ned_to_enu
 
 REREQUEST_S = 1.0
@@ -21,6 +22,45 @@ GLOBAL_FRAMES = {mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT}
 RELATIVE_FRAMES = {mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
 LOCAL_FRAMES = {mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED}
+# ArduPilot's item checks (AP_Mission::sanity_check_params, mavlink_int_to_mission_cmd): commands whose x, y, z are
+# a position, commands whose param4 (yaw) may be NaN, and the largest |altitude| it stores (LOCATION_ALT_MAX_M).
+POSITION_COMMANDS = {mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_LOITER_UNLIM, mav.MAV_CMD_NAV_LOITER_TURNS,
+                     mav.MAV_CMD_NAV_LOITER_TIME, mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_NAV_TAKEOFF,
+                     mav.MAV_CMD_NAV_SPLINE_WAYPOINT, mav.MAV_CMD_DO_SET_HOME, mav.MAV_CMD_DO_SET_ROI,
+                     mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+                     mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+                     mav.MAV_CMD_NAV_RALLY_POINT}
+NAN_YAW_COMMANDS = {mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_NAV_TAKEOFF}
+LOCATION_ALT_MAX_M = 83_000.0
+ITEM_FIELDS = {mav.MAV_MISSION_INVALID_PARAM1: "param1", mav.MAV_MISSION_INVALID_PARAM2: "param2",
+               mav.MAV_MISSION_INVALID_PARAM3: "param3", mav.MAV_MISSION_INVALID_PARAM4: "param4",
+               mav.MAV_MISSION_INVALID_PARAM5_X: "x (latitude)", mav.MAV_MISSION_INVALID_PARAM6_Y: "y (longitude)",
+               mav.MAV_MISSION_INVALID_PARAM7: "z (altitude)"}
+
+
+def item_result(msg, is_int: bool, mission_type: int = mav.MAV_MISSION_TYPE_MISSION) -> int:
+    """MAV_MISSION_ACCEPTED, or the MAV_MISSION_INVALID_* code ArduPilot answers for this MISSION_ITEM(_INT):
+    an infinite param (NaN too, except a waypoint's, takeoff's or landing's yaw), a latitude beyond +-90 deg, a
+    longitude beyond +-180 deg, or an altitude that is NaN or 83 km or more from its datum."""
+    if mission_type == mav.MAV_MISSION_TYPE_MISSION:
+        for k, v in enumerate((msg.param1, msg.param2, msg.param3, msg.param4)):
+            if math.isinf(v) or (math.isnan(v) and not (k == 3 and msg.command in NAN_YAW_COMMANDS)):
+                return mav.MAV_MISSION_INVALID_PARAM1 + k
+    if msg.command not in POSITION_COMMANDS:
+        return mav.MAV_MISSION_ACCEPTED
+    if msg.frame in LOCAL_FRAMES:                # metres (x 1e4 in MISSION_ITEM_INT, always in range)
+        limits = (math.inf, math.inf) if is_int else ((2**31 - 1) / 1e4, (2**31 - 1) / 1e4)
+        scale = 1e4 if is_int else 1.0
+    else:
+        limits, scale = (90.0, 180.0), 1e7 if is_int else 1.0
+    for value, limit, code in ((msg.x, limits[0], mav.MAV_MISSION_INVALID_PARAM5_X),
+                               (msg.y, limits[1], mav.MAV_MISSION_INVALID_PARAM6_Y)):
+        v = value / scale
+        if not (math.isfinite(v) and abs(v) <= limit):
+            return code
+    if not (math.isfinite(msg.z) and abs(msg.z) < LOCATION_ALT_MAX_M):
+        return mav.MAV_MISSION_INVALID_PARAM7
+    return mav.MAV_MISSION_ACCEPTED
 
 
 @dataclass
@@ -136,6 +176,9 @@ class MissionService:
     def _guided_item(self, msg, is_int: bool, peer: tuple[int, int]) -> mav.MAVLink_message:
         """MISSION_ITEM(_INT) with current = 2 is a GUIDED goto, current = 3 an altitude change (MAVProxy's
         `guided` command, older GCSs); answered with MISSION_ACK as ArduPilot does."""
+        result = item_result(msg, is_int)
+        if result != mav.MAV_MISSION_ACCEPTED:
+            return self.m.mission_ack_encode(peer[0], peer[1], result, mav.MAV_MISSION_TYPE_MISSION)
         item = self.to_autopilot(self._stored(msg, is_int))
         if msg.current == 2:
             ok, _ = self.ap.guided_position(item.target(self.ap.pos, self.ap.home)) if \
@@ -189,6 +232,11 @@ class MissionService:
             return []
         if msg.seq != up.next_seq:
             return [self._request(up.next_seq)]              # out of order: ask again for the one we need
+        result = item_result(msg, is_int, mtype)
+        if result != mav.MAV_MISSION_ACCEPTED:           # as ArduPilot: the upload ends; the stored list stays
+            self.upload = None
+            self.say(4, f"Mission: item {msg.seq}: invalid {ITEM_FIELDS.get(result, 'value')}")
+            return [self.m.mission_ack_encode(up.peer[0], up.peer[1], result, mtype)]
         up.items[msg.seq] = self._stored(msg, is_int)
         up.next_seq += 1
         up.last_progress_s = up.last_sent_s = now_s
@@ -208,17 +256,23 @@ class MissionService:
                 self.say(3, why)
                 result = mav.MAV_MISSION_UNSUPPORTED
         elif up.mission_type == mav.MAV_MISSION_TYPE_FENCE:
-            self._apply_fence(items)
+            result = self._apply_fence(items)
         if result == mav.MAV_MISSION_ACCEPTED:
             self.stored[up.mission_type] = items
         return self.m.mission_ack_encode(up.peer[0], up.peer[1], result, up.mission_type)
 
-    def _apply_fence(self, items: list[StoredItem]) -> None:
-        """An inclusion circle sets the circular fence radius (centred on home)."""
+    def _apply_fence(self, items: list[StoredItem]) -> int:
+        """An inclusion circle sets the circular fence radius (centred on home); a radius FENCE_RADIUS cannot
+        take is refused (MAV_MISSION_INVALID_PARAM1) and changes nothing."""
         for it in items:
             if it.command == mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION and it.params[0] > 0:
-                self.ap.params.set("FENCE_RADIUS", it.params[0])
+                try:
+                    self.ap.params.set("FENCE_RADIUS", it.params[0])
+                except ParamError as exc:
+                    self.say(4, f"Fence: {exc}")
+                    return mav.MAV_MISSION_INVALID_PARAM1
                 self.ap.params.set("FENCE_TYPE", int(self.ap.params["FENCE_TYPE"]) | 2)
+        return mav.MAV_MISSION_ACCEPTED
 
     def clear(self, mtype: int) -> None:
         """MISSION_CLEAR_ALL of one mission type."""

@@ -36,6 +36,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 }
 STREAMABLE = frozenset(DEFAULT_RATES_HZ) | {mav.MAVLINK_MSG_ID_HEARTBEAT}
 MAX_RATE_HZ = 100.0
+MAX_INTERVAL_S = 60.0       # longer intervals are capped, as ArduPilot's set_message_interval caps them at 60 s
 
 
 GOLDEN = 0.6180339887498949
@@ -57,13 +58,14 @@ class StreamScheduler:
                 self.next_due_s[mid] = self.interval_s[mid] * (phase % 1.0)
 
     def set_rate(self, msg_id: int, rate_hz: float | None, now_s: float = 0.0) -> None:
-        """rate None = default, 0 = off."""
+        """rate None = default, 0 = off; the interval is kept within 1 / MAX_RATE_HZ .. MAX_INTERVAL_S (so it
+        always fits MESSAGE_INTERVAL's int32 microseconds)."""
         rate = DEFAULT_RATES_HZ.get(msg_id, 0.0) if rate_hz is None else min(rate_hz, MAX_RATE_HZ)
         if rate <= 0:
             self.interval_s.pop(msg_id, None)
             self.next_due_s.pop(msg_id, None)
             return
-        self.interval_s[msg_id] = 1.0 / rate
+        self.interval_s[msg_id] = min(1.0 / rate, MAX_INTERVAL_S)
         self.next_due_s[msg_id] = now_s
 
     def set_interval_us(self, msg_id: int, interval_us: float, now_s: float) -> None:
