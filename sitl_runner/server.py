@@ -7,9 +7,12 @@ loop waits on all sockets (so commands are answered at once) until the tick's wa
 
 from __future__ import annotations
 
+import errno
 import logging
+import os
 import selectors
 import signal
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +26,28 @@ from sitl_runner.swarm import SimSwarm, default_params
 log = logging.getLogger("swarm.sim")
 UDP_BASE_PORT, TCP_BASE_PORT, PORT_STRIDE = 14550, 5760, 10
 PARAM_SAVE_INTERVAL_S = 1.0     # wall seconds between saves of a changed parameter table
+
+
+class ParamDirError(OSError):
+    """--param-dir cannot hold parameter files (not a directory, read-only, full): names the directory."""
+
+
+def check_param_dir(path: str | Path) -> None:
+    """Create `path` if needed and write, sync and remove a small file in it; ParamDirError if any step fails."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=path)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(b"MAV_SYSID,1\n")
+                f.flush()
+                os.fsync(f.fileno())
+        finally:
+            os.unlink(probe)
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise ParamDirError(f"parameter directory {path}: cannot write there: {reason}") from None
 
 
 @dataclass
@@ -74,6 +99,7 @@ class SwarmServer:
         origin = (home.lat_deg, home.lon_deg, home.alt_m)
         boot = time.time()
         self._saved_versions = [ap.params.version for ap in self.swarm.vehicles]
+        self._save_failures: list[set[int]] = [set() for _ in self.swarm.vehicles]   # errnos warned, per vehicle
         self._last_save_s = 0.0
         self.selector = selectors.DefaultSelector()
         self.endpoints: list[VehicleEndpoint] = []
@@ -92,7 +118,9 @@ class SwarmServer:
                 tcp.on_accept = lambda c, link=tcp, e=ep: self.selector.register(c, selectors.EVENT_READ, (link, e))
                 tcp.on_close = self.selector.unregister
                 self.endpoints.append(ep)
-        except (OSError, ValueError):      # a port in use, a bad signing state file: release what was opened
+            if cfg.param_dir:
+                check_param_dir(cfg.param_dir)      # last, so a start refused for a port creates no directory
+        except (OSError, ValueError):      # a port in use, a bad signing state file, --param-dir unusable
             self._close_links()
             self.swarm.close()
             raise
@@ -168,13 +196,37 @@ class SwarmServer:
             version = ep.ap.params.version
             if force or version != self._saved_versions[i]:
                 path = self._param_path(i)
-                if path is not None:
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = path.with_suffix(".parm.tmp")
-                    ep.ap.params.save(tmp)
-                    tmp.replace(path)
+                if path is not None and not self._save_params_file(i, path):
+                    continue                      # kept in memory; tried again at the next interval
                 self._saved_versions[i] = version
         self._last_save_s = now
+
+    def _save_params_file(self, i: int, path: Path) -> bool:
+        """Write vehicle i's table to `path` (via a temporary file, so a failed write leaves the old file).
+        A failure (disk full, file too large, directory gone) never stops the sim: the values stay set in
+        memory and the vehicle sends one STATUSTEXT warning per kind of failure until a save succeeds."""
+        tmp = path.with_suffix(".parm.tmp")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.endpoints[i].ap.params.save(tmp)
+            tmp.replace(path)
+        except OSError as exc:
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
+            kind = exc.errno if exc.errno is not None else -1
+            if kind not in self._save_failures[i]:
+                self._save_failures[i].add(kind)
+                reason = exc.strerror or errno.errorcode.get(kind, str(exc))
+                self.endpoints[i].say(4, f"Params not saved: {reason}")       # MAV_SEVERITY_WARNING
+                log.warning("vehicle %d: parameters not saved to %s: %s (kept in memory)", self.sysid(i), path,
+                            reason)
+            return False
+        if self._save_failures[i]:
+            self._save_failures[i].clear()
+            log.info("vehicle %d: parameters saved to %s again", self.sysid(i), path)
+        return True
 
     # ---- the loop ---------------------------------------------------------------------------
     def run(self, duration_s: float | None = None, install_signals: bool = True) -> LoopStats:
@@ -231,8 +283,11 @@ class SwarmServer:
         self.running = False
 
     def save_params(self) -> None:
-        """Write every vehicle's parameters to --param-dir (on shutdown)."""
+        """Write every vehicle's parameters to --param-dir (on shutdown); a failure is logged, never raised."""
         self._save_changed_params(force=True)
+        unsaved = [self.sysid(i) for i, failed in enumerate(self._save_failures) if failed]
+        if unsaved:
+            log.error("parameters of vehicles %s could not be saved to %s", unsaved, self.cfg.param_dir)
 
     def _close_links(self) -> None:
         for link in [*self.udp, *self.tcp]:
@@ -250,4 +305,4 @@ class SwarmServer:
             self.swarm.close()
 
 
-__all__ = ["SimConfig", "SwarmServer", "LoopStats", "ParamError"]
+__all__ = ["SimConfig", "SwarmServer", "LoopStats", "ParamError", "ParamDirError", "check_param_dir"]
