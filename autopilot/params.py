@@ -165,8 +165,14 @@ class ParamTable:
         path = Path(path)
         if not path.is_file():
             raise ParamError(f"{path}: file not found")
+        data = path.read_bytes()
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            line = data[:exc.start].count(b"\n") + 1
+            raise ParamError(f"{path}:{line}: not UTF-8 text (byte 0x{data[exc.start]:02x})") from None
         staged: list[tuple[str, float]] = []
-        for lineno, raw in enumerate(path.read_text().splitlines(), start=1):
+        for lineno, raw in enumerate(text.splitlines(), start=1):
             line = raw.split("#", 1)[0].strip()
             if not line:
                 continue

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ground_station.missions import MissionFileError, WireItem, load_wpl
+from ground_station.missions import MissionFileError, WireItem, load_wpl, read_utf8
 
 FORMATIONS = ("line", "column", "circle", "grid")
 FAILURE_POLICIES = ("abort_all", "land_that_one")
@@ -80,6 +80,16 @@ class MissionFile:
     log: str | None = None
 
 
+def yaml_error_text(exc: yaml.YAMLError) -> str:
+    """A PyYAML error on one line: `line L, column C: problem (context)` (its own text spans several lines)."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None)
+    if mark is not None and problem:
+        context = getattr(exc, "context", None)
+        return f"line {mark.line + 1}, column {mark.column + 1}: {problem}" + (f" ({context})" if context else "")
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
+
+
 def _fail(path: Path, where: str, reason: str) -> MissionFileError:
     return MissionFileError(f"{path}: {where}: {reason}")
 
@@ -115,8 +125,23 @@ def _check_value(path: Path, where: str, name: str, kind: str, value: Any) -> An
     if kind == "positions":
         if not isinstance(value, dict) or not value:
             raise bad("a mapping of sysid: [x, y, z]")
-        return {int(k): _check_value(path, where, f"{name}.{k}", "vec3", v) for k, v in value.items()}
+        out = {}
+        for k, v in value.items():
+            if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= 255:
+                raise _fail(path, where, f"{name}: key {k!r} is not a sysid (1..255)")
+            out[k] = _check_value(path, where, f"{name}.{k}", "vec3", v)
+        return out
     return value
+
+
+def _check_sysids(path: Path, where: str, name: str, given: dict[int, Any], vehicles: list[int] | None,
+                  urls: dict[int, str]) -> None:
+    """Every sysid a step gives a position or goal for must be one the step flies (else it would be ignored)."""
+    for sysid in given:
+        if sysid not in urls:
+            raise _fail(path, where, f"{name}: sysid {sysid} is not one of the mission's {sorted(urls)}")
+        if vehicles is not None and sysid not in vehicles:
+            raise _fail(path, where, f"{name}: sysid {sysid} is not one of the step's vehicles {sorted(vehicles)}")
 
 
 def _step_lines(text: str) -> list[int]:
@@ -138,11 +163,11 @@ def load_mission_file(path: str | Path) -> MissionFile:
     path = Path(path)
     if not path.is_file():
         raise MissionFileError(f"{path}: file not found")
-    text = path.read_text()
+    text = read_utf8(path)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise MissionFileError(f"{path}: not valid YAML: {exc}") from None
+        raise MissionFileError(f"{path}: not valid YAML: {yaml_error_text(exc)}") from None
     if not isinstance(data, dict):
         raise MissionFileError(f"{path}: top level must be a mapping")
     allowed = {"name", "vehicles", "urls", "udp_base", "on_failure", "steps", "scenario", "log"}
@@ -208,6 +233,11 @@ def load_mission_file(path: str | Path) -> MissionFile:
             raise _fail(path, where, f"alt: must be in (0, 100] m, got {checked['alt']}")
         if kind == "goto" and "formation" not in checked and "positions" not in checked:
             raise _fail(path, where, "needs `formation` or `positions`")
+        if kind == "goto" and "positions" in checked:
+            _check_sysids(path, where, "positions", checked["positions"], vehicles, urls)
+            missing = sorted(set(vehicles or ()) - set(checked["positions"]))
+            if missing:
+                raise _fail(path, where, f"positions: no position for vehicles {missing}")
         if kind in ("velocity", "hold") and checked.get("duration", checked.get("seconds", 1)) <= 0:
             raise _fail(path, where, "duration must be > 0")
         if kind == "run_policy":
@@ -216,6 +246,7 @@ def load_mission_file(path: str | Path) -> MissionFile:
                 if not isinstance(goals, dict) or not goals:
                     raise _fail(path, where, f"goals: must be 'swap' or a mapping sysid: [x, y, z], got {goals!r}")
                 checked["goals"] = _check_value(path, where, "goals", "positions", goals)
+                _check_sysids(path, where, "goals", checked["goals"], vehicles, urls)
                 missing = sorted(set(vehicles or urls) - set(checked["goals"]))
                 if missing:
                     raise _fail(path, where, f"goals: no goal for vehicles {missing}")

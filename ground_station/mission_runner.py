@@ -59,8 +59,9 @@ class MissionRunner:
             "land": lambda v, s, r: v.land(timeout_sim_s=s.timeout_s),
             "rtl": lambda v, s, r: v.rtl(timeout_sim_s=s.timeout_s),
         }
-        self.swarm_handlers: dict[str, Callable[[Step, MissionRunner], None]] = {"hold": _hold,
-                                                                                "run_policy": _run_policy}
+        # swarm-wide steps return the failures of single vehicles; an exception fails every vehicle of the step
+        self.swarm_handlers: dict[str, Callable[[Step, MissionRunner], dict[int, str] | None]] = {
+            "hold": _hold, "run_policy": _run_policy}
         self._lock = threading.Lock()
         self._formations: dict[int, dict[int, list[float]]] = {}
 
@@ -120,10 +121,9 @@ class MissionRunner:
     def _run_step(self, step: Step) -> dict[int, str]:
         if step.kind in self.swarm_handlers:
             try:
-                self.swarm_handlers[step.kind](step, self)
+                return self.swarm_handlers[step.kind](step, self) or {}
             except FAILURES as exc:
                 return {v.sysid: str(exc) for v in self.targets(step)}
-            return {}
         handler = self.handlers[step.kind]
         failures: dict[int, str] = {}
         lock = threading.Lock()
@@ -213,15 +213,24 @@ def _auto_mission(v: Vehicle, step: Step, runner: MissionRunner) -> None:
     v.wait_until(finished, step.timeout_s, f"the end of the {last}-item mission")
 
 
-def _hold(step: Step, runner: MissionRunner) -> None:
-    vehicles = runner.targets(step)
+def _hold(step: Step, runner: MissionRunner) -> dict[int, str]:
+    """Hold for `seconds` of sim time while watching every vehicle's link. A vehicle whose link dies fails
+    alone, under its own reason; the others hold on (or the step ends at once if the mission aborts)."""
+    holding = runner.targets(step)
+    failures: dict[int, str] = {}
     start = runner.sim_time_s()
     seconds = step.options["seconds"]
-    while runner.sim_time_s() - start < seconds:
-        for v in vehicles:
-            v.check_alive()
+    while holding and runner.sim_time_s() - start < seconds:
+        for v in list(holding):
+            try:
+                v.check_alive()
+            except FAILURES as exc:
+                failures[v.sysid] = str(exc)
+                holding.remove(v)
+        if failures and runner.mission.on_failure == "abort_all":
+            break
         time.sleep(0.02)
-
+    return failures
 
 
 def policy_goals(spec, vehicles: list[Vehicle]) -> np.ndarray:

@@ -42,12 +42,22 @@ class WireItem:
         return int(round(self.y * (1e4 if self.frame in LOCAL_FRAMES else 1e7)))
 
 
+def read_utf8(path: Path) -> str:
+    """The text of a mission file; MissionFileError naming the file and line if it is not UTF-8."""
+    raw = path.read_bytes()
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise MissionFileError(f"{path}:{line}: not UTF-8 text (byte 0x{raw[exc.start]:02x})") from None
+
+
 def load_wpl(path: str | Path) -> list[WireItem]:
     """Parse a QGC WPL 110 file; item 0 is home. Raises MissionFileError naming the line."""
     path = Path(path)
     if not path.is_file():
         raise MissionFileError(f"{path}: file not found")
-    lines = path.read_text().splitlines()
+    lines = read_utf8(path).splitlines()
     if not lines or lines[0].strip() != WPL_HEADER:
         raise MissionFileError(f"{path}:1: first line must be '{WPL_HEADER}'")
     items: list[WireItem] = []

@@ -27,11 +27,11 @@ METRICS = (("success_rate", "success rate", "{:.3f}"), ("collision_episodes", "e
 
 def checkpoint_options(path: str | Path) -> dict[str, Any]:
     """The task options a checkpoint was trained with (empty for checkpoints without them)."""
-    from rl_agents.mappo.trainer import load_checkpoint
+    from rl_agents.mappo.trainer import CheckpointError, load_checkpoint
     try:
         extra = load_checkpoint(path).get("extra", {})
-    except Exception as exc:
-        raise PolicyError(f"{path}: not a readable checkpoint ({exc.__class__.__name__}: {exc})") from None
+    except CheckpointError as exc:
+        raise PolicyError(str(exc)) from None
     return dict(extra.get("task_options_given", {}))
 
 

@@ -83,14 +83,14 @@ class Policy:
 def load_policy(path: str | Path, task: str | None = None, obs_spec: ObservationSpec | None = None,
                 act_dim: int | None = None) -> Policy:
     """Load a checkpoint's actor and metadata; refuse it if it was trained for another task or spec."""
-    from rl_agents.mappo.trainer import load_actor, load_checkpoint
+    from rl_agents.mappo.trainer import CheckpointError, load_actor, load_checkpoint
     path = Path(path)
     if not path.is_file():
         raise PolicyError(f"{path}: checkpoint not found")
     try:
         ckpt = load_checkpoint(path)
-    except Exception as exc:
-        raise PolicyError(f"{path}: not a readable checkpoint ({exc.__class__.__name__}: {exc})") from None
+    except CheckpointError as exc:
+        raise PolicyError(str(exc)) from None
     meta = dict(ckpt.get("extra", {}))
     if meta.get("policy_format") != POLICY_FORMAT:
         raise PolicyError(f"{path}: checkpoint has no flyable policy metadata (policy_format "

@@ -17,14 +17,30 @@ class ConfigError(ValueError):
         super().__init__(f"{path}: {field}: {reason}")
 
 
+def yaml_error_text(exc: yaml.YAMLError) -> str:
+    """A PyYAML error on one line: `line L, column C: problem (context)` (its own text spans several lines)."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None)
+    if mark is not None and problem:
+        context = getattr(exc, "context", None)
+        return f"line {mark.line + 1}, column {mark.column + 1}: {problem}" + (f" ({context})" if context else "")
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
+
+
 def load_yaml_mapping(path: Path) -> dict[str, Any]:
     """Read a YAML file that must hold a mapping at the top level."""
     if not path.is_file():
         raise ConfigError(path, "<file>", "file not found")
+    raw = path.read_bytes()
     try:
-        data = yaml.safe_load(path.read_text())
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise ConfigError(path, "<file>", f"not UTF-8 text (line {line}, byte 0x{raw[exc.start]:02x})") from None
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(path, "<file>", f"not valid YAML ({exc.__class__.__name__}: {exc})") from None
+        raise ConfigError(path, "<file>", f"not valid YAML ({yaml_error_text(exc)})") from None
     if not isinstance(data, dict):
         raise ConfigError(path, "<file>", "top level must be a mapping of field: value")
     return data

@@ -24,6 +24,10 @@ CHECKPOINT_FORMAT = "mappo/1"
 IterationCallback = Callable[[dict[str, Any]], Any]
 
 
+class CheckpointError(ValueError):
+    """A file is not a readable checkpoint; the one-line message names the file and the reason."""
+
+
 class MAPPOTrainer:
     """CTDE PPO on any VecMAEnv (in-process, SubprocVecMAEnv, or Ray rollout actors via a collector).
 
@@ -273,11 +277,28 @@ class MAPPOTrainer:
         self.worker.close()
 
 
+def _first_sentence(exc: BaseException, limit: int = 100) -> str:
+    """`Class: first sentence of the message`, on one line (torch's unpickling errors run to paragraphs)."""
+    lines = str(exc).strip().splitlines()
+    text = lines[0] if lines else ""
+    if len(text) > limit and ". " in text:
+        text = text[:text.index(". ") + 1]
+    text = text if len(text) <= limit else text[:limit - 3] + "..."
+    return f"{exc.__class__.__name__}: {text}" if text else exc.__class__.__name__
+
+
 def load_checkpoint(path: str | Path, weights_only: bool = True) -> dict[str, Any]:
-    """Read a checkpoint written by ``MAPPOTrainer.save`` (safe unpickling by default)."""
-    ckpt = torch.load(Path(path), map_location="cpu", weights_only=weights_only)
-    if ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
+    """Read a checkpoint written by ``MAPPOTrainer.save`` (safe unpickling by default); CheckpointError if the
+    file is missing, unreadable or not a checkpoint of this format."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint file not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=weights_only)
+    except Exception as exc:       # torch raises UnpicklingError, RuntimeError, KeyError, EOFError, ... on bad files
+        raise CheckpointError(f"{path}: not a readable checkpoint ({_first_sentence(exc)})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
     return ckpt
 
 
