@@ -1,9 +1,18 @@
 """`VehicleLink`: one MAVLink connection to one vehicle (udpin/udpout/tcp URL), a receiver thread
-that keeps its `VehicleState`, and every frame in and out handed to an optional recorder."""
+that keeps its `VehicleState`, and every frame in and out handed to an optional recorder.
+
+A link is *lost* when nothing has come from its vehicle for `LINK_TIMEOUT_S`, or at once when its TCP
+connection is closed or reset. Losing it and getting it back log one line each, as MAVProxy's "link 1 down" /
+"link 1 OK"; `on_status` hears both. A lost TCP link is reconnected in the background with a capped
+exponential back-off (`RECONNECT_FIRST_S` doubling to `RECONNECT_MAX_S`: 0.5, 1, 2, 4, 5, 5 ... s; MAVSDK
+retries every 1 s and logs every try); UDP links need no reconnecting. Commands and waits on a lost link fail
+by their own timeouts (`Vehicle.check_alive`).
+"""
 
 from __future__ import annotations
 
 import logging
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -16,15 +25,24 @@ log = logging.getLogger("swarm.gcs")
 GCS_SYSID, GCS_COMPID = 255, mavutil.mavlink.MAV_COMP_ID_MISSIONPLANNER
 
 Recorder = Callable[[int, str, bytes, object], None]   # (sysid, "in"/"out", frame, msg)
+StatusListener = Callable[[int, bool, str], None]      # (sysid, up, reason): the link was lost / is back
+LINK_TIMEOUT_S = 3.0          # silence after which a link is lost (MAVProxy's `timeout` setting is 5 s)
+RECONNECT_FIRST_S, RECONNECT_MAX_S = 0.5, 5.0
+TCP_CONNECT_TIMEOUT_S = 1.0
 
 
 class LinkError(Exception):
     """A vehicle cannot be reached or stopped answering; names its sysid and URL."""
 
 
+class _TcpClosed(Exception):
+    """Raised inside pymavlink's TCP receive path when the peer closed the connection."""
+
+
 class VehicleLink:
-    def __init__(self, url: str, sysid: int, recorder: Recorder | None = None) -> None:
-        self.url, self.sysid, self.recorder = url, sysid, recorder
+    def __init__(self, url: str, sysid: int, recorder: Recorder | None = None,
+                 on_status: StatusListener | None = None) -> None:
+        self.url, self.sysid, self.recorder, self.on_status = url, sysid, recorder, on_status
         try:
             self.conn = mavutil.mavlink_connection(url, source_system=GCS_SYSID, source_component=GCS_COMPID,
                                                    autoreconnect=False)
@@ -36,6 +54,17 @@ class VehicleLink:
         self.cond = threading.Condition()
         self.listeners: list[Callable[[object], None]] = []
         self.rx_count = 0
+        self.lost_reason: str | None = None      # why the link is lost; None while it is up
+        self.lost_since_s = 0.0                  # time.monotonic() when it was lost
+        self.losses = 0                          # times the link was lost
+        self.reconnect_attempts = 0              # TCP connection attempts after losses
+        self._status_lock = threading.Lock()
+        self._tcp_broken = False                 # the TCP socket is dead: the receiver reconnects
+        if type(self.conn) is mavutil.mavtcp:        # (not its Unix-socket subclass)
+            # pymavlink prints a line and returns on every EOF (a busy loop once the peer is gone) and would
+            # block its caller while reconnecting: mark the link lost instead and reconnect in our thread
+            self.conn.handle_eof = self._on_tcp_eof
+            self.conn.handle_disconnect = self._on_tcp_reset
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._receive_loop, name=f"link-{sysid}", daemon=True)
         self._thread.start()
@@ -51,22 +80,97 @@ class VehicleLink:
             except Exception:
                 log.exception("recorder failed on an outgoing %s", msg.get_type())
 
+    @property
+    def lost(self) -> bool:
+        return self.lost_reason is not None
+
+    # ---- link state -------------------------------------------------------------------------
+    def _mark_lost(self, reason: str) -> None:
+        with self._status_lock:
+            if self.lost_reason is not None:
+                return
+            self.lost_reason, self.lost_since_s = reason, time.monotonic()
+            self.losses += 1
+        log.warning("vehicle %d at %s: link lost (%s)%s", self.sysid, self.url, reason,
+                    "; reconnecting" if self._tcp_broken else "")
+        self._notify(False, reason)
+
+    def _mark_restored(self) -> None:
+        with self._status_lock:
+            if self.lost_reason is None:
+                return
+            down_s = time.monotonic() - self.lost_since_s
+            self.lost_reason = None
+        log.info("vehicle %d at %s: link restored after %.1f s", self.sysid, self.url, down_s)
+        self._notify(True, f"restored after {down_s:.1f} s")
+
+    def _notify(self, up: bool, reason: str) -> None:
+        if self.on_status is not None:
+            try:
+                self.on_status(self.sysid, up, reason)
+            except Exception:
+                log.exception("link status listener failed")
+
+    def _on_tcp_eof(self) -> None:
+        self._tcp_broken = True
+        self._mark_lost("EOF on TCP socket: the vehicle closed the connection")
+        raise _TcpClosed
+
+    def _on_tcp_reset(self) -> None:       # also called from sending threads: only mark, never raise
+        self._tcp_broken = True
+        self._mark_lost("TCP connection reset by the vehicle")
+
+    def _reconnect_tcp(self) -> None:
+        """Close the dead socket, then try to connect again with back-off until it works or the link closes."""
+        try:
+            self.conn.port.close()
+        except OSError:
+            pass
+        delay = RECONNECT_FIRST_S
+        while not self._stop.wait(delay):
+            self.reconnect_attempts += 1
+            try:
+                sock = socket.create_connection(self.conn.destination_addr, timeout=TCP_CONNECT_TIMEOUT_S)
+            except OSError as exc:
+                log.debug("vehicle %d at %s: reconnect attempt %d failed: %s", self.sysid, self.url,
+                          self.reconnect_attempts, exc)
+                delay = min(2.0 * delay, RECONNECT_MAX_S)
+                continue
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.conn.port, self.conn.fd = sock, sock.fileno()
+            self._tcp_broken = False
+            log.debug("vehicle %d at %s: reconnected (attempt %d)", self.sysid, self.url, self.reconnect_attempts)
+            return
+
+    def _check_silence(self, now: float) -> None:
+        last = self.state.last_message_wall_s
+        if self.lost_reason is None and last and now - last > LINK_TIMEOUT_S:
+            self._mark_lost(f"no messages for {LINK_TIMEOUT_S:g} s")
+
+    # ---- receiving --------------------------------------------------------------------------
     def _receive_loop(self) -> None:
         while not self._stop.is_set():
+            if self._tcp_broken:
+                self._reconnect_tcp()
+                continue
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            except _TcpClosed:
+                continue
             except Exception as exc:       # socket closed or a decode error: keep going unless stopping
                 if self._stop.is_set():
                     break
                 log.debug("vehicle %d: receive error %s", self.sysid, exc)
                 time.sleep(0.01)
                 continue
-            if msg is None or msg.get_type() == "BAD_DATA":
-                continue
-            if msg.get_srcSystem() != self.sysid:
-                continue                   # another vehicle on a shared port: not ours
             now = time.monotonic()
+            if msg is None or msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != self.sysid:
+                self._check_silence(now)   # (a message of another vehicle on a shared port is not ours)
+                continue
             self.rx_count += 1
+            if self.lost_reason is not None:
+                self._mark_restored()
             if self.recorder is not None:
                 try:
                     self.recorder(self.sysid, "in", bytes(msg.get_msgbuf()), msg)

@@ -31,6 +31,7 @@ class MissionResult:
     failed: dict[int, str] = field(default_factory=dict)
     duration_wall_s: float = 0.0
     notes: list[str] = field(default_factory=list)
+    log_incomplete: str | None = None      # why the flight log stopped early (GroundStation.log_incomplete)
 
     def summary(self) -> str:
         status = "SUCCESS" if self.success else "FAILED"
@@ -38,6 +39,9 @@ class MissionResult:
                  f"{self.duration_wall_s:.1f} s wall)"]
         lines += [f"  vehicle {sysid}: {reason}" for sysid, reason in sorted(self.failed.items())]
         lines += [f"  {note}" for note in self.notes]
+        if self.log_incomplete:
+            lines.append(f"  flight log incomplete: {self.log_incomplete}; `swarm log recover` keeps its "
+                         "complete chunks")
         return "\n".join(lines)
 
 
@@ -110,12 +114,26 @@ class MissionRunner:
             done += 1
         success = not self.failed and done == len(self.mission.steps)
         result = MissionResult(self.mission.name, success, done, len(self.mission.steps), dict(self.failed),
-                               time.monotonic() - t0)
+                               time.monotonic() - t0, self._link_notes())
         self.gs.event("mission/result", {"name": result.name, "success": success, "steps_done": done,
                                          "steps_total": result.steps_total,
                                          "failed": {str(k): v for k, v in self.failed.items()}},
                       level="info" if success else "error")
+        result.log_incomplete = self.gs.log_incomplete
         return result
+
+    def _link_notes(self) -> list[str]:
+        """Links lost during the mission, unless the failure of that vehicle already says so."""
+        notes = []
+        for v in self.gs.vehicles:
+            link = v.link
+            if not link.losses or (link.lost and v.sysid in self.failed):
+                continue
+            times = "once" if link.losses == 1 else f"{link.losses} times"
+            state = f"still lost ({link.lost_reason})" if link.lost else "restored"
+            tries = f" after {link.reconnect_attempts} reconnect attempts" if link.reconnect_attempts else ""
+            notes.append(f"vehicle {v.sysid}: link lost {times}, {state}{tries}")
+        return notes
 
     def _run_step(self, step: Step) -> dict[int, str]:
         if step.kind in self.swarm_handlers:
@@ -158,6 +176,9 @@ class MissionRunner:
 
 def _try_land(v: Vehicle) -> None:
     v.stream_velocity(None)
+    if v.link.lost:             # no ACK can come back: send LAND once and leave the rest to its failsafe
+        v.link.mav.command_long_send(v.sysid, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)
+        return
     try:
         v.command(21, retries=1, check=False)    # MAV_CMD_NAV_LAND, best effort
     except FAILURES as exc:

@@ -46,7 +46,8 @@ class GroundStation:
         self._poses_logged: dict[int, float] = {}
         try:
             for sysid, url in urls.items():
-                self.vehicles.append(Vehicle(VehicleLink(url, sysid, self._record if self.writer else None)))
+                self.vehicles.append(Vehicle(VehicleLink(url, sysid, self._record if self.writer else None,
+                                                         on_status=self._link_status)))
         except LinkError:
             self.close()
             raise
@@ -81,6 +82,15 @@ class GroundStation:
             w.add_log(now, SEVERITY_LEVEL.get(msg.severity, "info"), text, f"vehicle{sysid}")
             if text.startswith("Collision:"):
                 w.add_event(now, "sim/collision", {"sysid": sysid, "text": text})
+
+    def _link_status(self, sysid: int, up: bool, reason: str) -> None:
+        self.event("link/restored" if up else "link/lost", {"sysid": sysid, "reason": reason},
+                   level="info" if up else "warning")
+
+    @property
+    def log_incomplete(self) -> str | None:
+        """Why the flight log stopped before the end (e.g. the disk is full), or None if it is complete."""
+        return self.writer.error if self.writer is not None else None
 
     def event(self, topic: str, payload: Mapping[str, object], level: str | None = None) -> None:
         """A planner/mission decision into the log (and a foxglove Log line when `level` is given)."""

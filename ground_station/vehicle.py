@@ -58,10 +58,13 @@ class Vehicle:
 
     # ---- waiting ----------------------------------------------------------------------------
     def check_alive(self) -> None:
+        """Raise LinkError once nothing has come from the vehicle for STALE_LINK_S wall seconds."""
         s = self.state
         if s.last_message_wall_s and time.monotonic() - s.last_message_wall_s > STALE_LINK_S:
+            lost = self.link.lost_reason
             raise LinkError(f"vehicle {self.sysid} at {self.link.url}: no telemetry for "
-                            f"{time.monotonic() - s.last_message_wall_s:.1f} s")
+                            f"{time.monotonic() - s.last_message_wall_s:.1f} s"
+                            + (f" (link lost: {lost})" if lost else ""))
 
     def wait_until(self, predicate: Callable[[VehicleState], bool], timeout_sim_s: float, what: str,
                    poll_s: float = 0.02) -> None:

@@ -11,7 +11,23 @@ from ground_station.mission_runner import MissionRunner
 from ground_station.station import GroundStation
 
 
+EXIT_SUCCESS, EXIT_MISSION_FAILED = 0, 1
+EXIT_LOG_INCOMPLETE = 3            # the mission succeeded, the flight log stopped early
+EXIT_FAILED_LOG_INCOMPLETE = 4     # the mission failed and the flight log stopped early
+EXIT_STATUS = f"""exit status:
+  {EXIT_SUCCESS}  the mission succeeded and its flight log is complete
+  {EXIT_MISSION_FAILED}  the mission failed (the summary names each failed vehicle and why)
+  2  the mission file or an option was refused, or a vehicle's link could not be opened
+  {EXIT_LOG_INCOMPLETE}  the mission succeeded but the flight log is incomplete (e.g. the disk filled up: logging
+     stopped with one warning, the flight and its summary went on); `swarm log recover LOG` keeps its
+     complete chunks
+  {EXIT_FAILED_LOG_INCOMPLETE}  the mission failed and the flight log is incomplete
+"""
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.epilog = EXIT_STATUS
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("mission", help="mission YAML file (see missions/)")
     p.add_argument("--log", default=None, help="MCAP output (default logs/<mission>-<time>.mcap)")
     p.add_argument("--udp-base", type=int, default=None, help="override the mission's UDP base port")
@@ -34,6 +50,14 @@ def run(args: argparse.Namespace) -> int:
             from sitl.scenario import load_scenario  # obstacles for the log's scene only
             gs.add_scene([o.as_dict() for o in load_scenario(mission.scenario).obstacles])
         result = MissionRunner(gs, mission).run()
+    result.log_incomplete = gs.log_incomplete          # closing the log may have failed too
     print(result.summary())
-    print(f"log: {log_path}")
-    return 0 if result.success else 1
+    print(f"log: {log_path}" + (" (incomplete)" if result.log_incomplete else ""))
+    return exit_status(result.success, bool(result.log_incomplete))
+
+
+def exit_status(success: bool, log_incomplete: bool) -> int:
+    """The exit status of `swarm fly` (EXIT_STATUS)."""
+    if log_incomplete:
+        return EXIT_LOG_INCOMPLETE if success else EXIT_FAILED_LOG_INCOMPLETE
+    return EXIT_SUCCESS if success else EXIT_MISSION_FAILED

@@ -3,12 +3,18 @@
 Times are Unix-epoch nanoseconds. A chunk is closed and the file flushed at least once per
 ``flush_interval_s`` of wall time (checked on every ``add_*``), so a killed process loses at most
 about that much; :func:`ground_station.flightlog.reader.recover` repairs such a file.
+
+A write that fails once the log is open (disk full, ``EFBIG``, I/O error) stops the logging, not the caller:
+one warning is logged, `FlightLogWriter.error` says why, later ``add_*`` calls are counted in ``dropped`` and
+ignored, and ``close()`` closes the file without a summary. What reached the disk is a truncated MCAP whose
+complete chunks ``recover`` (``swarm log recover``) keeps. A log that cannot be started raises `LogError`.
 """
 
 from __future__ import annotations
 
 import importlib
 import json
+import logging
 import math
 import os
 import re
@@ -23,6 +29,7 @@ from mcap.writer import Writer as McapWriter
 from . import schemas as S
 from .reader import LogError, best_compression
 
+log = logging.getLogger("swarm.flightlog")
 Vec = Sequence[float]
 Direction = Literal["in", "out"]
 
@@ -219,15 +226,24 @@ class FlightLogWriter:
         self._mav_schema_data: dict[str, bytes] = {}
         self.message_count = 0
         self.decode_failures = 0
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=best_compression())
-        self._writer.start(profile="", library="swarm-sitl flightlog")
+        self.error: str | None = None  # why writing stopped before close(); None while the log is complete
+        self.dropped = 0  # add_* calls ignored after that
         meta = {str(k): v if isinstance(v, str) else json.dumps(jsonable(v)) for k, v in metadata.items()}
         meta.setdefault("dialect", dialect)
-        self._writer.add_metadata("swarm", meta)
+        self._file = None
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "wb")
+            self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=best_compression())
+            self._writer.start(profile="", library="swarm-sitl flightlog")
+            self._writer.add_metadata("swarm", meta)
+            self._writer.flush()
+        except OSError as e:
+            if self._file is not None:
+                _close_quietly(self._file)
+            raise LogError(self.path, f"cannot write the flight log: {e.strerror or e}") from None
         self._closed = False
-        self._flush_locked()
+        self._last_flush = time.monotonic()
 
     # context manager / lifecycle
 
@@ -241,22 +257,36 @@ class FlightLogWriter:
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def incomplete(self) -> bool:
+        """Writing failed before close(): the file ends early and has no summary (`error` says why)."""
+        return self.error is not None
+
     def flush(self) -> None:
         """Close the current chunk and flush the file now."""
         with self._lock:
             self._check_open()
-            self._flush_locked()
+            if self.error is None:
+                self._flush_locked()
 
     def close(self) -> None:
-        """Write the summary and footer (``finish()``) and close the file. Idempotent."""
+        """Write the summary and footer (``finish()``) and close the file. Idempotent; never raises for a
+        failed write (it sets `error`)."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
-            try:
-                self._writer.finish()
-            finally:
-                self._file.close()
+            if self.error is None:
+                try:
+                    self._writer.finish()
+                    if self._fsync:
+                        self._file.flush()
+                        os.fsync(self._file.fileno())
+                except OSError as e:
+                    self._fail(e, "writing the summary")
+            closed_error = _close_quietly(self._file)
+            if closed_error is not None and self.error is None:
+                self._fail(closed_error, "closing the file")
 
     # internals (call with the lock held)
 
@@ -264,14 +294,30 @@ class FlightLogWriter:
         if self._closed:
             raise LogError(self.path, "flight log is closed")
 
+    def _writable(self) -> bool:
+        """Raise if closed; False (and count the call as dropped) once writing has failed."""
+        self._check_open()
+        if self.error is not None:
+            self.dropped += 1
+            return False
+        return True
+
+    def _fail(self, e: OSError, doing: str) -> None:
+        self.error = f"{doing} failed after {self.message_count} messages: {e.strerror or e}"
+        log.warning("flight log %s: %s; logging stopped, the flight goes on (the complete chunks can be "
+                    "recovered: swarm log recover %s)", self.path, self.error, self.path)
+
     def _flush_locked(self) -> None:
-        self._writer.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
+        try:
+            self._writer.flush()
+            if self._fsync:
+                os.fsync(self._file.fileno())
+        except OSError as e:
+            self._fail(e, "flushing")
         self._last_flush = time.monotonic()
 
     def _after_write(self) -> None:
-        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+        if self.error is None and time.monotonic() - self._last_flush >= self.flush_interval_s:
             self._flush_locked()
 
     def _channel(
@@ -295,7 +341,13 @@ class FlightLogWriter:
         return self._channel(topic, schema["title"], "jsonschema", json.dumps(schema).encode(), "json")
 
     def _write(self, cid: int, t_ns: int, data: bytes) -> None:
-        self._writer.add_message(cid, t_ns, data, t_ns)
+        if self.error is not None:
+            return
+        try:
+            self._writer.add_message(cid, t_ns, data, t_ns)  # writes to the file when a chunk fills
+        except OSError as e:
+            self._fail(e, "writing")
+            return
         self.message_count += 1
 
     def _write_json(self, topic: str, schema: Mapping[str, Any], t_ns: int, obj: Any) -> None:
@@ -351,7 +403,8 @@ class FlightLogWriter:
         sysid = int(vehicle_sysid)
         t = self._t(log_time_ns)
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             meta = {
                 "dialect": self.dialect, "direction": direction, "sysid": str(sysid),
                 "mavlink_version": _mavlink_version(frame),
@@ -376,7 +429,8 @@ class FlightLogWriter:
         }
         pose = {"timestamp": stamp(t), "frame_id": WORLD_FRAME, "pose": {"position": pos, "orientation": rot}}
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             self._write_json(f"/vehicle{sysid}/tf", S.FRAME_TRANSFORM, t, tf)
             self._write_json(f"/vehicle{sysid}/pose", S.POSE_IN_FRAME, t, pose)
             self._after_write()
@@ -390,7 +444,8 @@ class FlightLogWriter:
             "position_covariance": [0.0] * 9, "position_covariance_type": 0,
         }
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             self._write_json(f"/vehicle{sysid}/fix", S.LOCATION_FIX, t, fix)
             self._after_write()
 
@@ -402,7 +457,8 @@ class FlightLogWriter:
         t = self._t(t_ns)
         update = scene_update(t, obstacles, goals, vehicles or {})
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             self._write_json("/scene", S.SCENE_UPDATE, t, update)
             self._after_write()
 
@@ -413,7 +469,8 @@ class FlightLogWriter:
         entry = {"timestamp": stamp(t), "level": lvl, "message": str(message), "name": str(name),
                  "file": "", "line": 0}
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             self._write_json("/log", S.LOG, t, entry)
             self._after_write()
 
@@ -426,7 +483,8 @@ class FlightLogWriter:
             raise TypeError("event payload must be a dict")
         data = _dumps(payload)
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             self._write(self._json_channel(full, S.EVENT), t, data)
             self._after_write()
 
@@ -444,6 +502,16 @@ class FlightLogWriter:
         obj["timestamp"] = stamp(t)
         obj["sysid"] = int(sysid)
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             self._write_json(f"/vehicle{sysid}/state", S.VEHICLE_STATE, t, obj)
             self._after_write()
+
+
+def _close_quietly(f: Any) -> OSError | None:
+    """Close a file whose last flush may fail again (disk still full); the descriptor is closed either way."""
+    try:
+        f.close()
+    except OSError as e:
+        return e
+    return None
