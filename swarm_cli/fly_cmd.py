@@ -10,7 +10,6 @@ from ground_station.mission_file import load_mission_file
 from ground_station.mission_runner import MissionRunner
 from ground_station.station import GroundStation
 
-
 EXIT_SUCCESS, EXIT_MISSION_FAILED = 0, 1
 EXIT_LOG_INCOMPLETE = 3            # the mission succeeded, the flight log stopped early
 EXIT_FAILED_LOG_INCOMPLETE = 4     # the mission failed and the flight log stopped early
