@@ -8,7 +8,9 @@ from __future__ import annotations
 import functools
 import os
 import signal
+import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -21,6 +23,30 @@ from rl_agents.mappo.bench import SlowPointNavVecEnv  # noqa: E402
 from rl_agents.mappo.ray_backend import LocalRolloutPool, RayRolloutPool, worker_seed  # noqa: E402
 
 torch.set_num_threads(1)
+
+
+class HangingPointNavVecEnv(PointNavVecEnv):
+    """PointNavVecEnv that sleeps for an hour at its ``hang_at_step``-th step after a reset with ``hang_seed``: a
+    rollout worker hung in env code (a deadlocked simulator, a blocking read), for real."""
+
+    def __init__(self, num_envs: int, num_agents: int, hang_seed: int, hang_at_step: int) -> None:
+        super().__init__(num_envs, num_agents)
+        self.hang_seed, self.hang_at_step = hang_seed, hang_at_step
+        self.reset_seed: int | None = None
+        self.steps = 0
+
+    def reset(self, seed: int | None = None) -> tuple:
+        self.reset_seed = seed
+        return super().reset(seed)
+
+    def step(self, actions: np.ndarray) -> tuple:
+        self.steps += 1
+        if self.reset_seed == self.hang_seed and self.steps == self.hang_at_step:
+            time.sleep(3600.0)
+        return super().step(actions)
+
+
+ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -111,6 +137,42 @@ def test_killed_worker_is_replaced_and_its_batch_dropped() -> None:
     assert worker_seed(0, 1, 1) == 1_000_001
     trainer.close()
     assert pool.closed
+
+
+def test_hung_worker_is_replaced_after_the_worker_timeout_and_its_batch_dropped() -> None:
+    """Worker 0 (seed 0) hangs in its env's 33rd step, in iteration 3's collect; worker_timeout_s comes from the
+    config, where `swarm train --option worker_timeout_s=2` puts it."""
+    from rl_agents.training import parse_options, parse_value, split_options
+
+    task_opts, cfg_opts = split_options("swap", parse_options(["worker_timeout_s=2"]))
+    assert task_opts == {} and cfg_opts == {"worker_timeout_s": 2}
+    cfg = MAPPOConfig.from_dict({**MAPPOConfig(seed=0, rollout_steps=16).to_dict(), **cfg_opts})
+    assert cfg.worker_timeout_s == 2.0 and MAPPOConfig().worker_timeout_s == 60.0
+    assert MAPPOConfig(worker_timeout_s=parse_value("None")).worker_timeout_s is None   # wait for ever
+    with pytest.raises(ValueError, match="worker_timeout_s must be a number of seconds > 0"):
+        MAPPOConfig(worker_timeout_s=0)
+    pool = RayRolloutPool(functools.partial(HangingPointNavVecEnv, 4, 2, worker_seed(0, 0), 2 * 16 + 1), 2,
+                          config=cfg)
+    assert pool.worker_timeout_s == 2.0
+    trainer = MAPPOTrainer(pool, cfg)
+    per_iter = 16 * 8 * 2
+    hung_pid = pool.worker_pids()[0]
+    t0 = time.monotonic()
+    metrics = trainer.train(5 * per_iter)
+    wall_s = time.monotonic() - t0
+    deltas = np.diff([0, *(m["agent_steps"] for m in metrics)])
+    assert list(deltas) == [per_iter, per_iter, per_iter // 2, per_iter, per_iter, per_iter], deltas
+    assert wall_s < 120.0                             # one timeout and a replacement's start-up, not the hour
+    assert pool.restarts == 1 and pool.dropped_batches == 1 and pool.generations == [1, 0]
+    assert [(e["worker"], e["generation"], e["error"], e["new_generation"]) for e in pool.events] == \
+        [(0, 0, "GetTimeoutError", 1)]
+    assert metrics[-1]["worker_restarts"] == 1 and metrics[-1]["dropped_batches"] == 1
+    assert hung_pid not in pool.worker_pids()
+    deadline = time.monotonic() + 10.0                # the hung process itself is gone, not just forgotten
+    while os.path.exists(f"/proc/{hung_pid}") and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not os.path.exists(f"/proc/{hung_pid}")
+    trainer.close()
 
 
 def test_checkpoints_are_the_same_on_both_backends(tmp_path) -> None:

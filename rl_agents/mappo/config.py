@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,6 +43,9 @@ class MAPPOConfig:
     imitation_rounds: int = 4  # DAgger rounds those steps are split into (rl_agents.imitation)
     seed: int = 0
     torch_threads: int = 1
+    # Ray backend: a rollout worker whose batch takes longer is killed and replaced, its batch dropped
+    # (RLlib's sample_timeout_s, also 60 s); None waits for ever. The local backend ignores it.
+    worker_timeout_s: float | None = 60.0
     extra: dict[str, Any] = field(default_factory=dict)  # free-form task settings, carried in checkpoints
 
     def __post_init__(self) -> None:
@@ -57,6 +61,15 @@ class MAPPOConfig:
             raise ValueError("imitation_steps and critic_warmup_iterations must be >= 0, imitation_rounds >= 1")
         if not 0.0 < self.clip < 1.0:
             raise ValueError(f"clip must be in (0, 1), got {self.clip}")
+        if self.worker_timeout_s is not None:
+            try:
+                timeout = float(self.worker_timeout_s)
+            except (TypeError, ValueError):
+                timeout = math.nan
+            if not timeout > 0:
+                raise ValueError(f"worker_timeout_s must be a number of seconds > 0, or None to wait for ever; "
+                                 f"got {self.worker_timeout_s!r}")
+            self.worker_timeout_s = None if math.isinf(timeout) else timeout
 
     @property
     def critic_hidden(self) -> tuple[int, ...]:

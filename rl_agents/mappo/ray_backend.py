@@ -10,9 +10,11 @@ the collect interface of the local `RolloutWorker`, so the trainer code is the s
 
 Seeds: worker k resets its env and seeds its action noise with ``seed + k`` (the env seeds of
 ``SubprocVecMAEnv``); a replacement of worker k in generation g uses ``seed + k + GENERATION_STRIDE * g``.
-A worker that dies (process killed, segfault, node lost, or silent past ``worker_timeout_s``) is replaced and
-its batch of that iteration dropped: the trainer updates on the other workers' envs and the replacement joins
-from the next iteration. An exception raised by the env code is a bug and propagates.
+A worker that dies (process killed, segfault, node lost) or hangs (no batch within ``worker_timeout_s``,
+`MAPPOConfig.worker_timeout_s`, 60 s by default; ``swarm train --option worker_timeout_s=N``) is killed,
+replaced and its batch of that iteration dropped: the trainer updates on the other workers' envs and the
+replacement joins from the next iteration (its start-up, up to ``startup_timeout_s``, does not count against
+its first timeout). An exception raised by the env code is a bug and propagates.
 
 Reproducibility (same seed, same worker count): ``RayRolloutPool(f, K)`` gives bit-identical batches, and so
 identical training, to the in-process ``LocalRolloutPool(f, K)`` on the same machine; with K = 1 also to the
@@ -172,9 +174,10 @@ class RayRolloutPool(_PoolBase):
 
     ``address``: the cluster to join when Ray is not initialised yet (None: ``$RAY_ADDRESS``, else a new local
     instance; the pool then owns it and shuts it down on close). ``config`` gives the actor architecture and
-    torch threads (use the trainer's). Each actor reserves ``num_cpus_per_worker`` CPUs. A worker silent for
-    ``worker_timeout_s`` (None: wait forever) is killed and replaced; a slot failing
-    ``max_consecutive_failures`` times in a row raises. ``events`` logs the replacements.
+    torch threads (use the trainer's). Each actor reserves ``num_cpus_per_worker`` CPUs. A worker whose batch
+    takes longer than ``worker_timeout_s`` (default: ``config.worker_timeout_s``; None there waits for ever) is
+    killed and replaced; a slot failing ``max_consecutive_failures`` times in a row raises. ``events`` logs the
+    replacements.
     """
 
     def __init__(
@@ -198,13 +201,15 @@ class RayRolloutPool(_PoolBase):
         self.config = config if config is not None else MAPPOConfig()
         self.seed = int(self.config.seed if seed is None else seed)
         self.num_workers = int(num_workers)
-        self.worker_timeout_s = worker_timeout_s
+        self.worker_timeout_s = self.config.worker_timeout_s if worker_timeout_s is None else float(worker_timeout_s)
+        self.startup_timeout_s = float(startup_timeout_s)
         self.max_consecutive_failures = int(max_consecutive_failures)
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:
             ray.init(address=address, runtime_env=runtime_env, include_dashboard=False)
         self._remote = ray.remote(num_cpus=num_cpus_per_worker, max_restarts=0)(ShardWorker)
         self.generations = [0] * self.num_workers
+        self._starting = [False] * self.num_workers  # a replacement that has not delivered a batch yet
         self._failures = [0] * self.num_workers
         self.restarts = 0
         self.dropped_batches = 0
@@ -241,15 +246,16 @@ class RayRolloutPool(_PoolBase):
         if actor_state_dict is not None:
             self._weights = ray.put({k: v.detach().cpu() for k, v in actor_state_dict.items()})
         while True:
+            start = time.monotonic()
             refs = [a.collect.remote(self._weights, steps) for a in self.actors]
             batches: list[RolloutBatch] = []
             self.last_dropped = []
-            deadline = None if self.worker_timeout_s is None else time.monotonic() + self.worker_timeout_s
             for k, ref in enumerate(refs):
-                timeout = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+                timeout = self._remaining_s(k, start)
                 try:
                     batches.append(ray.get(ref, timeout=timeout))
                     self._failures[k] = 0
+                    self._starting[k] = False
                 except ray.exceptions.GetTimeoutError as exc:
                     self._drop(k, exc, replace=True)
                 except _death_errors(ray) as exc:
@@ -259,25 +265,37 @@ class RayRolloutPool(_PoolBase):
             if batches:
                 return merge_batches(batches)
 
+    def _remaining_s(self, k: int, start: float) -> float | None:
+        """Seconds left for worker k's batch of the round started at ``start`` (None: no limit)."""
+        if self.worker_timeout_s is None:
+            return None
+        allowance = self.worker_timeout_s + (self.startup_timeout_s if self._starting[k] else 0.0)
+        return max(start + allowance - time.monotonic(), 0.0)
+
     def _drop(self, k: int, exc: BaseException, replace: bool) -> None:
         self.dropped_batches += 1
         self.last_dropped.append(k)
         self._failures[k] += 1
         event = {"worker": k, "generation": self.generations[k], "error": type(exc).__name__, "replaced": replace}
+        timed_out = isinstance(exc, self._ray.exceptions.GetTimeoutError)
+        reason = (f"no batch within worker_timeout_s = {self.worker_timeout_s:g} s (hung, or its rollouts are slower "
+                  "than that: then raise worker_timeout_s)") if timed_out else f"{type(exc).__name__}: {exc}"
         if self._failures[k] > self.max_consecutive_failures:
             raise RuntimeError(
-                f"Ray rollout worker {k} failed {self._failures[k]} times in a row; last error: {exc}"
+                f"Ray rollout worker {k} failed {self._failures[k]} times in a row; last: {reason}"
             ) from exc
         if replace:
             self._kill(self.actors[k])
             self.generations[k] += 1
             self.restarts += 1
             self.actors[k] = self._spawn(k)
+            self._starting[k] = True
             event["new_generation"] = self.generations[k]
         self.events.append(event)
         log.warning(
             "Ray rollout worker %d (generation %d) lost: %s; its batch is dropped%s", k, event["generation"],
-            type(exc).__name__, f", replaced by generation {self.generations[k]}" if replace else "",
+            reason if timed_out else type(exc).__name__,
+            f", replaced by generation {self.generations[k]}" if replace else "",
         )
 
     def _spawn(self, k: int) -> Any:
