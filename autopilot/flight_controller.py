@@ -4,10 +4,12 @@ control cascade for all, stepped at the physics rate from sensor samples."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numba import njit
 
+from autopilot import guided
 from autopilot.airframe import GRAVITY_M_S2, Airframe
 from autopilot.battery import Battery
 from autopilot.control import (
@@ -61,6 +63,40 @@ class FlightController:
         st.vel_shaped[rows] = vel_enu_m_s
         st.yaw_cmd[rows] = yaw_rad
         st.thrust_ratio[rows] = 1.0
+
+    def restart_clock(self) -> None:
+        """Run the mode logic on the next `update` (after the world's clock restarted, e.g. a reseed)."""
+        self.ticks = 0
+
+    # ---- the command interface: GUIDED setpoints for vehicles `rows`, through `autopilot.guided` ------------
+    def _fleet(self, rows: np.ndarray | Sequence[int]) -> list[VehicleAutopilot]:
+        return [self.vehicles[int(r)] for r in np.atleast_1d(rows)]
+
+    def command_velocity(self, rows: np.ndarray | Sequence[int], vel_enu_m_s: np.ndarray,
+                         yaw_rad: np.ndarray | None = None, yaw_rate_rad_s: np.ndarray | None = None,
+                         hold_alt_m: np.ndarray | None = None) -> list[str]:
+        """Velocity setpoints (len(rows), 3) ENU; `hold_alt_m` (NaN: none) holds an altitude instead of z
+        velocity. Returns one refusal reason per row, "" where accepted (see `autopilot.guided`)."""
+        return guided.command_velocity(self._fleet(rows), vel_enu_m_s, yaw_rad, yaw_rate_rad_s, hold_alt_m)
+
+    def command_acceleration(self, rows: np.ndarray | Sequence[int], acc_enu_m_s2: np.ndarray,
+                             yaw_rad: np.ndarray | None = None,
+                             yaw_rate_rad_s: np.ndarray | None = None) -> list[str]:
+        """Acceleration setpoints (len(rows), 3) ENU, flown by the attitude and rate loops."""
+        return guided.command_acceleration(self._fleet(rows), acc_enu_m_s2, yaw_rad, yaw_rate_rad_s)
+
+    def command_position(self, rows: np.ndarray | Sequence[int], pos_enu_m: np.ndarray,
+                         yaw_rad: np.ndarray | None = None) -> list[str]:
+        """Position setpoints (len(rows), 3) ENU."""
+        return guided.command_position(self._fleet(rows), pos_enu_m, yaw_rad)
+
+    def pause(self, rows: np.ndarray | Sequence[int]) -> list[str]:
+        """Stop and hold (DO_PAUSE_CONTINUE 0); returns refusal reasons as the setpoint calls do."""
+        return [v.pause()[1] for v in self._fleet(rows)]
+
+    def resume(self, rows: np.ndarray | Sequence[int]) -> list[str]:
+        """Resume the current mission item (DO_PAUSE_CONTINUE 1)."""
+        return [v.resume()[1] for v in self._fleet(rows)]
 
     def _refresh_gains(self) -> None:
         for i, p in enumerate(self.params):

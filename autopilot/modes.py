@@ -1,8 +1,11 @@
 """Flight modes of one vehicle as a protocol-free state machine.
 
-A `VehicleAutopilot` owns the mode, arming, landed state, failsafes and mission progress of one
-vehicle, and at every mode tick writes its row of the shared `Targets` that the batched cascade
-flies. Commands return `(ok, reason)`; reasons read like ArduCopter's STATUSTEXTs.
+A `VehicleAutopilot` owns the mode, arming, landed state, failsafes and mission progress of one vehicle,
+and at every mode tick writes its row of the shared `Targets` that the batched cascade flies. The modes
+themselves are classes in `autopilot.flight_modes` (enter / run, as ArduCopter's `Mode::init` / `run`);
+GUIDED's setpoints go through `autopilot.guided`, the one writer of GUIDED targets. Commands return
+`(ok, reason)`; reasons read like ArduCopter's STATUSTEXTs. What the vehicle reports goes into `events`
+(`autopilot.events`).
 """
 
 from __future__ import annotations
@@ -14,9 +17,13 @@ from enum import IntEnum
 
 import numpy as np
 
+from autopilot import guided
 from autopilot import mission as m
 from autopilot.battery import Battery
-from autopilot.control import ACC, MOTORS_FLYING, MOTORS_IDLE, MOTORS_OFF, POS, VEL, YAW_ANGLE, YAW_RATE, Targets
+from autopilot.control import MOTORS_FLYING, MOTORS_IDLE, MOTORS_OFF, POS, VEL, YAW_ANGLE, Targets
+from autopilot.events import ArmingChanged, Event, MissionItemReached, ModeChanged, Severity, StatusText
+from autopilot.flight_modes import AutoMode, FlightMode, GuidedMode, HoldMode, LandMode, Phase, RtlMode
+from autopilot.guided import GuidedKind
 from autopilot.params import ParamTable
 
 Result = tuple[bool, str]
@@ -49,14 +56,14 @@ ARMABLE_MODES = {Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD, Mode.
 TAKEOFF_MODES = {Mode.GUIDED, Mode.LOITER, Mode.ALT_HOLD, Mode.POSHOLD}
 HOLD_MODES = {Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD, Mode.BRAKE}
 FORCE_ARM, FORCE_DISARM = 2989, 21196
-MAX_SETPOINT = 1000.0
 
-# severities as in MAV_SEVERITY
-EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = 0, 1, 2, 3, 4, 5, 6
+EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = (
+    Severity.EMERGENCY, Severity.ALERT, Severity.CRITICAL, Severity.ERROR, Severity.WARNING, Severity.NOTICE,
+    Severity.INFO)
 
 
-def _finite(values: Sequence[float] | np.ndarray | None) -> bool:
-    return values is None or bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
+def _one(value: float | None) -> list[float] | None:
+    return None if value is None else [float(value)]
 
 
 class VehicleAutopilot:
@@ -75,36 +82,38 @@ class VehicleAutopilot:
         self.tilt_rad = 0.0
         self.thrust_ratio = 0.0
         self.has_position = False
-        # ("text", severity, text), ("reached", seq), ("current", seq), ("mode",), ("armed",): drained by the
-        # MAVLink endpoint; bounded so in-process users that never drain it do not grow it
-        self.events: deque[tuple] = deque(maxlen=512)
-        self.phase = ""                          # sub-state of the current mode
-        self.phase_t0 = 0.0
+        # drained by the MAVLink endpoint; bounded so in-process users that never drain it do not grow it
+        self.events: deque[Event] = deque(maxlen=512)
+        self.phase = Phase.NONE                  # sub-state of the current mode
         self.takeoff_alt = 0.0
         self.armed_on_ground_since = 0.0
         self.land_detect_since: float | None = None
         self.crash_since: float | None = None
-        self.guided_kind = "hold"                # hold | pos | vel | acc
-        self.guided_last_s = 0.0
+        self.guided_kind = GuidedKind.HOLD
+        self.guided_last_s = 0.0                 # sim time of the last velocity/acceleration target (GUID_TIMEOUT)
         self.speed_override_m_s: float | None = None
         self.mission: list[m.MissionItem] = []
         self.mission_seq = 0
-        self.item_started_s: float | None = None
         self.gcs_last_heartbeat_s: float | None = None
         self.gcs_failsafe = False
         self.batt_failsafe = 0                   # 0 none, 1 low, 2 critical
         self.fence_breached = False
-        self.fence_box_center = np.zeros(2)
+        rtl = RtlMode()
+        self.auto = AutoMode(rtl)
+        hold = HoldMode()
+        self.flight_modes: dict[Mode, FlightMode] = {
+            Mode.STABILIZE: hold, Mode.ALT_HOLD: hold, Mode.LOITER: hold, Mode.POSHOLD: hold, Mode.BRAKE: hold,
+            Mode.GUIDED: GuidedMode(), Mode.AUTO: self.auto, Mode.RTL: rtl, Mode.LAND: LandMode()}
         self._set_idle_targets()
 
-    # ---- helpers ----------------------------------------------------------------------------
+    # ---- state ------------------------------------------------------------------------------
     def start_in_air(self, pos_enu_m: np.ndarray, vel_enu_m_s: np.ndarray, yaw_rad: float, time_s: float) -> None:
         """Take the state a finished GUIDED takeoff leaves: armed, in the air at `pos_enu_m`, holding
         `vel_enu_m_s`, home below; events, landing/crash timers and battery use cleared (episode resets)."""
         self.pos, self.vel = np.array(pos_enu_m, dtype=float), np.array(vel_enu_m_s, dtype=float)
         self.yaw, self.has_position = float(yaw_rad), True
         self.thrust_ratio, self.tilt_rad = 1.0, 0.0
-        self.mode, self.armed, self.landed_state, self.phase = Mode.GUIDED, True, LandedState.IN_AIR, ""
+        self.mode, self.armed, self.landed_state, self.phase = Mode.GUIDED, True, LandedState.IN_AIR, Phase.NONE
         self.home = self.pos.copy()
         self.home[2] = 0.0
         self.crash_since = self.land_detect_since = None
@@ -115,8 +124,8 @@ class VehicleAutopilot:
         if not ok:
             raise RuntimeError(f"vehicle {self.i}: velocity refused when starting in the air: {why}")
 
-    def say(self, severity: int, text: str) -> None:
-        self.events.append(("text", severity, text))
+    def say(self, severity: Severity, text: str) -> None:
+        self.events.append(StatusText(Severity(severity), text))
 
     @property
     def landed(self) -> bool:
@@ -126,6 +135,15 @@ class VehicleAutopilot:
     def flying(self) -> bool:
         return self.armed and not self.landed
 
+    @property
+    def taking_off(self) -> bool:
+        return self.landed_state == LandedState.TAKEOFF
+
+    @property
+    def mission_done(self) -> bool:
+        return self.mode == Mode.AUTO and self.phase == Phase.MISSION_DONE
+
+    # ---- target primitives (the modes fly through these) ------------------------------------
     def _row(self, motor_state: int, xy_mode: int, z_mode: int) -> None:
         t, i = self.t, self.i
         t.motor_state[i], t.xy_mode[i], t.z_mode[i] = motor_state, xy_mode, z_mode
@@ -137,9 +155,10 @@ class VehicleAutopilot:
         self.t.pos[self.i] = self.pos
         self.t.yaw_mode[self.i] = YAW_ANGLE
         self.t.yaw[self.i] = self.yaw
-        self._speed_limits()
+        self.speed_limits()
 
-    def _speed_limits(self, xy_m_s: float | None = None, dn_m_s: float | None = None) -> None:
+    def speed_limits(self, xy_m_s: float | None = None, dn_m_s: float | None = None) -> None:
+        """Horizontal, climb and descent limits of the targets: WPNAV_SPEED (or DO_CHANGE_SPEED's) unless given."""
         p, t, i = self.params, self.t, self.i
         default_xy = self.speed_override_m_s or p["WPNAV_SPEED"] / 100.0
         t.speed_xy[i] = xy_m_s if xy_m_s is not None else default_xy
@@ -153,31 +172,75 @@ class VehicleAutopilot:
         v[2] *= 0.5
         return self.pos + v * np.linalg.norm(v) / (2 * a)
 
-    def _hold_here(self) -> None:
+    def hold_here(self) -> None:
+        """Hold the stopping point at the current heading."""
         self._row(MOTORS_FLYING, POS, POS)
         self.t.pos[self.i] = self.stopping_point()
         self.t.yaw_mode[self.i] = YAW_ANGLE
         self.t.yaw[self.i] = self.yaw
-        self._speed_limits()
+        self.speed_limits()
+
+    def brake_targets(self) -> None:
+        """Zero velocity at the current heading (GUIDED's brake after a timeout)."""
+        self._row(MOTORS_FLYING, VEL, VEL)
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self.t.yaw[self.i] = self.yaw
+
+    def set_position_target(self, target: np.ndarray) -> None:
+        """Fly to `target` (no fence clamp, heading unchanged)."""
+        self._row(MOTORS_FLYING, POS, POS)
+        self.t.pos[self.i] = target
+        self.speed_limits()
+
+    def goto(self, target: np.ndarray) -> None:
+        """Fly to `target` pulled inside the fence, heading along the track if it is more than 1 m away."""
+        self._row(MOTORS_FLYING, POS, POS)
+        self.t.pos[self.i] = self.clamp_to_fence(target)
+        d = target[:2] - self.pos[:2]
+        if np.linalg.norm(d) > 1.0:
+            self.t.yaw[self.i] = math.atan2(d[1], d[0])
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self.speed_limits()
+
+    def start_takeoff(self, alt_m: float) -> None:
+        self.landed_state = LandedState.TAKEOFF
+        self.takeoff_alt = self.home[2] + alt_m
+        self.phase = Phase.TAKEOFF
+        self._row(MOTORS_FLYING, POS, VEL)
+        self.t.pos[self.i] = self.pos
+        self.t.vel[self.i, 2] = self.params["WPNAV_SPEED_UP"] / 100.0
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self.t.yaw[self.i] = self.yaw
+        self.speed_limits()
+        self.say(INFO, f"Takeoff to {alt_m:.1f} m")
+
+    def start_land(self) -> None:
+        if not self.flying:
+            return
+        self.landed_state = LandedState.LANDING
+        self._row(MOTORS_FLYING, POS, VEL)
+        sp = self.stopping_point()
+        self.t.pos[self.i] = [sp[0], sp[1], self.pos[2]]
+        self.t.yaw_mode[self.i] = YAW_ANGLE
+        self.t.yaw[self.i] = self.yaw
+        self._land_speed()
+
+    def _land_speed(self) -> None:
+        high = self.pos[2] - self.home[2] > 10.0
+        speed = self.params["WPNAV_SPEED_DN"] / 100.0 if high else self.params["LAND_SPEED"] / 100.0
+        self.t.vel[self.i, 2] = -speed
+        self.speed_limits(dn_m_s=speed)
 
     def _enter(self, mode: Mode) -> None:
         changed = mode != self.mode
         self.mode = mode
-        self.phase, self.phase_t0 = "", self.time_s
+        self.phase = Phase.NONE
         if changed:
-            self.events.append(("mode",))
+            self.events.append(ModeChanged())
         if not self.flying:
             self._set_idle_targets()
             return
-        if mode == Mode.LAND:
-            self._start_land()
-        elif mode == Mode.RTL:
-            self._start_rtl()
-        elif mode == Mode.AUTO:
-            self._start_item(max(self.mission_seq, 1))
-        else:
-            self.guided_kind = "hold"
-            self._hold_here()
+        self.flight_modes[mode].enter(self)
 
     # ---- commands ---------------------------------------------------------------------------
     def set_mode(self, mode: int) -> Result:
@@ -220,7 +283,7 @@ class VehicleAutopilot:
         self.armed = True
         self.home = self.pos.copy()
         self.armed_on_ground_since = self.time_s
-        self.events.append(("armed",))
+        self.events.append(ArmingChanged())
         self.say(INFO, "Arming motors")
         self._set_idle_targets()
         return True, ""
@@ -232,7 +295,7 @@ class VehicleAutopilot:
             return False, "Disarm refused: vehicle is flying"
         self.armed = False
         self.landed_state = LandedState.ON_GROUND
-        self.events.append(("armed",))
+        self.events.append(ArmingChanged())
         self.say(INFO, f"Disarming motors{': ' + reason if reason else ''}")
         self._set_idle_targets()
         return True, ""
@@ -248,20 +311,8 @@ class VehicleAutopilot:
             return False, f"Takeoff: not supported in {self.mode.name}"
         if not math.isfinite(alt) or alt <= 0.0 or alt > 1000.0:
             return False, f"Takeoff: bad altitude {alt}"
-        self._start_takeoff(alt)
+        self.start_takeoff(alt)
         return True, ""
-
-    def _start_takeoff(self, alt_m: float) -> None:
-        self.landed_state = LandedState.TAKEOFF
-        self.takeoff_alt = self.home[2] + alt_m
-        self.phase, self.phase_t0 = "takeoff", self.time_s
-        self._row(MOTORS_FLYING, POS, VEL)
-        self.t.pos[self.i] = self.pos
-        self.t.vel[self.i, 2] = self.params["WPNAV_SPEED_UP"] / 100.0
-        self.t.yaw_mode[self.i] = YAW_ANGLE
-        self.t.yaw[self.i] = self.yaw
-        self._speed_limits()
-        self.say(INFO, f"Takeoff to {alt_m:.1f} m")
 
     def land(self) -> Result:
         self._enter(Mode.LAND)
@@ -271,77 +322,63 @@ class VehicleAutopilot:
         self._enter(Mode.RTL)
         return True, ""
 
-    def _guided_ready(self) -> str | None:
-        """None if GUIDED setpoints are accepted now; a setpoint during takeoff ends the takeoff."""
+    def pause(self) -> Result:
+        """DO_PAUSE_CONTINUE 0: stop and hold where the vehicle can stop (any mode, while flying)."""
+        if not self.flying:
+            return False, "Pause: not flying"
+        self.guided_kind = GuidedKind.HOLD
+        self.hold_here()
+        return True, ""
+
+    def resume(self) -> Result:
+        """DO_PAUSE_CONTINUE 1: in AUTO, fly the current mission item again."""
+        if self.mode != Mode.AUTO:
+            return False, "Resume: not in AUTO"
+        self.auto.start_item(self, self.mission_seq)
+        return True, ""
+
+    # ---- GUIDED -----------------------------------------------------------------------------
+    def guided_refusal(self) -> str | None:
+        """None if GUIDED setpoints are accepted now, else why they are ignored; accepting ends a takeoff."""
         if self.mode != Mode.GUIDED:
             return "not in GUIDED"
         if not self.flying:
             return "not flying (take off first)"
-        if self.phase == "takeoff":
-            self.phase = ""
+        if self.phase == Phase.TAKEOFF:
+            self.phase = Phase.NONE
             self.landed_state = LandedState.IN_AIR
         return None
 
-    def _bad_setpoint(self, what: str) -> Result:
+    def reject_setpoint(self, what: str) -> Result:
         """Refuse a setpoint; a vehicle flying in GUIDED stops and holds (one on the ground stays put)."""
         self.say(WARNING, f"Guided: bad {what} setpoint, stopping")
         if self.flying and self.mode == Mode.GUIDED:
-            self.guided_kind = "hold"
-            self._hold_here()
+            self.guided_kind = GuidedKind.HOLD
+            self.hold_here()
         return False, f"bad {what} setpoint (NaN or out of range): stopping"
+
+    def guided_started(self, kind: GuidedKind, speed_limits: bool = True) -> None:
+        """Bookkeeping after `autopilot.guided` wrote this vehicle's targets."""
+        self.guided_kind, self.guided_last_s = kind, self.time_s
+        if speed_limits:
+            self.speed_limits()
+
+    @staticmethod
+    def _result(reasons: list[str]) -> Result:
+        return (not reasons[0], reasons[0])
 
     def guided_position(self, pos_enu: Sequence[float], yaw: float | None = None,
                         yaw_rate: float | None = None, vel_ff: Sequence[float] | None = None) -> Result:
-        if (why := self._guided_ready()) is not None:
-            return False, why
-        if not _finite(pos_enu) or not _finite(vel_ff) or not _finite([yaw or 0.0, yaw_rate or 0.0]) or \
-                np.max(np.abs(pos_enu)) > 1e6:
-            return self._bad_setpoint("position")
-        if vel_ff is not None and np.max(np.abs(vel_ff)) > MAX_SETPOINT:
-            return self._bad_setpoint("velocity")
-        self.guided_kind = "pos"
-        self._row(MOTORS_FLYING, POS, POS)
-        self.t.pos[self.i] = self.clamp_to_fence(np.asarray(pos_enu, dtype=float))
-        if vel_ff is not None:
-            self.t.vel[self.i] = vel_ff
-        self._set_yaw(yaw, yaw_rate)
-        self._speed_limits()
-        return True, ""
+        return self._result(guided.command_position([self], [pos_enu], _one(yaw), _one(yaw_rate),
+                                                    None if vel_ff is None else [vel_ff]))
 
     def guided_velocity(self, vel_enu: Sequence[float], yaw: float | None = None,
                         yaw_rate: float | None = None) -> Result:
-        if (why := self._guided_ready()) is not None:
-            return False, why
-        if not _finite(vel_enu) or not _finite([yaw or 0.0, yaw_rate or 0.0]) or \
-                np.max(np.abs(vel_enu)) > MAX_SETPOINT:
-            return self._bad_setpoint("velocity")
-        self.guided_kind, self.guided_last_s = "vel", self.time_s
-        self._row(MOTORS_FLYING, VEL, VEL)
-        self.t.vel[self.i] = vel_enu
-        self._set_yaw(yaw, yaw_rate)
-        self._speed_limits()
-        return True, ""
+        return self._result(guided.command_velocity([self], [vel_enu], _one(yaw), _one(yaw_rate)))
 
     def guided_accel(self, acc_enu: Sequence[float], yaw: float | None = None,
                      yaw_rate: float | None = None) -> Result:
-        if (why := self._guided_ready()) is not None:
-            return False, why
-        if not _finite(acc_enu) or not _finite([yaw or 0.0, yaw_rate or 0.0]) or np.max(np.abs(acc_enu)) > MAX_SETPOINT:
-            return self._bad_setpoint("acceleration")
-        self.guided_kind, self.guided_last_s = "acc", self.time_s
-        self._row(MOTORS_FLYING, ACC, ACC)
-        self.t.acc[self.i] = np.clip(acc_enu, -20.0, 20.0)
-        self._set_yaw(yaw, yaw_rate)
-        return True, ""
-
-    def _set_yaw(self, yaw: float | None, yaw_rate: float | None) -> None:
-        t, i = self.t, self.i
-        if yaw_rate is not None:
-            t.yaw_mode[i], t.yaw_rate[i] = YAW_RATE, yaw_rate
-        else:
-            t.yaw_mode[i] = YAW_ANGLE
-            if yaw is not None:
-                t.yaw[i] = yaw
+        return self._result(guided.command_acceleration([self], [acc_enu], _one(yaw), _one(yaw_rate)))
 
     def set_yaw(self, yaw_rad: float, relative: bool = False) -> Result:
         """CONDITION_YAW: turn to a heading (ENU yaw) while flying."""
@@ -369,7 +406,7 @@ class VehicleAutopilot:
         self.mission = list(items)
         self.mission_seq = 1 if len(items) > 1 else 0
         if self.mode == Mode.AUTO and self.flying:
-            self._start_item(1)
+            self.auto.start_item(self, 1)
         return True, ""
 
     def set_mission_current(self, seq: int) -> Result:
@@ -377,7 +414,7 @@ class VehicleAutopilot:
             return False, f"no mission item {seq}"
         self.mission_seq = seq
         if self.mode == Mode.AUTO and self.flying:
-            self._start_item(seq)
+            self.auto.start_item(self, seq)
         return True, ""
 
     def mission_start(self) -> Result:
@@ -387,163 +424,28 @@ class VehicleAutopilot:
             return False, "Mission: vehicle not armed"
         if self.mode != Mode.AUTO:
             self.mode = Mode.AUTO
-            self.events.append(("mode",))
+            self.events.append(ModeChanged())
         self.mission_seq = 1
         if self.landed and self.mission[1].command != m.NAV_TAKEOFF:
             return False, "Mission: first item must be TAKEOFF when on the ground"
-        self._start_item(1)
+        self.auto.start_item(self, 1)
         return True, ""
-
-    def _start_item(self, seq: int) -> None:
-        while True:
-            if seq >= len(self.mission):
-                self.say(INFO, "Mission complete")
-                self.phase = "done"
-                if self.flying:
-                    self._hold_here()
-                return
-            item = self.mission[seq]
-            self.mission_seq = seq
-            self.events.append(("current", seq))
-            if item.command == m.DO_CHANGE_SPEED:
-                self.change_speed(item.param2)
-                self.events.append(("reached", seq))
-                seq += 1
-                continue
-            break
-        self.item_started_s = None
-        self.phase, self.phase_t0 = f"item{seq}", self.time_s
-        self.say(INFO, f"Mission: {seq} {_command_name(item.command)}")
-        if item.command == m.NAV_TAKEOFF:
-            if self.landed or self.landed_state == LandedState.TAKEOFF:
-                self._start_takeoff(max(item.alt_m, 0.5))
-            else:
-                self._goto(np.array([self.pos[0], self.pos[1], self.home[2] + item.alt_m]))
-        elif item.command in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME, m.NAV_LOITER_UNLIM):
-            self._goto(item.target(self.pos, self.home))
-        elif item.command == m.NAV_LAND:
-            if item.pos_enu is not None:
-                target = item.target(self.pos, self.home)
-                self._goto(np.array([target[0], target[1], self.pos[2]]))
-                self.phase = f"item{seq}:approach"
-            else:
-                self._start_land()
-                self.phase = f"item{seq}:land"
-        elif item.command == m.NAV_RETURN_TO_LAUNCH:
-            self._start_rtl()
-            self.phase = f"item{seq}:rtl"
-
-    def _goto(self, target: np.ndarray) -> None:
-        self._row(MOTORS_FLYING, POS, POS)
-        self.t.pos[self.i] = self.clamp_to_fence(target)
-        d = target[:2] - self.pos[:2]
-        if np.linalg.norm(d) > 1.0:
-            self.t.yaw[self.i] = math.atan2(d[1], d[0])
-        self.t.yaw_mode[self.i] = YAW_ANGLE
-        self._speed_limits()
-
-    def _update_auto(self) -> None:
-        if self.phase == "done" or not self.mission:
-            return
-        seq = self.mission_seq
-        item = self.mission[seq]
-        target = self.t.pos[self.i]
-        if item.command == m.NAV_TAKEOFF:
-            if self.phase != "takeoff" and self.landed_state != LandedState.TAKEOFF and \
-                    abs(self.pos[2] - target[2]) < 0.2:
-                self._item_done(seq)
-            return
-        if item.command == m.NAV_LAND:
-            if self.phase.endswith(":approach") and np.linalg.norm(self.pos[:2] - target[:2]) < 0.2:
-                self._start_land()
-                self.phase = f"item{seq}:land"
-            return   # completion comes from the land detector
-        if item.command == m.NAV_RETURN_TO_LAUNCH:
-            self._update_rtl()
-            return
-        radius = item.param2 if item.command == m.NAV_WAYPOINT and item.param2 > 0 else \
-            self.params["WPNAV_RADIUS"] / 100.0
-        if self.item_started_s is None:
-            if np.linalg.norm(self.pos - target) <= radius:
-                self.item_started_s = self.time_s
-                if item.command == m.NAV_WAYPOINT:
-                    self.events.append(("reached", seq))
-            return
-        if item.command == m.NAV_LOITER_UNLIM:
-            return
-        hold = item.param1 if item.command in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME) else 0.0
-        if self.time_s - self.item_started_s >= hold:
-            if item.command == m.NAV_WAYPOINT:
-                self._start_item(seq + 1)
-            else:
-                self._item_done(seq)
-
-    def _item_done(self, seq: int) -> None:
-        self.events.append(("reached", seq))
-        self._start_item(seq + 1)
-
-    # ---- land and RTL -----------------------------------------------------------------------
-    def _start_land(self) -> None:
-        if not self.flying:
-            return
-        self.landed_state = LandedState.LANDING
-        self._row(MOTORS_FLYING, POS, VEL)
-        sp = self.stopping_point()
-        self.t.pos[self.i] = [sp[0], sp[1], self.pos[2]]
-        self.t.yaw_mode[self.i] = YAW_ANGLE
-        self.t.yaw[self.i] = self.yaw
-        self._land_speed()
-
-    def _land_speed(self) -> None:
-        high = self.pos[2] - self.home[2] > 10.0
-        speed = self.params["WPNAV_SPEED_DN"] / 100.0 if high else self.params["LAND_SPEED"] / 100.0
-        self.t.vel[self.i, 2] = -speed
-        self._speed_limits(dn_m_s=speed)
-
-    def _start_rtl(self) -> None:
-        if not self.flying:
-            return
-        rtl_alt = self.home[2] + self.params["RTL_ALT"] / 100.0
-        self.rtl_alt = max(rtl_alt, self.pos[2]) if self.params["RTL_ALT"] > 0 else self.pos[2]
-        self.rtl_phase = "climb"
-        self._row(MOTORS_FLYING, POS, POS)
-        sp = self.stopping_point()
-        self.t.pos[self.i] = [sp[0], sp[1], self.rtl_alt]
-        self._speed_limits()
-
-    def _update_rtl(self) -> None:
-        if self.rtl_phase == "climb" and self.pos[2] >= self.rtl_alt - 0.2:
-            self.rtl_phase = "return"
-            rtl_speed = self.params["RTL_SPEED"] / 100.0
-            self._goto(np.array([self.home[0], self.home[1], self.rtl_alt]))
-            self._speed_limits(xy_m_s=rtl_speed if rtl_speed > 0 else None)
-        elif self.rtl_phase == "return" and np.linalg.norm(self.pos[:2] - self.home[:2]) < 0.3 and \
-                np.linalg.norm(self.vel[:2]) < 0.3:
-            final = self.params["RTL_ALT_FINAL"] / 100.0
-            if final > 0:
-                self.rtl_phase = "final"
-                self.t.pos[self.i, 2] = self.home[2] + final
-            else:
-                self.rtl_phase = "land"
-                self._start_land()
-                self.t.pos[self.i, :2] = self.home[:2]
 
     # ---- failsafes and fence ----------------------------------------------------------------
     def gcs_heartbeat(self) -> None:
         self.gcs_last_heartbeat_s = self.time_s
 
-    def _failsafe_action(self, action: str, what: str) -> None:
+    def _failsafe_action(self, action: Mode, what: str) -> None:
+        """RTL, LAND or BRAKE as a failsafe asks (a landed vehicle disarms; no step down from RTL/LAND)."""
         if not self.armed:
             return
         if self.landed:
             self.disarm(reason=what)
             return
-        if action == "RTL" and self.mode not in (Mode.RTL, Mode.LAND):
-            self._enter(Mode.RTL)
-        elif action == "LAND" and self.mode != Mode.LAND:
-            self._enter(Mode.LAND)
-        elif action == "BRAKE" and self.mode not in (Mode.BRAKE, Mode.LAND, Mode.RTL):
-            self._enter(Mode.BRAKE)
+        stronger = {Mode.RTL: (Mode.RTL, Mode.LAND), Mode.LAND: (Mode.LAND,),
+                    Mode.BRAKE: (Mode.BRAKE, Mode.LAND, Mode.RTL)}
+        if self.mode not in stronger[action]:
+            self._enter(action)
 
     def _check_gcs(self) -> None:
         p = self.params
@@ -553,7 +455,7 @@ class VehicleAutopilot:
         if lost and not self.gcs_failsafe:
             self.gcs_failsafe = True
             self.say(CRITICAL, "GCS Failsafe")
-            self._failsafe_action("LAND" if p["FS_GCS_ENABLE"] == 5 else "RTL", "GCS failsafe")
+            self._failsafe_action(Mode.LAND if p["FS_GCS_ENABLE"] == 5 else Mode.RTL, "GCS failsafe")
         elif not lost and self.gcs_failsafe:
             self.gcs_failsafe = False
             self.say(INFO, "GCS Failsafe Cleared")
@@ -567,7 +469,7 @@ class VehicleAutopilot:
             self.say(CRITICAL, f"Battery {name}: {v:.2f} V")
             act = int(p["BATT_FS_CRT_ACT"] if level == 2 else p["BATT_FS_LOW_ACT"])
             if act in (1, 2) and self.flying:
-                self._failsafe_action("LAND" if act == 1 else "RTL", f"battery {name}")
+                self._failsafe_action(Mode.LAND if act == 1 else Mode.RTL, f"battery {name}")
 
     def _fence_breach_reason(self, pos: np.ndarray) -> str | None:
         p = self.params
@@ -613,8 +515,8 @@ class VehicleAutopilot:
         if reason and not self.fence_breached:
             self.fence_breached = True
             self.say(CRITICAL, f"Fence breach: {reason}")
-            action = {1: "RTL", 2: "LAND", 4: "BRAKE"}.get(int(p["FENCE_ACTION"]))
-            if action:
+            action = {1: Mode.RTL, 2: Mode.LAND, 4: Mode.BRAKE}.get(int(p["FENCE_ACTION"]))
+            if action is not None:
                 self._failsafe_action(action, "fence")
         elif not reason and self.fence_breached:
             self.fence_breached = False
@@ -639,14 +541,10 @@ class VehicleAutopilot:
         self._check_crash(tilt_error_rad, dt_s)
         if not self.armed:
             return
-        if self.phase == "takeoff":
+        if self.phase == Phase.TAKEOFF:
             self._update_takeoff()
-        elif self.mode == Mode.GUIDED:
-            self._update_guided()
-        elif self.mode == Mode.RTL:
-            self._update_rtl()
-        elif self.mode == Mode.AUTO:
-            self._update_auto()
+        else:
+            self.flight_modes[self.mode].run(self)
         if self.landed_state == LandedState.LANDING:
             self._land_speed()
         self._detect_landing()
@@ -659,19 +557,8 @@ class VehicleAutopilot:
             self.t.vel[self.i, 2] = 0.0
         if remaining < 0.1:
             self.landed_state = LandedState.IN_AIR
-            self.phase = "" if self.mode != Mode.AUTO else f"item{self.mission_seq}"
-            self.guided_kind = "hold"
-
-    def _update_guided(self) -> None:
-        if self.guided_kind in ("vel", "acc") and \
-                self.time_s - self.guided_last_s > self.params["GUID_TIMEOUT"]:
-            self.guided_kind = "brake"
-            self._row(MOTORS_FLYING, VEL, VEL)
-            self.t.yaw_mode[self.i] = YAW_ANGLE
-            self.t.yaw[self.i] = self.yaw
-        elif self.guided_kind == "brake" and np.linalg.norm(self.vel) < 0.1:
-            self.guided_kind = "hold"
-            self._hold_here()
+            self.phase = Phase.ITEM if self.mode == Mode.AUTO else Phase.NONE
+            self.guided_kind = GuidedKind.HOLD
 
     def _detect_landing(self) -> None:
         """Touchdown: descent commanded, little thrust, no motion, for one second."""
@@ -690,8 +577,8 @@ class VehicleAutopilot:
         self.armed_on_ground_since = self.time_s
         self.say(INFO, "Landed")
         if self.mode == Mode.AUTO and self.mission:
-            self.events.append(("reached", self.mission_seq))
-            self.phase = "done"
+            self.events.append(MissionItemReached(self.mission_seq))
+            self.phase = Phase.MISSION_DONE
         if self.mode in (Mode.LAND, Mode.RTL, Mode.AUTO):
             self.disarm(reason="landed")
         else:
@@ -707,9 +594,3 @@ class VehicleAutopilot:
                 self.disarm(force=True, reason="crash")
         else:
             self.crash_since = None
-
-
-def _command_name(command: int) -> str:
-    return {m.NAV_WAYPOINT: "WAYPOINT", m.NAV_LOITER_UNLIM: "LOITER_UNLIM", m.NAV_LOITER_TIME: "LOITER_TIME",
-            m.NAV_RETURN_TO_LAUNCH: "RTL", m.NAV_LAND: "LAND", m.NAV_TAKEOFF: "TAKEOFF",
-            m.DO_CHANGE_SPEED: "CHANGE_SPEED"}.get(command, str(command))

@@ -173,6 +173,12 @@ class World:
         self.rpm[i] = self.models[i].hover_rpm
         self.crashed[i] = False
 
+    def move_obstacle(self, index: int, pos_m: np.ndarray) -> None:
+        """Move obstacle `index` (of `obstacle_bodies`) so its centre is at `pos_m`; its shape stays as built.
+        Range finders see it there from the next `refresh_state` or `step`."""
+        p.resetBasePositionAndOrientation(self.obstacle_bodies[index], np.asarray(pos_m, dtype=float).tolist(),
+                                          [0.0, 0.0, 0.0, 1.0], physicsClientId=self.cid)
+
     def refresh_state(self) -> None:
         """After teleports: re-read the true state and take a fresh sensor sample (no stale position fix)."""
         self._read_state()

@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from autopilot.events import Severity
 from autopilot.mavlink.endpoint import VehicleEndpoint
 from autopilot.mavlink.links import TcpServerLink, UdpLink
 from autopilot.mavlink.telemetry import VehicleView
@@ -275,7 +276,8 @@ class SwarmServer:
                     "obstacle": f"obstacle {e.other}", "ground": "ground"}[e.kind]
             text = f"Collision: {what} at {e.impact_speed_m_s:.1f} m/s{' (crash)' if e.crashed else ''}"
             self.collisions += 1
-            self.endpoints[e.vehicle].say(2 if e.crashed else 4, text)   # once per collision
+            severity = Severity.CRITICAL if e.crashed else Severity.WARNING
+            self.endpoints[e.vehicle].say(severity, text)   # once per collision
             log.warning("vehicle %d: %s", self.sysid(e.vehicle), text)
 
     def stop(self) -> None:

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from autopilot import mission as m
-from autopilot.modes import CRITICAL, LandedState, Mode, VehicleAutopilot
+from autopilot.events import MissionItemReached, Severity, StatusText
+from autopilot.guided import GuidedKind
+from autopilot.modes import LandedState, Mode, VehicleAutopilot
 from sitl_runner.swarm import SimSwarm
 
 
@@ -21,7 +23,7 @@ def swarm() -> Iterator[SimSwarm]:
 
 
 def texts(v: VehicleAutopilot) -> list[str]:
-    return [e[2] for e in v.events if e[0] == "text"]
+    return [e.text for e in v.events if isinstance(e, StatusText)]
 
 
 def take_off(s: SimSwarm, alt: float = 1.0) -> VehicleAutopilot:
@@ -110,9 +112,9 @@ def test_guid_timeout_brakes_and_stays_guided(swarm: SimSwarm) -> None:
     t0 = s.time_s
     s.run_for(timeout - 0.2)
     assert s.world.state.vel_m_s[0, 0] > 0.8            # still moving just before the timeout
-    assert v.guided_kind == "vel"
+    assert v.guided_kind == GuidedKind.VELOCITY
     s.run_for(0.4)
-    assert v.guided_kind in ("brake", "hold")           # timed out at t0 + GUID_TIMEOUT
+    assert v.guided_kind in (GuidedKind.BRAKE, GuidedKind.HOLD)           # timed out at t0 + GUID_TIMEOUT
     s.run_for(2.0)
     assert s.time_s - t0 > timeout + 2
     assert speed(s) < 0.05
@@ -130,7 +132,7 @@ def test_renewed_velocity_setpoint_keeps_moving(swarm: SimSwarm) -> None:
     for _ in range(6):
         v.guided_velocity([0.0, -0.5, 0.0])
         s.run_for(0.5)
-    assert v.guided_kind == "vel"
+    assert v.guided_kind == GuidedKind.VELOCITY
     assert s.world.state.vel_m_s[0, 1] == pytest.approx(-0.5, abs=0.03)
 
 
@@ -156,7 +158,7 @@ def test_auto_mission_flown(swarm: SimSwarm) -> None:
             closest[k] = min(closest[k], float(np.linalg.norm(pos(s) - w)))
         if not v.armed:
             break
-    reached = [e[1] for e in v.events if e[0] == "reached"]
+    reached = [e.seq for e in v.events if isinstance(e, MissionItemReached)]
     assert reached == [1, 2, 3, 4]
     assert max(closest) < 0.15
     assert not v.armed and v.mode == Mode.AUTO
@@ -176,7 +178,7 @@ def test_arming_checks_with_reasons(swarm: SimSwarm) -> None:
     v.set_mode(Mode.LAND)
     assert v.arm() == (False, "PreArm: Mode LAND not armable")
     assert not v.armed
-    assert (CRITICAL, "PreArm: Mode LAND not armable") in [(e[1], e[2]) for e in v.events if e[0] == "text"]
+    assert StatusText(Severity.CRITICAL, "PreArm: Mode LAND not armable") in v.events
     assert v.arm(force=True) == (True, "")
     assert v.armed
     v.disarm()
@@ -238,7 +240,7 @@ def test_geofence_breach_triggers_rtl(swarm: SimSwarm) -> None:
             break
     assert breach_r is not None, "no fence breach"
     assert 2.0 <= breach_r < 2.1
-    assert any(e[0] == "text" and e[1] == CRITICAL and e[2] == "Fence breach: circle" for e in v.events)
+    assert StatusText(Severity.CRITICAL, "Fence breach: circle") in v.events
     assert s.run_for(30.0, until=lambda: not v.armed)
     assert np.linalg.norm(pos(s)[:2] - v.home[:2]) < 0.3
 

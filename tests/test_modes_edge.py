@@ -17,7 +17,7 @@ def test_bad_setpoint_on_the_ground_keeps_motors_off() -> None:
     with SimSwarm(1) as s:
         v = s.vehicles[0]
         v.set_mode(Mode.GUIDED)
-        ok, reason = v._bad_setpoint("position")
+        ok, reason = v.reject_setpoint("position")
         assert not ok and "stopping" in reason
         assert s.fc.targets.motor_state[0] == MOTORS_OFF
         s.run_for(0.5)

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from autopilot.events import Severity
 from autopilot.mavlink.streams import STREAMABLE
 from autopilot.modes import FORCE_ARM, FORCE_DISARM, Mode
 from frames import global_to_local_enu, yaw_ned_to_enu
@@ -24,7 +25,7 @@ INT32_MAX = 2**31 - 1     # COMMAND_INT x/y "not set"
 def _result(ok_reason: tuple[bool, str], ep: VehicleEndpoint, fail: int = FAILED) -> int:
     ok, reason = ok_reason
     if not ok and reason and not reason.startswith("PreArm"):
-        ep.say(4, reason)
+        ep.say(Severity.WARNING, reason)
     return ACCEPTED if ok else fail
 
 
@@ -73,13 +74,10 @@ def handle_command(ep: VehicleEndpoint, msg) -> int:
     if cmd == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
         return _result(ap.set_mission_current(_i(p1)), ep)
     if cmd == mav.MAV_CMD_DO_PAUSE_CONTINUE:
-        if _i(p1) == 0 and ap.flying:
-            ap.guided_kind = "hold"
-            ap._hold_here()
-            return ACCEPTED
-        if _i(p1) == 1 and ap.mode == Mode.AUTO:
-            ap._start_item(ap.mission_seq)
-            return ACCEPTED
+        if _i(p1) == 0:
+            return ACCEPTED if ap.pause()[0] else FAILED
+        if _i(p1) == 1:
+            return ACCEPTED if ap.resume()[0] else FAILED
         return FAILED
     if cmd == mav.MAV_CMD_GET_HOME_POSITION:
         ep.queue_message(mav.MAVLINK_MSG_ID_HOME_POSITION)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from autopilot.events import ArmingChanged, MissionCurrent, MissionItemReached, ModeChanged, Severity, StatusText
 from autopilot.mavlink.commands import handle_command
 from autopilot.mavlink.mission_service import MissionService
 from autopilot.mavlink.param_service import ParamService
@@ -108,7 +109,7 @@ class VehicleEndpoint:
     def send(self, msg: mav.MAVLink_message) -> None:
         self.m.send(msg)
 
-    def say(self, severity: int, text: str) -> None:
+    def say(self, severity: Severity, text: str) -> None:
         """STATUSTEXT (MAV_SEVERITY, at most 50 characters)."""
         self.send(self.m.statustext_encode(severity, text[:50].encode()))
 
@@ -244,7 +245,7 @@ class VehicleEndpoint:
             if msg.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 ok, why = self.ap.set_mode(msg.custom_mode)
                 if not ok:
-                    self.say(4, why)
+                    self.say(Severity.WARNING, why)
         elif kind.startswith("PARAM_"):
             for reply in self.params.handle(msg):
                 self.send(reply)
@@ -266,10 +267,10 @@ class VehicleEndpoint:
             self._ftp_nak(msg)
         elif kind == "SETUP_SIGNING":
             if self.ap.armed:                               # ArduPilot: "Won't setup signing when armed"
-                self.say(4, "Signing: refused while armed")
+                self.say(Severity.WARNING, "Signing: refused while armed")
             else:
                 done, text = self.signing.setup(bytes(msg.secret_key), int(msg.initial_timestamp))
-                self.say(6 if done else 4, text)
+                self.say(Severity.INFO if done else Severity.WARNING, text)
 
     def _setpoint_result(self, result: tuple[bool, str]) -> None:
         """A well-formed setpoint the autopilot refused (not GUIDED, not flying, bad values): counted apart from
@@ -307,13 +308,13 @@ class VehicleEndpoint:
         events = self.ap.events
         while events:
             ev = events.popleft()
-            if ev[0] == "text":
-                self.say(ev[1], ev[2])
-            elif ev[0] in ("mode", "armed"):
+            if isinstance(ev, StatusText):
+                self.say(ev.severity, ev.text)
+            elif isinstance(ev, ModeChanged | ArmingChanged):
                 heartbeat_now = True
-            elif ev[0] == "reached":
-                self.send(self.m.mission_item_reached_encode(ev[1]))
-            elif ev[0] == "current":
+            elif isinstance(ev, MissionItemReached):
+                self.send(self.m.mission_item_reached_encode(ev.seq))
+            elif isinstance(ev, MissionCurrent):
                 self.queued.append(mav.MAVLINK_MSG_ID_MISSION_CURRENT)
         if heartbeat_now or self.now_s >= self.next_heartbeat_s:
             self.send(self.telemetry.heartbeat())

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from autopilot.events import Severity
 from autopilot.mission import MissionItem
 from autopilot.modes import VehicleAutopilot
 from autopilot.params import ParamError
@@ -153,7 +154,7 @@ class MissionService:
         if kind == "MISSION_SET_CURRENT":
             ok, why = self.ap.set_mission_current(msg.seq)
             if not ok:
-                self.say(4, why)
+                self.say(Severity.WARNING, why)
             return []
         if kind == "MISSION_ACK":
             return []
@@ -253,7 +254,7 @@ class MissionService:
         if up.mission_type == mav.MAV_MISSION_TYPE_MISSION:
             ok, why = self.ap.set_mission([self.to_autopilot(it) for it in items])
             if not ok:
-                self.say(3, why)
+                self.say(Severity.ERROR, why)
                 result = mav.MAV_MISSION_UNSUPPORTED
         elif up.mission_type == mav.MAV_MISSION_TYPE_FENCE:
             result = self._apply_fence(items)
@@ -287,7 +288,7 @@ class MissionService:
             return []
         if now_s - up.last_progress_s > CANCEL_S:
             self.upload = None
-            self.say(4, "Mission upload timed out")
+            self.say(Severity.WARNING, "Mission upload timed out")
             return [self.m.mission_ack_encode(up.peer[0], up.peer[1], mav.MAV_MISSION_OPERATION_CANCELLED,
                                               up.mission_type)]
         if now_s - up.last_sent_s >= REREQUEST_S:

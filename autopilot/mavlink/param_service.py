@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from autopilot.events import Severity
 from autopilot.params import ALIASES, ParamError, ParamTable
 
 PARAMS_PER_TICK = 8   # pacing of PARAM_REQUEST_LIST replies, per endpoint update
@@ -62,13 +63,13 @@ class ParamService:
     def _set(self, raw_name: str, value: float) -> list[mav.MAVLink_message]:
         name = self._lookup(raw_name)
         if name is None:
-            self.say(4, f"Param {raw_name}: unknown parameter")
+            self.say(Severity.WARNING, f"Param {raw_name}: unknown parameter")
             return []                                       # unknown names are dropped, as ArduPilot does
         try:
             self.table.set(name, value)
             self.dirty = True
         except ParamError as exc:
-            self.say(4, f"Param {exc}")
+            self.say(Severity.WARNING, f"Param {exc}")
             if value != value:                              # NaN: dropped without an echo
                 return []
         return [self.value_msg(name, 65535, self._reply_name(raw_name, name))]   # echo the stored (or old) value

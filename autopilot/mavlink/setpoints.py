@@ -12,6 +12,7 @@ import math
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from autopilot.guided import setpoint_problems
 from autopilot.modes import Result, VehicleAutopilot
 from frames import global_to_local_enu, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 
@@ -22,8 +23,6 @@ LOCAL_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV
 AMSL_FRAMES = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT)
 GLOBAL_FRAMES = (*AMSL_FRAMES, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                  mav.MAV_FRAME_GLOBAL_TERRAIN_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
-MAX_RATE_SETPOINT = 1000.0       # |velocity| or |acceleration| above this is absurd: stop
-MAX_POSITION_M = 1e6             # |position| (m) beyond this is absurd: stop
 
 
 def _rotate_heading(ned_xy: np.ndarray, heading_rad: float) -> np.ndarray:
@@ -42,32 +41,24 @@ def _yaw(msg, ap: VehicleAutopilot, relative: bool) -> tuple[float | None, float
 
 def _check(ap: VehicleAutopilot, msg, pos_fields: list[float]) -> Result | None:
     """Refusal (not GUIDED / not flying: ignored; force bit, NaN or absurd values in the fields the type_mask
-    selects: the vehicle stops) or None when the setpoint can be flown. Ignored fields may hold anything."""
-    why = ap._guided_ready()
+    selects: the vehicle stops) or None when the setpoint can be flown. Ignored fields may hold anything.
+    The limits are GUIDED's own (`autopilot.guided.setpoint_problems`), the ones every setpoint goes through."""
+    why = ap.guided_refusal()
     if why is not None:
         return False, why
     mask = msg.type_mask
     if mask & FORCE:
-        return ap._bad_setpoint("force")
-    used: list[float] = []
+        return ap.reject_setpoint("force")
     rates: list[float] = []
-    if not mask & IGNORE_POS:
-        used += pos_fields
     if not mask & IGNORE_VEL:
         rates += [msg.vx, msg.vy, msg.vz]
     if not mask & IGNORE_ACC:
         rates += [msg.afx, msg.afy, msg.afz]
-    if not mask & IGNORE_YAW:
-        used.append(msg.yaw)
-    if not mask & IGNORE_YAW_RATE:
-        used.append(msg.yaw_rate)
-    if not all(math.isfinite(v) for v in used + rates):
-        return ap._bad_setpoint("non-finite")
-    if not mask & IGNORE_POS and max(abs(v) for v in pos_fields) > MAX_POSITION_M:
-        return ap._bad_setpoint("position")
-    if rates and max(abs(v) for v in rates) > MAX_RATE_SETPOINT:
-        return ap._bad_setpoint("out-of-range")
-    return None
+    angles = [v for bit, v in ((IGNORE_YAW, msg.yaw), (IGNORE_YAW_RATE, msg.yaw_rate)) if not mask & bit]
+    problem = setpoint_problems(1, pos=None if mask & IGNORE_POS else np.array([pos_fields], dtype=float),
+                                rates=np.array([rates], dtype=float) if rates else None,
+                                angles=np.array([angles], dtype=float) if angles else None)[0]
+    return ap.reject_setpoint(problem) if problem else None
 
 
 def _used_vectors(msg, pos_fields: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -101,7 +92,7 @@ def apply_local_ned(ap: VehicleAutopilot, msg) -> Result:
         return refusal
     frame = msg.coordinate_frame
     if frame not in LOCAL_FRAMES:
-        return ap._bad_setpoint(f"frame {frame}")
+        return ap.reject_setpoint(f"frame {frame}")
     pos, vel, acc = _used_vectors(msg, [msg.x, msg.y, msg.z])
     body = frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED)
     if body:
@@ -121,11 +112,11 @@ def apply_global_int(ap: VehicleAutopilot, msg, origin: tuple[float, float, floa
         return refusal
     frame = msg.coordinate_frame
     if frame not in GLOBAL_FRAMES:
-        return ap._bad_setpoint(f"frame {frame}")
+        return ap.reject_setpoint(f"frame {frame}")
     pos_enu = None
     if not msg.type_mask & IGNORE_POS:
         if abs(msg.lat_int) > 90e7 or abs(msg.lon_int) > 180e7:
-            return ap._bad_setpoint("position")
+            return ap.reject_setpoint("position")
         east, north, _ = global_to_local_enu(msg.lat_int / 1e7, msg.lon_int / 1e7, 0.0, *origin)
         up = msg.alt - origin[2] if frame in AMSL_FRAMES else ap.home[2] + msg.alt
         pos_enu = np.array([float(east), float(north), float(up)])

@@ -234,7 +234,7 @@ class TelemetryBuilder:
         total = max(len(self.ap.mission) - 1, 0)
         if total == 0:
             state = mav.MISSION_STATE_NO_MISSION
-        elif self.ap.mode == Mode.AUTO and self.ap.phase == "done":
+        elif self.ap.mission_done:
             state = mav.MISSION_STATE_COMPLETE
         elif self.ap.mode == Mode.AUTO and self.ap.armed:
             state = mav.MISSION_STATE_ACTIVE

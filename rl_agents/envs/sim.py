@@ -11,10 +11,12 @@ true hover rpm, autopilot armed in GUIDED and in the air, cascade integrators cl
 sequence runs, so an episode starts at its first policy step. Dead agents are parked 40 m up over their
 slot, holding position, out of everyone's way, until the slot resets.
 
-The autopilot is driven through its `Targets` (the same rows `VehicleAutopilot.guided_velocity` writes):
-velocity level = xy and z VEL (or z POS for fixed altitude); attitude level = ACC targets derived from the
-commanded roll, pitch and collective thrust, yaw rate in YAW_RATE, so the kernel's attitude and rate loops
-and mixer fly them with the velocity PID bypassed; motor level = motor commands straight into `World.step`.
+The autopilot is driven through its public GUIDED command interface (`FlightController.command_velocity` /
+`command_acceleration`, the same code MAVLink setpoints go through, GUID_TIMEOUT and setpoint limits
+included): velocity level = velocity setpoints (with an altitude hold for fixed-altitude tasks); attitude
+level = acceleration setpoints derived from the commanded roll, pitch and collective thrust, with a yaw rate,
+so the cascade's attitude and rate loops and mixer fly them with the velocity PID bypassed; motor level =
+motor commands straight into `World.step` (no autopilot, as PyFlyt's motor mode).
 """
 
 from __future__ import annotations
@@ -23,10 +25,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as p
 from numba import njit
 
-from autopilot.control import ACC, MOTORS_FLYING, POS, VEL, YAW_ANGLE, YAW_RATE
 from frames import euler_to_quat, quat_to_matrix, yaw_from_matrix
 from sitl.physics import Effects
 from sitl.scenario import Obstacle, Scenario, Wind
@@ -99,6 +99,7 @@ class PackedSim:
         self.motor_cmd = np.zeros((self.N, 4))
         self.hover_frac = np.full(self.N, self.model.hover_rpm / self.model.max_rpm)
         self.alt_hold = np.full(self.N, np.nan)       # z POS target for fixed-altitude tasks (NaN: z VEL)
+        self.refused = np.zeros(self.N, dtype=np.int64)  # setpoints the autopilot refused, per vehicle
         self._rows = np.arange(self.N).reshape(self.E, self.V)
 
     def _params(self, k: int):
@@ -128,7 +129,7 @@ class PackedSim:
 
         With refresh=False the caller must call `refresh()` before the next `run()` (batching several slots).
         """
-        w, c = self.world, self.cfg
+        w = self.world
         rows = self.rows(slot)
         pos_w = np.asarray(pos, dtype=float) + self.offsets[slot]
         yaw = np.zeros(self.V) if yaw is None else np.asarray(yaw, dtype=float)
@@ -146,9 +147,6 @@ class PackedSim:
             self.swarm.vehicles[i].start_in_air(pos_w[k], vel[k], float(rpy[k, 2]), w.time_s)
         self.active[rows] = True
         self.alt_hold[rows] = np.nan
-        if c.level == "velocity":
-            t = self.fc.targets
-            t.speed_xy[rows], t.speed_up[rows], t.speed_dn[rows] = c.max_speed_m_s, c.max_climb_m_s, c.max_climb_m_s
         self.min_sep[slot] = np.inf
 
     def refresh(self) -> None:
@@ -162,7 +160,7 @@ class PackedSim:
         steady, gust = w.wind.steady.copy(), w.wind.gust_std
         w.reset(seed, poses=np.array([[k * 3.0, 0.0, 50.0, 0.0] for k in range(self.N)]))
         self.set_wind(steady, gust)
-        self.fc.ticks = 0
+        self.fc.restart_clock()
         self.rng = np.random.default_rng([seed, 7])
 
     def _park_spot(self, slot: int, agent: int) -> np.ndarray:
@@ -190,9 +188,8 @@ class PackedSim:
 
     def set_obstacles(self, slot: int, centres: np.ndarray) -> None:
         """Move the slot's obstacles to local centres (M, 3); shapes stay as built."""
-        w = self.world
-        for body, c in zip(self.obstacle_bodies(slot), np.asarray(centres) + self.offsets[slot], strict=True):
-            p.resetBasePositionAndOrientation(body, c.tolist(), [0, 0, 0, 1], physicsClientId=w.cid)
+        for k, c in enumerate(np.asarray(centres) + self.offsets[slot]):
+            self.world.move_obstacle(slot * self.M + k, c)
 
     def set_models(self, slot: int, models: list[VehicleModel]) -> None:
         """Per-vehicle physical constants of one slot (domain randomisation); the autopilot keeps the nominal ones."""
@@ -212,26 +209,14 @@ class PackedSim:
     def command_velocity(self, vel: np.ndarray, yaw: np.ndarray | None = None) -> None:
         """Velocity setpoints (E, V, 3) ENU for active vehicles; rows with `alt_hold` set hold that altitude."""
         rows = np.flatnonzero(self.active)
-        t = self.fc.targets
         v = np.asarray(vel, dtype=float).reshape(self.N, 3)[rows]
-        t.motor_state[rows] = MOTORS_FLYING
-        t.xy_mode[rows] = VEL
-        hold = ~np.isnan(self.alt_hold[rows])
-        t.z_mode[rows] = np.where(hold, POS, VEL)
-        t.pos[rows, 2] = np.where(hold, self.alt_hold[rows], t.pos[rows, 2])
-        v[hold, 2] = 0.0
-        t.vel[rows] = v
-        t.acc[rows] = 0.0
-        t.yaw_mode[rows] = YAW_ANGLE
-        if yaw is not None:
-            t.yaw[rows] = np.asarray(yaw, dtype=float).reshape(self.N)[rows]
-        self._touch(rows)
+        heading = None if yaw is None else np.asarray(yaw, dtype=float).reshape(self.N)[rows]
+        self._check(self.fc.command_velocity(rows, v, yaw_rad=heading, hold_alt_m=self.alt_hold[rows]), rows)
 
     def command_attitude(self, roll: np.ndarray, pitch: np.ndarray, yaw_rate: np.ndarray,
                          thrust_ratio: np.ndarray) -> None:
         """Roll, pitch (rad, about the current heading), yaw rate (rad/s) and thrust / weight, each (E, V)."""
         rows = np.flatnonzero(self.active)
-        t = self.fc.targets
         rot = self.world.state.rot[rows]
         yaw = yaw_from_matrix(rot)
         phi, th = roll.reshape(self.N)[rows], pitch.reshape(self.N)[rows]
@@ -239,25 +224,19 @@ class PackedSim:
         b3 = np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=1)
         acc = thrust_ratio.reshape(self.N)[rows, None] * GRAVITY_M_S2 * b3
         acc[:, 2] -= GRAVITY_M_S2
-        t.motor_state[rows] = MOTORS_FLYING
-        t.xy_mode[rows] = ACC
-        t.z_mode[rows] = ACC
-        t.acc[rows] = acc
-        t.vel[rows] = 0.0
-        t.yaw_mode[rows] = YAW_RATE
-        t.yaw_rate[rows] = yaw_rate.reshape(self.N)[rows]
-        self._touch(rows)
+        self._check(self.fc.command_acceleration(rows, acc, yaw_rate_rad_s=yaw_rate.reshape(self.N)[rows]), rows)
+
+    def _check(self, refusals: list[str], rows: np.ndarray) -> None:
+        """Count setpoints the autopilot refused (a vehicle it disarmed or landed, a NaN action): those
+        vehicles do what the autopilot does over MAVLink, not what the env asked."""
+        for r, why in zip(rows, refusals, strict=True):
+            if why:
+                self.refused[int(r)] += 1
 
     def command_motors(self, cmd: np.ndarray) -> None:
         """Motor commands (E, V, 4) in [0, 1] of max rpm, held until the next command."""
         rows = np.flatnonzero(self.active)
         self.motor_cmd[rows] = np.clip(np.asarray(cmd, dtype=float).reshape(self.N, 4)[rows], 0.0, 1.0)
-
-    def _touch(self, rows: np.ndarray) -> None:
-        now = self.world.time_s
-        vehicles = self.swarm.vehicles
-        for i in rows:
-            vehicles[i].guided_last_s = now
 
     # ---- stepping ------------------------------------------------------------------------------------
     def run(self, ticks: int | None = None) -> list:
