@@ -14,6 +14,7 @@ from enum import Enum
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from autopilot.control import ACC, MOTORS_FLYING, POS, VEL, YAW_ANGLE, YAW_RATE, Targets
 
@@ -35,9 +36,11 @@ class GuidedKind(Enum):
     BRAKE = "brake"             # a velocity/acceleration target timed out: braking to a stop, then HOLD
 
 
-def _rows(values: np.ndarray | Sequence[float] | None, n: int, width: int) -> np.ndarray | None:
-    if values is None:
-        return None
+def _rows(values: ArrayLike | None, n: int, width: int) -> np.ndarray | None:
+    return None if values is None else _required(values, n, width)
+
+
+def _required(values: ArrayLike, n: int, width: int) -> np.ndarray:
     return np.asarray(values, dtype=float).reshape(n, width)
 
 
@@ -88,13 +91,13 @@ def _set_yaw(t: Targets, rows: np.ndarray, yaw: np.ndarray | None, yaw_rate: np.
             t.yaw[rows] = yaw[:, 0]
 
 
-def command_velocity(vehicles: Sequence[VehicleAutopilot], vel_enu_m_s: np.ndarray | Sequence[float],
-                     yaw_rad: np.ndarray | Sequence[float] | None = None,
-                     yaw_rate_rad_s: np.ndarray | Sequence[float] | None = None,
-                     hold_alt_m: np.ndarray | Sequence[float] | None = None) -> list[str]:
+def command_velocity(vehicles: Sequence[VehicleAutopilot], vel_enu_m_s: ArrayLike,
+                     yaw_rad: ArrayLike | None = None,
+                     yaw_rate_rad_s: ArrayLike | None = None,
+                     hold_alt_m: ArrayLike | None = None) -> list[str]:
     """Fly ENU velocities (n, 3); with `hold_alt_m` (n,), z holds that altitude instead (NaN: z velocity)."""
     n = len(vehicles)
-    vel, yaw, yaw_rate = _rows(vel_enu_m_s, n, 3), _rows(yaw_rad, n, 1), _rows(yaw_rate_rad_s, n, 1)
+    vel, yaw, yaw_rate = _required(vel_enu_m_s, n, 3), _rows(yaw_rad, n, 1), _rows(yaw_rate_rad_s, n, 1)
     hold = _rows(hold_alt_m, n, 1)
     problems = setpoint_problems(n, rates=vel, angles=_angles(n, yaw, yaw_rate))
     reasons, ok = _admit(vehicles, problems, "velocity")
@@ -118,12 +121,12 @@ def command_velocity(vehicles: Sequence[VehicleAutopilot], vel_enu_m_s: np.ndarr
     return reasons
 
 
-def command_acceleration(vehicles: Sequence[VehicleAutopilot], acc_enu_m_s2: np.ndarray | Sequence[float],
-                         yaw_rad: np.ndarray | Sequence[float] | None = None,
-                         yaw_rate_rad_s: np.ndarray | Sequence[float] | None = None) -> list[str]:
+def command_acceleration(vehicles: Sequence[VehicleAutopilot], acc_enu_m_s2: ArrayLike,
+                         yaw_rad: ArrayLike | None = None,
+                         yaw_rate_rad_s: ArrayLike | None = None) -> list[str]:
     """Fly ENU accelerations (n, 3), clipped to MAX_ACCEL_M_S2 per axis; the attitude and rate loops fly them."""
     n = len(vehicles)
-    acc, yaw, yaw_rate = _rows(acc_enu_m_s2, n, 3), _rows(yaw_rad, n, 1), _rows(yaw_rate_rad_s, n, 1)
+    acc, yaw, yaw_rate = _required(acc_enu_m_s2, n, 3), _rows(yaw_rad, n, 1), _rows(yaw_rate_rad_s, n, 1)
     problems = setpoint_problems(n, rates=acc, angles=_angles(n, yaw, yaw_rate))
     reasons, ok = _admit(vehicles, problems, "acceleration")
     if ok.size == 0:
@@ -139,13 +142,13 @@ def command_acceleration(vehicles: Sequence[VehicleAutopilot], acc_enu_m_s2: np.
     return reasons
 
 
-def command_position(vehicles: Sequence[VehicleAutopilot], pos_enu_m: np.ndarray | Sequence[float],
-                     yaw_rad: np.ndarray | Sequence[float] | None = None,
-                     yaw_rate_rad_s: np.ndarray | Sequence[float] | None = None,
-                     vel_ff_enu_m_s: np.ndarray | Sequence[float] | None = None) -> list[str]:
+def command_position(vehicles: Sequence[VehicleAutopilot], pos_enu_m: ArrayLike,
+                     yaw_rad: ArrayLike | None = None,
+                     yaw_rate_rad_s: ArrayLike | None = None,
+                     vel_ff_enu_m_s: ArrayLike | None = None) -> list[str]:
     """Fly to ENU positions (n, 3), pulled inside the fence, with an optional velocity feed-forward (n, 3)."""
     n = len(vehicles)
-    pos, yaw, yaw_rate = _rows(pos_enu_m, n, 3), _rows(yaw_rad, n, 1), _rows(yaw_rate_rad_s, n, 1)
+    pos, yaw, yaw_rate = _required(pos_enu_m, n, 3), _rows(yaw_rad, n, 1), _rows(yaw_rate_rad_s, n, 1)
     vel_ff = _rows(vel_ff_enu_m_s, n, 3)
     problems = setpoint_problems(n, pos=pos, rates=vel_ff, angles=_angles(n, yaw, yaw_rate))
     reasons, ok = _admit(vehicles, problems, "position")

@@ -40,9 +40,10 @@ class MissionItem:
 def with_default_params(item: MissionItem) -> MissionItem:
     """The item with NaN params (MAVLink's "unchanged / default") replaced by 0, the default of every
     param this autopilot reads (hold time, acceptance radius, speed)."""
-    params = {f"param{k}": getattr(item, f"param{k}") for k in range(1, 5)}
-    clean = {k: 0.0 if not np.isfinite(v) else v for k, v in params.items()}
-    return item if clean == params else replace(item, **clean)
+    p1, p2, p3, p4 = (v if np.isfinite(v) else 0.0 for v in (item.param1, item.param2, item.param3, item.param4))
+    if (p1, p2, p3, p4) == (item.param1, item.param2, item.param3, item.param4):
+        return item
+    return replace(item, param1=p1, param2=p2, param3=p3, param4=p4)
 
 
 def validate_mission(items: list[MissionItem]) -> str | None:

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
 from enum import IntEnum
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from autopilot import guided
 from autopilot import mission as m
@@ -367,18 +367,17 @@ class VehicleAutopilot:
     def _result(reasons: list[str]) -> Result:
         return (not reasons[0], reasons[0])
 
-    def guided_position(self, pos_enu: Sequence[float], yaw: float | None = None,
-                        yaw_rate: float | None = None, vel_ff: Sequence[float] | None = None) -> Result:
-        return self._result(guided.command_position([self], [pos_enu], _one(yaw), _one(yaw_rate),
-                                                    None if vel_ff is None else [vel_ff]))
+    def guided_position(self, pos_enu: ArrayLike, yaw: float | None = None,
+                        yaw_rate: float | None = None, vel_ff: ArrayLike | None = None) -> Result:
+        return self._result(guided.command_position([self], pos_enu, _one(yaw), _one(yaw_rate), vel_ff))
 
-    def guided_velocity(self, vel_enu: Sequence[float], yaw: float | None = None,
+    def guided_velocity(self, vel_enu: ArrayLike, yaw: float | None = None,
                         yaw_rate: float | None = None) -> Result:
-        return self._result(guided.command_velocity([self], [vel_enu], _one(yaw), _one(yaw_rate)))
+        return self._result(guided.command_velocity([self], vel_enu, _one(yaw), _one(yaw_rate)))
 
-    def guided_accel(self, acc_enu: Sequence[float], yaw: float | None = None,
+    def guided_accel(self, acc_enu: ArrayLike, yaw: float | None = None,
                      yaw_rate: float | None = None) -> Result:
-        return self._result(guided.command_acceleration([self], [acc_enu], _one(yaw), _one(yaw_rate)))
+        return self._result(guided.command_acceleration([self], acc_enu, _one(yaw), _one(yaw_rate)))
 
     def set_yaw(self, yaw_rad: float, relative: bool = False) -> Result:
         """CONDITION_YAW: turn to a heading (ENU yaw) while flying."""

@@ -11,6 +11,8 @@ from pathlib import Path
 class ParamError(ValueError):
     """A parameter name or value was refused; the message names the parameter and the reason."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
 
 @dataclass(frozen=True)
 class ParamDef:

@@ -34,6 +34,8 @@ TCP_CONNECT_TIMEOUT_S = 1.0
 class LinkError(Exception):
     """A vehicle cannot be reached or stopped answering; names its sysid and URL."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
 
 class _TcpClosed(Exception):
     """Raised inside pymavlink's TCP receive path when the peer closed the connection."""

@@ -20,6 +20,8 @@ LOCAL_FRAMES = {mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED}
 class MissionFileError(ValueError):
     """A mission file is invalid; names the file, the line and the reason."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
 
 @dataclass(frozen=True)
 class WireItem:

@@ -35,6 +35,8 @@ def command_name(command: int) -> str:
 class CommandError(Exception):
     """A command was refused or never acknowledged."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
 
 class NoAckError(CommandError):
     """A command got no COMMAND_ACK after every retry (the vehicle may still have carried it out)."""

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from rl_agents.baselines import scripted_policy
+from rl_agents.errors import OptionError
 from rl_agents.mappo.networks import Actor
 
 
@@ -59,7 +60,7 @@ def dagger(actor: Actor, env: Any, steps: int, rounds: int = 4, epochs: int = 10
     "wall_time_s"}``; the success rate of each round is that of the episodes its driver flew.
     """
     if steps <= 0 or rounds <= 0:
-        raise ValueError(f"imitation needs steps > 0 and rounds > 0, got steps={steps}, rounds={rounds}")
+        raise OptionError(f"imitation needs steps > 0 and rounds > 0, got steps={steps}, rounds={rounds}")
     t0 = time.perf_counter()
     expert = scripted_policy(env.core)
     rng = np.random.default_rng(seed)

@@ -24,6 +24,8 @@ POLICY_FORMAT = 1
 class PolicyError(ValueError):
     """A checkpoint cannot be used here; the message names the file and the reason."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
 
 def policy_metadata(core: Any) -> dict[str, Any]:
     """What a checkpoint must carry to be flown: from a `rl_agents.envs.core.SwarmCore`."""

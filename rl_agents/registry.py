@@ -11,6 +11,7 @@ import functools
 from typing import Any
 
 from rl_agents import ENV_IDS, MULTI_AGENT_TASKS, SINGLE_AGENT_TASKS, env_id
+from rl_agents.errors import OptionError
 from rl_agents.tasks.base import Task, TaskOptions
 from rl_agents.tasks.follow_leader import FollowLeader
 from rl_agents.tasks.formation import Formation
@@ -29,6 +30,8 @@ assert set(TASKS) == set(SINGLE_AGENT_TASKS + MULTI_AGENT_TASKS)
 
 class UnknownTaskError(ValueError):
     """A task name or id that is not registered; the message lists the valid ones."""
+
+    user_error = True      # swarm_cli prints it as one line, exit 2
 
 
 def task_names() -> list[str]:
@@ -59,7 +62,7 @@ def make_options(task: str | type[Task], **options: Any) -> TaskOptions:
     valid = option_names(cls)
     unknown = sorted(set(options) - set(valid))
     if unknown:
-        raise ValueError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for task "
+        raise OptionError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for task "
                          f"{cls.name!r}; valid options: {', '.join(valid)}")
     return cls.Options(**options)
 

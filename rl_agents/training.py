@@ -33,6 +33,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
+from rl_agents.errors import OptionError
 from rl_agents.mappo.config import MAPPOConfig
 from rl_agents.policy import policy_metadata
 
@@ -89,7 +90,7 @@ def parse_options(pairs: Sequence[str] | None) -> dict[str, Any]:
     for pair in pairs or ():
         key, sep, value = pair.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"option {pair!r} is not key=value")
+            raise OptionError(f"option {pair!r} is not key=value")
         out[key.strip().replace("-", "_")] = parse_value(value)
     return out
 
@@ -105,7 +106,7 @@ def split_options(task: str, options: dict[str, Any]) -> tuple[dict[str, Any], d
     task_keys, cfg_keys = set(option_names(cls)), set(config_names())
     unknown = sorted(k for k in options if k not in task_keys and k not in cfg_keys)
     if unknown:
-        raise ValueError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for task "
+        raise OptionError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for task "
                          f"{cls.name!r}; valid task options: {', '.join(option_names(cls))}; "
                          f"valid MAPPO options: {', '.join(config_names())}")
     return ({k: v for k, v in options.items() if k in task_keys},
@@ -210,7 +211,7 @@ def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, 
         ckpt = load_checkpoint(resume)
         prior = dict(ckpt.get("extra", {}))
         if prior.get("task") != task:
-            raise ValueError(f"{resume}: checkpoint was trained for task {prior.get('task')!r}, not {task!r}")
+            raise OptionError(f"{resume}: checkpoint was trained for task {prior.get('task')!r}, not {task!r}")
         cfg_dict = dict(ckpt["config"])
         cfg_dict.update(user_cfg)
         task_opts = dict(prior.get("task_options_given", {}))

@@ -54,9 +54,12 @@ class CollisionTracker:
                 normal = np.asarray(c[7])
             if a[0] != "vehicle":
                 continue
-            i = a[1]
+            i, j = a[1], b[1]
+            assert i is not None                  # a vehicle always has an index (the ground has none)
+            key: tuple[str, int, int | None]
             if b[0] == "vehicle":
-                key = ("vehicle", min(i, b[1]), max(i, b[1]))
+                assert j is not None
+                key = ("vehicle", min(i, j), max(i, j))
             else:
                 key = (b[0], i, b[1])
             if key in now:

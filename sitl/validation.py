@@ -12,6 +12,8 @@ import yaml
 class ConfigError(ValueError):
     """A data file (vehicle model, scenario, parameters) is invalid: names file, field and reason."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
     def __init__(self, path: str | Path, field: str, reason: str) -> None:
         self.path, self.field, self.reason = str(path), field, reason
         super().__init__(f"{path}: {field}: {reason}")

@@ -32,6 +32,8 @@ PARAM_SAVE_INTERVAL_S = 1.0     # wall seconds between saves of a changed parame
 class ParamDirError(OSError):
     """--param-dir cannot hold parameter files (not a directory, read-only, full): names the directory."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
 
 def check_param_dir(path: str | Path) -> None:
     """Create `path` if needed and write, sync and remove a small file in it; ParamDirError if any step fails."""
@@ -220,7 +222,7 @@ class SwarmServer:
             if kind not in self._save_failures[i]:
                 self._save_failures[i].add(kind)
                 reason = exc.strerror or errno.errorcode.get(kind, str(exc))
-                self.endpoints[i].say(4, f"Params not saved: {reason}")       # MAV_SEVERITY_WARNING
+                self.endpoints[i].say(Severity.WARNING, f"Params not saved: {reason}")
                 log.warning("vehicle %d: parameters not saved to %s: %s (kept in memory)", self.sysid(i), path,
                             reason)
             return False

@@ -18,12 +18,15 @@ from ground_station.cooperative import fly_swap
 from ground_station.flightlog import info, plot
 from ground_station.station import GroundStation, sitl_urls
 from rl_agents.policy import PolicyError, load_policy, scripted_baseline
+from swarm_cli.errors import UserError
 
 POLICIES_DIR = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
 
 
 class DemoError(Exception):
     """The demo could not fly its mission; the message says what failed."""
+
+    user_error = True      # swarm_cli prints it as one line, exit 2
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -77,7 +80,7 @@ def _stop_sim(proc: subprocess.Popen) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.vehicles < 2:
-        raise ValueError("--vehicles must be at least 2 for a cooperative task")
+        raise UserError("--vehicles must be at least 2 for a cooperative task")
     if args.baseline:
         policy = scripted_baseline(args.task, args.vehicles, args.seed)
     else:

@@ -6,6 +6,7 @@ import argparse
 
 from autopilot.mavlink.endpoint import load_signing_key
 from sitl_runner.server import SimConfig, SwarmServer
+from swarm_cli.errors import UserError
 
 
 def _udp_target(text: str) -> tuple[str, int]:
@@ -38,11 +39,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Validate, start the server, print the vehicle table, run until stopped, save and close."""
     if not 1 <= args.vehicles <= 64:
-        raise ValueError(f"--vehicles must be 1..64, got {args.vehicles}")
+        raise UserError(f"--vehicles must be 1..64, got {args.vehicles}")
     if not 1 <= args.sysid_base <= 255 - args.vehicles + 1:
-        raise ValueError(f"--sysid-base {args.sysid_base} leaves no room for {args.vehicles} vehicles (max sysid 255)")
+        raise UserError(f"--sysid-base {args.sysid_base} leaves no room for {args.vehicles} vehicles (max sysid 255)")
     if args.speedup < 0:
-        raise ValueError(f"--speedup must be >= 0, got {args.speedup}")
+        raise UserError(f"--speedup must be >= 0, got {args.speedup}")
     key = load_signing_key(args.signing_key) if args.signing_key else None
     cfg = SimConfig(vehicles=args.vehicles, scenario=args.scenario, model=args.frame, seed=args.seed,
                     speedup=args.speedup, outs=args.out, sysid_base=args.sysid_base, params_file=args.params,

@@ -110,14 +110,15 @@ class MissionService:
             pos = ned_to_enu(np.array([it.x / 1e4, it.y / 1e4, it.z]))
             if it.frame == mav.MAV_FRAME_LOCAL_OFFSET_NED:
                 pos = pos + self.ap.home
-            return MissionItem(it.command, p1, p2, p3, p4, tuple(map(float, pos)), float(pos[2] - self.ap.home[2]))
+            enu = (float(pos[0]), float(pos[1]), float(pos[2]))
+            return MissionItem(it.command, p1, p2, p3, p4, enu, float(pos[2] - self.ap.home[2]))
         if it.frame in GLOBAL_FRAMES | RELATIVE_FRAMES:
             alt_rel = it.z if it.frame in RELATIVE_FRAMES else it.z - (self.origin[2] + self.ap.home[2])
             if it.x == 0 and it.y == 0:
                 return MissionItem(it.command, p1, p2, p3, p4, None, float(alt_rel))
             east, north, _ = global_to_local_enu(it.x / 1e7, it.y / 1e7, 0.0, *self.origin)
-            pos = (float(east), float(north), float(self.ap.home[2] + alt_rel))
-            return MissionItem(it.command, p1, p2, p3, p4, pos, float(alt_rel))
+            target = (float(east), float(north), float(self.ap.home[2] + alt_rel))
+            return MissionItem(it.command, p1, p2, p3, p4, target, float(alt_rel))
         # MAV_FRAME_MISSION (DO_ commands): no position; z may be NaN (MAVSDK's DO_CHANGE_SPEED)
         return MissionItem(it.command, p1, p2, p3, p4, None, float(it.z) if math.isfinite(it.z) else 0.0)
 
@@ -236,7 +237,7 @@ class MissionService:
         result = item_result(msg, is_int, mtype)
         if result != mav.MAV_MISSION_ACCEPTED:           # as ArduPilot: the upload ends; the stored list stays
             self.upload = None
-            self.say(4, f"Mission: item {msg.seq}: invalid {ITEM_FIELDS.get(result, 'value')}")
+            self.say(Severity.WARNING, f"Mission: item {msg.seq}: invalid {ITEM_FIELDS.get(result, 'value')}")
             return [self.m.mission_ack_encode(up.peer[0], up.peer[1], result, mtype)]
         up.items[msg.seq] = self._stored(msg, is_int)
         up.next_seq += 1
@@ -270,7 +271,7 @@ class MissionService:
                 try:
                     self.ap.params.set("FENCE_RADIUS", it.params[0])
                 except ParamError as exc:
-                    self.say(4, f"Fence: {exc}")
+                    self.say(Severity.WARNING, f"Fence: {exc}")
                     return mav.MAV_MISSION_INVALID_PARAM1
                 self.ap.params.set("FENCE_TYPE", int(self.ap.params["FENCE_TYPE"]) | 2)
         return mav.MAV_MISSION_ACCEPTED

@@ -37,6 +37,8 @@ StreamKey = tuple[int, int, int]      # (link id, system id, component id)
 class SigningError(ValueError):
     """A signing key or signing state file that cannot be used (the message names the file and why)."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
 
 SigningKeyError = SigningError
 

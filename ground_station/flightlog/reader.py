@@ -25,6 +25,8 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 class LogError(Exception):
     """A flight log that cannot be used; the message names the file and the reason."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
     def __init__(self, path: str | Path, reason: str):
         self.path = str(path)
         self.reason = reason

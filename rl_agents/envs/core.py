@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from rl_agents.envs.sim import PackedSim, SimConfig
+from rl_agents.errors import OptionError
 from rl_agents.observations import ObservationSpec, build_observations
 from rl_agents.tasks.base import LEVEL_POLICY_HZ, REFERENCE_DT, SENSOR_NOISE, StepContext, Task, TaskOptions
 from sitl.world import MAX_VEHICLES
@@ -42,7 +43,7 @@ class SwarmCore:
 
     def __init__(self, task_cls: type[Task], options: TaskOptions, n_slots: int = 1, seed: int = 0) -> None:
         if options.action_level not in LEVEL_POLICY_HZ:
-            raise ValueError(f"action_level must be one of {', '.join(LEVEL_POLICY_HZ)}, got {options.action_level!r}")
+            raise OptionError(f"action_level must be one of {', '.join(LEVEL_POLICY_HZ)}, got {options.action_level!r}")
         policy_hz = float(options.policy_hz or min(LEVEL_POLICY_HZ[options.action_level], options.physics_hz))
         self.o = o = options.replace(policy_hz=policy_hz)
         _validate(task_cls, o, n_slots)
@@ -295,23 +296,23 @@ class SwarmCore:
 
 def _validate(task: type[Task], o: TaskOptions, n_slots: int) -> None:
     if o.action_level not in task.levels:
-        raise ValueError(f"task {task.name!r}: action_level must be one of {', '.join(task.levels)}, "
+        raise OptionError(f"task {task.name!r}: action_level must be one of {', '.join(task.levels)}, "
                          f"got {o.action_level!r}")
     if o.sensor_noise not in SENSOR_NOISE:
-        raise ValueError(f"sensor_noise must be one of {', '.join(SENSOR_NOISE)}, got {o.sensor_noise!r}")
+        raise OptionError(f"sensor_noise must be one of {', '.join(SENSOR_NOISE)}, got {o.sensor_noise!r}")
     if not task.multi_agent and o.n_agents != 1:
-        raise ValueError(f"task {task.name!r} is single-agent: n_agents must be 1, got {o.n_agents}")
+        raise OptionError(f"task {task.name!r} is single-agent: n_agents must be 1, got {o.n_agents}")
     if o.n_agents < 1:
-        raise ValueError(f"n_agents must be >= 1, got {o.n_agents}")
+        raise OptionError(f"n_agents must be >= 1, got {o.n_agents}")
     if n_slots < 1:
-        raise ValueError(f"need at least one env, got {n_slots}")
+        raise OptionError(f"need at least one env, got {n_slots}")
     if n_slots * (o.n_agents + task.n_npcs) > MAX_VEHICLES:
-        raise ValueError(f"{n_slots} envs x {o.n_agents + task.n_npcs} vehicles exceeds the world's {MAX_VEHICLES}; "
+        raise OptionError(f"{n_slots} envs x {o.n_agents + task.n_npcs} vehicles exceeds the world's {MAX_VEHICLES}; "
                          "use fewer envs per world (more worlds or processes)")
     for name in ("episode_s", "max_speed_m_s", "max_climb_m_s", "physics_hz", "policy_hz"):
         if not getattr(o, name) > 0:
-            raise ValueError(f"{name} must be > 0, got {getattr(o, name)}")
+            raise OptionError(f"{name} must be > 0, got {getattr(o, name)}")
     for name in ("motor_noise", "wind_m_s", "gust_m_s", "dr_mass_frac", "dr_motor_frac", "dr_motor_noise",
                  "dr_wind_m_s"):
         if getattr(o, name) < 0:
-            raise ValueError(f"{name} must be >= 0, got {getattr(o, name)}")
+            raise OptionError(f"{name} must be >= 0, got {getattr(o, name)}")

@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit
 
 from frames import euler_to_quat, quat_to_matrix, yaw_from_matrix
+from rl_agents.errors import OptionError
 from sitl.physics import Effects
 from sitl.scenario import Obstacle, Scenario, Wind
 from sitl.vehicle_model import GRAVITY_M_S2, VehicleModel, load_vehicle_model
@@ -61,10 +62,10 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         if self.level not in ACTION_LEVELS:
-            raise ValueError(f"action level must be one of {', '.join(ACTION_LEVELS)}, got {self.level!r}")
+            raise OptionError(f"action level must be one of {', '.join(ACTION_LEVELS)}, got {self.level!r}")
         ratio = self.physics_hz / self.policy_hz
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-            raise ValueError(f"physics_hz / policy_hz must be a whole number, got {self.physics_hz:g} / "
+            raise OptionError(f"physics_hz / policy_hz must be a whole number, got {self.physics_hz:g} / "
                              f"{self.policy_hz:g}; valid policy rates divide {self.physics_hz:g}")
 
     @property

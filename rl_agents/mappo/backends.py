@@ -17,6 +17,8 @@ from collections.abc import Callable
 from types import ModuleType
 from typing import Any
 
+from rl_agents.errors import OptionError
+
 from .config import MAPPOConfig
 from .parallel import SubprocVecMAEnv
 from .rollout import Collector
@@ -28,6 +30,8 @@ RAY_INSTALL_HINT = "install the extra: pip install '.[ray]' (or pip install 'ray
 
 class RayUnavailableError(ImportError):
     """The Ray backend was asked for but Ray is not installed."""
+
+    user_error = True      # swarm_cli prints it as one line, exit 2
 
 
 def require_ray() -> ModuleType:
@@ -83,7 +87,7 @@ def make_collector(
     address = getattr(args, "address", None)
     workers = int(getattr(args, "workers", 1))
     if backend not in BACKENDS:
-        raise ValueError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        raise OptionError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     if backend == "local":

@@ -7,6 +7,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from rl_agents.errors import OptionError
+
 SCHEDULES = ("linear", "constant")
 
 
@@ -54,20 +56,20 @@ class MAPPOConfig:
             self.critic_hidden_sizes = tuple(int(h) for h in self.critic_hidden_sizes)
         for name in ("lr_schedule", "ent_schedule"):
             if getattr(self, name) not in SCHEDULES:
-                raise ValueError(f"{name} must be one of {SCHEDULES}, got {getattr(self, name)!r}")
+                raise OptionError(f"{name} must be one of {SCHEDULES}, got {getattr(self, name)!r}")
         if self.rollout_steps < 1 or self.epochs < 1 or self.num_minibatches < 1:
-            raise ValueError("rollout_steps, epochs and num_minibatches must be >= 1")
+            raise OptionError("rollout_steps, epochs and num_minibatches must be >= 1")
         if self.imitation_steps < 0 or self.imitation_rounds < 1 or self.critic_warmup_iterations < 0:
-            raise ValueError("imitation_steps and critic_warmup_iterations must be >= 0, imitation_rounds >= 1")
+            raise OptionError("imitation_steps and critic_warmup_iterations must be >= 0, imitation_rounds >= 1")
         if not 0.0 < self.clip < 1.0:
-            raise ValueError(f"clip must be in (0, 1), got {self.clip}")
+            raise OptionError(f"clip must be in (0, 1), got {self.clip}")
         if self.worker_timeout_s is not None:
             try:
                 timeout = float(self.worker_timeout_s)
             except (TypeError, ValueError):
                 timeout = math.nan
             if not timeout > 0:
-                raise ValueError(f"worker_timeout_s must be a number of seconds > 0, or None to wait for ever; "
+                raise OptionError(f"worker_timeout_s must be a number of seconds > 0, or None to wait for ever; "
                                  f"got {self.worker_timeout_s!r}")
             self.worker_timeout_s = None if math.isinf(timeout) else timeout
 
@@ -86,5 +88,5 @@ class MAPPOConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ValueError(f"unknown MAPPOConfig keys: {sorted(unknown)}")
+            raise OptionError(f"unknown MAPPOConfig keys: {sorted(unknown)}")
         return cls(**data)

@@ -27,6 +27,8 @@ IterationCallback = Callable[[dict[str, Any]], Any]
 class CheckpointError(ValueError):
     """A file is not a readable checkpoint; the one-line message names the file and the reason."""
 
+    user_error = True      # swarm_cli prints it as one line, exit 2
+
 
 class MAPPOTrainer:
     """CTDE PPO on any VecMAEnv (in-process, SubprocVecMAEnv, or Ray rollout actors via a collector).

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rl_agents.errors import OptionError
 from rl_agents.tasks.base import PlannedTrackingTask, SlotInit, TaskOptions
 
 SHAPES = ("polygon", "line", "wedge")
@@ -39,7 +40,7 @@ class FormationOptions(TaskOptions):
 def shape_offsets(shape: str, n: int, spacing: float) -> np.ndarray:
     """(n, 2) vertex offsets in the formation frame (x forward, y left), centred on the origin."""
     if shape not in SHAPES:
-        raise ValueError(f"shape must be one of {', '.join(SHAPES)}, got {shape!r}")
+        raise OptionError(f"shape must be one of {', '.join(SHAPES)}, got {shape!r}")
     if shape == "polygon" and n >= 3:
         r = spacing / (2 * math.sin(math.pi / n))
         ang = 2 * math.pi * np.arange(n) / n

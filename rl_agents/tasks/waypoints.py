@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rl_agents.errors import OptionError
 from rl_agents.observations import ObservationConfig
 from rl_agents.tasks.base import REFERENCE_DT, ReachTask, SlotInit, StepContext, TaskOptions, sample_separated
 
@@ -43,7 +44,7 @@ class Waypoints(ReachTask):
         super().__init__(options, n_slots)
         self.W = int(options.n_waypoints)  # type: ignore[attr-defined]
         if self.W < 1:
-            raise ValueError("n_waypoints must be >= 1")
+            raise OptionError("n_waypoints must be >= 1")
         self.wps = np.zeros((self.E, self.A, self.W, 3))
         self.idx = np.zeros((self.E, self.A), dtype=np.int64)
 

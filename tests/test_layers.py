@@ -1,0 +1,56 @@
+"""The layer rules of docs/architecture.md, checked on what each layer's import really loads, and the type
+checker over the layers it covers."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import free_ports
+
+ROOT = Path(__file__).resolve().parents[1]
+OURS = ("frames", "sitl", "autopilot", "sitl_runner", "rl_agents", "ground_station", "swarm_cli")
+HEAVY = ("pybullet", "torch")
+
+# module -> packages (ours or heavy) it may load; anything else of OURS + HEAVY is a layer violation
+ALLOWED = {
+    "frames": {"frames"},
+    "sitl.world": {"sitl", "frames", "pybullet"},
+    "autopilot.flight_controller": {"autopilot", "frames"},
+    "autopilot.mavlink.endpoint": {"autopilot", "frames"},
+    "sitl_runner.server": {"sitl_runner", "sitl", "autopilot", "frames", "pybullet"},
+    "ground_station.station": {"ground_station", "frames"},
+    "ground_station.mission_runner": {"ground_station", "frames"},
+}
+
+
+def _loaded(code: str) -> set[str]:
+    probe = f"{code}\nimport json, sys\nprint(json.dumps(sorted({{m.split('.')[0] for m in sys.modules}})))"
+    out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                         check=True).stdout
+    return set(json.loads(out.strip().splitlines()[-1])) & set(OURS + HEAVY)
+
+
+@pytest.mark.parametrize("module", sorted(ALLOWED))
+def test_layer_imports(module: str) -> None:
+    loaded = _loaded(f"import {module}")
+    assert loaded <= ALLOWED[module], f"{module} loads {sorted(loaded - ALLOWED[module])}"
+
+
+def test_swarm_sim_never_imports_torch(tmp_path: Path) -> None:
+    udp, tcp = free_ports(1)
+    code = (f"from swarm_cli.main import main\n"
+            f"assert main(['sim', '--vehicles', '1', '--duration', '1', '--speedup', '0', '--param-dir', '',"
+            f" '--udp-base', '{udp}', '--tcp-base', '{tcp}']) == 0")
+    loaded = _loaded(code)
+    assert "torch" not in loaded and "rl_agents" not in loaded and "ground_station" not in loaded, loaded
+
+
+def test_type_checker_passes_on_the_typed_layers() -> None:
+    """mypy over frames, sitl and autopilot (configured in pyproject.toml's [tool.mypy])."""
+    res = subprocess.run([sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-2000:]
