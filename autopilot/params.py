@@ -138,8 +138,8 @@ class ParamTable:
     def get(self, name: str) -> float:
         return self[name]
 
-    def set(self, name: str, value: float, force: bool = False) -> float:
-        """Validate and store; returns the stored value. `force` allows read-only parameters."""
+    def set(self, name: str, value: float | str, force: bool = False) -> float:
+        """Validate (numbers or their text, as a .parm file holds them) and store; returns the stored value. `force` allows read-only parameters."""
         d = self.definition(name)
         try:
             v = float(value)
@@ -171,9 +171,9 @@ class ParamTable:
         try:
             text = data.decode("utf-8")
         except UnicodeDecodeError as exc:
-            line = data[:exc.start].count(b"\n") + 1
-            raise ParamError(f"{path}:{line}: not UTF-8 text (byte 0x{data[exc.start]:02x})") from None
-        staged: list[tuple[str, float]] = []
+            bad_line = data[:exc.start].count(b"\n") + 1
+            raise ParamError(f"{path}:{bad_line}: not UTF-8 text (byte 0x{data[exc.start]:02x})") from None
+        staged: list[tuple[str, str]] = []
         for lineno, raw in enumerate(text.splitlines(), start=1):
             line = raw.split("#", 1)[0].strip()
             if not line:
@@ -181,7 +181,7 @@ class ParamTable:
             parts = line.replace(",", " ").split()
             if len(parts) != 2:
                 raise ParamError(f"{path}:{lineno}: expected 'NAME,VALUE', got {raw!r}")
-            staged.append((parts[0], parts[1]))  # type: ignore[arg-type]
+            staged.append((parts[0], parts[1]))
         check = ParamTable()
         check.values = dict(self.values)
         for lineno, (name, value) in enumerate(staged, start=1):
