@@ -139,7 +139,8 @@ class ParamTable:
         return self[name]
 
     def set(self, name: str, value: float | str, force: bool = False) -> float:
-        """Validate (numbers or their text, as a .parm file holds them) and store; returns the stored value. `force` allows read-only parameters."""
+        """Validate (a number, or its text as a .parm file holds it) and store; returns the stored value.
+        `force` allows read-only parameters."""
         d = self.definition(name)
         try:
             v = float(value)
