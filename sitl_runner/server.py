@@ -2,7 +2,8 @@
 
 One process, one lockstep loop: physics and autopilots step on the sim clock; between ticks the
 loop waits on all sockets (so commands are answered at once) until the tick's wall-clock deadline
-(`speedup` = sim seconds per wall second; 0 = as fast as possible).
+(`speedup` = sim seconds per wall second; 0 = as fast as possible), reading each within its receive
+budget per tick (sitl_runner.link_poller), so no peer can hold the loop up.
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ from pathlib import Path
 
 from autopilot.events import Severity
 from autopilot.mavlink.endpoint import VehicleEndpoint
-from autopilot.mavlink.links import TcpServerLink, UdpLink
+from autopilot.mavlink.links import TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S, TcpServerLink, UdpLink
 from autopilot.mavlink.telemetry import VehicleView
 from autopilot.params import ParamError, ParamTable
+from sitl_runner.link_poller import LinkPoller
 from sitl_runner.swarm import SimSwarm, default_params
 
 log = logging.getLogger("swarm.sim")
@@ -73,6 +75,8 @@ class SimConfig:
     physics_hz: float = 240.0
     telemetry_hz: float = 60.0
     sensor_preset: str | None = None
+    tcp_max_clients: int = TCP_MAX_CLIENTS       # per vehicle's TCP port
+    udp_peer_timeout_s: float = UDP_PEER_TIMEOUT_S   # wall s: a silent UDP sender gets no more telemetry
 
 
 @dataclass
@@ -105,21 +109,23 @@ class SwarmServer:
         self._save_failures: list[set[int]] = [set() for _ in self.swarm.vehicles]   # errnos warned, per vehicle
         self._last_save_s = 0.0
         self.selector = selectors.DefaultSelector()
+        self.poller = LinkPoller(self.selector)
         self.endpoints: list[VehicleEndpoint] = []
         self.udp: list[UdpLink] = []
         self.tcp: list[TcpServerLink] = []
         try:
             for i, ap in enumerate(self.swarm.vehicles):
                 ep = VehicleEndpoint(ap, self.sysid(i), origin, boot, cfg.signing_key, self._signing_state_path(i))
-                udp = UdpLink(cfg.bind, [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i), *cfg.outs])
+                udp = UdpLink(cfg.bind, [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i), *cfg.outs],
+                              peer_timeout_s=cfg.udp_peer_timeout_s)
+                udp.on_overflow = lambda n, e=ep: e.count_link_drops("rx_overflow", n)
                 self.udp.append(udp)
-                tcp = TcpServerLink(cfg.bind, cfg.tcp_base + PORT_STRIDE * i if cfg.tcp_base else 0)
+                tcp = TcpServerLink(cfg.bind, cfg.tcp_base + PORT_STRIDE * i if cfg.tcp_base else 0,
+                                    cfg.tcp_max_clients)
                 self.tcp.append(tcp)
                 ep.links = [udp, tcp]
-                self.selector.register(udp.sock, selectors.EVENT_READ, (udp, ep))
-                self.selector.register(tcp.server, selectors.EVENT_READ, (tcp, ep))
-                tcp.on_accept = lambda c, link=tcp, e=ep: self.selector.register(c, selectors.EVENT_READ, (link, e))
-                tcp.on_close = self.selector.unregister
+                self.poller.add_udp(udp, ep.handle_bytes)
+                self.poller.add_tcp(tcp, ep.handle_bytes)
                 self.endpoints.append(ep)
             if cfg.param_dir:
                 check_param_dir(cfg.param_dir)      # last, so a start refused for a port creates no directory
@@ -166,9 +172,7 @@ class SwarmServer:
 
     # ---- io ---------------------------------------------------------------------------------
     def _service_io(self, timeout_s: float) -> None:
-        for key, _ in self.selector.select(timeout_s):
-            link, ep = key.data
-            link.receive(ep.handle_bytes)
+        self.poller.poll(timeout_s)            # within this tick's receive budget (sitl_runner.link_poller)
 
     def _view(self, i: int) -> VehicleView:
         w, fc = self.swarm.world, self.swarm.fc
@@ -247,6 +251,7 @@ class SwarmServer:
         while self.running and (end_tick is None or self.stats.ticks < end_tick):
             k = self.stats.ticks - first_tick + 1
             deadline = start_wall + k * period
+            self.poller.start_tick(period)
             now = time.perf_counter()
             if period > 0 and now < deadline:
                 while now < deadline:

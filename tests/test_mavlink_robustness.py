@@ -97,7 +97,9 @@ def test_flood_of_bad_packets_while_flying(sim_process, gcs_factory) -> None:
     assert answered is not None and answered.result == mav.MAV_RESULT_ACCEPTED
     s = gcs[0].wait("SYS_STATUS", lambda m: m.errors_comm - err0 >= 0.8 * n_sent, timeout=5)
     assert s is not None, "drops must be counted in SYS_STATUS.errors_comm"
-    assert s.errors_comm - err0 <= n_sent
+    # the flood is more than vehicle 1's UDP link takes per tick: the kernel drops the rest and the vehicle counts
+    # those too, and the GCS's own command attempts (at most 3) if they were dropped with them
+    assert s.errors_comm - err0 <= n_sent + 3
     for i, g in enumerate(gcs):
         p = position(g)
         worst[i] = max(worst[i], float(np.linalg.norm(p - hover[i])))

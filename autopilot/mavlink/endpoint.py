@@ -133,8 +133,13 @@ class VehicleEndpoint:
         self.signing.close()
 
     # ---- incoming ---------------------------------------------------------------------------
-    def _drop(self, reason: str) -> None:
-        self.drops[reason] += 1
+    def count_link_drops(self, reason: str, n: int) -> None:
+        """`n` packets a link lost before they reached the parser (e.g. "rx_overflow": the kernel dropped
+        datagrams while the link was over its receive budget), counted like bad packets."""
+        self._drop(reason, n)
+
+    def _drop(self, reason: str, n: int = 1) -> None:
+        self.drops[reason] += n
         self.telemetry.errors_comm = sum(self.drops.values())
         now = time.monotonic()
         if now - self._last_drop_log_s >= DROP_LOG_INTERVAL_S:

@@ -1,0 +1,152 @@
+"""`LinkPoller`: how the `swarm sim` loop reads every vehicle's sockets between two physics ticks.
+
+The loop waits on the sockets until a tick's deadline (`poll(timeout)`), reading whatever arrives, within a
+receive budget per tick as ArduPilot's GCS_MAVLINK::update_receive(max_time_us) has per channel:
+- each socket (a vehicle's UDP socket, each TCP client) reads at most RX_LINK_S and RX_LINK_BYTES per tick; one
+  that has used its share sits out of the wait until a later tick, its data left in the kernel (TCP slows the
+  sender down; UDP drops what overflows the socket buffer, and the vehicle counts it), so a flood slows only
+  its own link;
+- all sockets together read at most RX_TICK_BYTES per tick, and once the loop is behind its deadline (a
+  `poll(0)`; always so at speedup 0) at most RX_LATE_SHARE of the tick period (at least RX_LATE_MIN_S) of time;
+- sockets that are ready at once share the time left in turn, the first of them rotating from tick to tick.
+Anything else registered on the selector with a callable as its data (a wake-up socket, say) is called, unbudgeted.
+"""
+
+from __future__ import annotations
+
+import math
+import selectors
+import socket
+import time
+from collections.abc import Callable
+
+from autopilot.mavlink.links import RX_LINK_BYTES, RX_LINK_S, RxBudget, TcpServerLink, UdpLink
+
+RX_TICK_BYTES = 64 * 1024   # all sockets together per tick
+RX_LATE_SHARE = 0.25        # of the tick period: receive time per tick, all sockets together, once the loop is late
+RX_LATE_MIN_S = 0.0005      # the least of that (speedup 0 has no tick period)
+OnData = Callable[[bytes, str], None]
+
+
+class _Reader:
+    __slots__ = ("sock", "read", "budget")
+
+    def __init__(self, sock: socket.socket, read: Callable[[RxBudget | None], object], budget: RxBudget | None):
+        self.sock, self.read, self.budget = sock, read, budget
+
+
+class LinkPoller:
+    """Reads links' sockets registered on `selector` (its own if None) within per-socket and per-tick budgets."""
+
+    def __init__(self, selector: selectors.BaseSelector | None = None, link_s: float = RX_LINK_S,
+                 link_bytes: int = RX_LINK_BYTES, tick_bytes: int = RX_TICK_BYTES) -> None:
+        self.selector = selector if selector is not None else selectors.DefaultSelector()
+        self.link_s, self.link_bytes = link_s, link_bytes
+        self.total = RxBudget(math.inf, tick_bytes)
+        self.late_s = RX_LATE_MIN_S
+        self._readers: dict[socket.socket, _Reader] = {}
+        self._resting: set[socket.socket] = set()          # used their share: out of the wait until refilled
+        self._paused: dict[socket.socket, float] = {}       # listening sockets not accepting until (monotonic)
+        self._spent: set[_Reader] = set()                   # read this tick: refilled at the next
+        self._turn = 0
+        self.rested = 0                                     # times a socket used up its share (a flood's mark)
+
+    # ---- links ------------------------------------------------------------------------------
+    def add_udp(self, link: UdpLink, on_data: OnData) -> None:
+        self._add(link.sock, lambda budget: link.receive(on_data, budget), self._budget())
+
+    def add_tcp(self, link: TcpServerLink, on_data: OnData,
+                on_client: Callable[[socket.socket], None] | None = None) -> None:
+        """The listening socket, and each client as it is accepted (with a budget of its own; `on_client` is
+        called after)."""
+        self._add(link.server, lambda _budget: self._accept(link), None)
+
+        def accepted(client: socket.socket) -> None:
+            self._add(client, lambda budget: link.read(client, on_data, budget), self._budget())
+            if on_client is not None:
+                on_client(client)
+        link.on_accept = accepted
+        link.on_close = self._remove
+
+    def _budget(self) -> RxBudget:
+        return RxBudget(self.link_s, self.link_bytes, parent=self.total)
+
+    def _add(self, sock: socket.socket, read: Callable[[RxBudget | None], object], budget: RxBudget | None) -> None:
+        reader = _Reader(sock, read, budget)
+        self._readers[sock] = reader
+        self.selector.register(sock, selectors.EVENT_READ, reader)
+
+    def _remove(self, sock: socket.socket) -> None:
+        reader = self._readers.pop(sock, None)
+        if reader is None:
+            return
+        self._spent.discard(reader)
+        if sock in self._resting:
+            self._resting.discard(sock)
+        elif self._paused.pop(sock, None) is None:
+            self.selector.unregister(sock)
+
+    def _accept(self, link: TcpServerLink) -> None:
+        link.accept()
+        if link.accept_paused_until > time.monotonic():   # out of descriptors or memory: do not spin on it
+            self.selector.unregister(link.server)
+            self._paused[link.server] = link.accept_paused_until
+
+    # ---- the wait ---------------------------------------------------------------------------
+    def start_tick(self, period_s: float) -> None:
+        """A new tick of `period_s` wall seconds (0 at speedup 0): refill the budgets spent, bring back the
+        sockets that rested or paused long enough."""
+        self.late_s = max(RX_LATE_SHARE * period_s, RX_LATE_MIN_S)
+        self.total.refill()
+        for reader in self._spent:
+            if reader.budget is not None:
+                reader.budget.refill()
+        self._spent.clear()
+        for sock in list(self._resting):
+            reader = self._readers[sock]
+            if reader.budget is not None and reader.budget.exhausted:
+                self._spent.add(reader)                     # still in debt: refilled again next tick
+            else:
+                self._resting.discard(sock)
+                self.selector.register(sock, selectors.EVENT_READ, reader)
+        if self._paused:
+            now = time.monotonic()
+            for sock in [s for s, until in self._paused.items() if now >= until]:
+                del self._paused[sock]
+                self.selector.register(sock, selectors.EVENT_READ, self._readers[sock])
+        self._turn += 1
+
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to `timeout_s` and read what is ready until then; `poll(0)` (the loop is late) reads for at
+        most the late share of the tick."""
+        now = time.perf_counter()
+        if timeout_s > 0 and self.total.exhausted:
+            time.sleep(timeout_s)                           # nothing more may be read this tick
+            return
+        stop_at = now + (timeout_s if timeout_s > 0 else self.late_s)
+        events = self.selector.select(timeout_s)
+        if not events:
+            return
+        readers = [key.data for key, _ in events]
+        k = self._turn % len(readers)
+        self.total.stop_at = stop_at
+        for i, reader in enumerate(readers[k:] + readers[:k]):
+            if not isinstance(reader, _Reader):
+                reader()                                    # not a link: e.g. a wake-up socket
+                continue
+            now = time.perf_counter()
+            if now >= stop_at:
+                break
+            if reader.sock not in self._readers or reader.sock in self._resting:
+                continue                                    # closed or rested meanwhile
+            budget = reader.budget
+            if budget is None:                              # a listening socket
+                reader.read(None)
+                continue
+            budget.stop_at = now + (stop_at - now) / (len(readers) - i)
+            reader.read(budget)
+            self._spent.add(reader)
+            if budget.exhausted and reader.sock in self._readers:
+                self.selector.unregister(reader.sock)
+                self._resting.add(reader.sock)
+                self.rested += 1
