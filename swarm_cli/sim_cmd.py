@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from autopilot.mavlink.endpoint import load_signing_key
+from autopilot.mavlink.links import MAX_UDP_PEERS, RX_LINK_BYTES, RX_LINK_S, TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S
 from sitl_runner.server import SimConfig, SwarmServer
 from swarm_cli.errors import UserError
 
@@ -18,6 +19,11 @@ def _udp_target(text: str) -> tuple[str, int]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `swarm sim`."""
+    p.epilog = (f"Peers: each vehicle sends its telemetry to its UDP push targets (--udp-base, --out), to up to "
+                f"{MAX_UDP_PEERS} other UDP senders while they keep sending (one silent for {UDP_PEER_TIMEOUT_S:g} s "
+                f"is dropped), and to its TCP clients. Each link reads at most {RX_LINK_S * 1e3:g} ms and "
+                f"{RX_LINK_BYTES // 1024} KB per physics tick, so a flooding peer slows only its own link "
+                "(docs/architecture.md, 'Links and peers').")
     p.add_argument("--vehicles", type=int, default=1, help="number of vehicles (1-64)")
     p.add_argument("--scenario", default="empty", help="scenario name (empty, room, obstacle_course) or YAML file")
     p.add_argument("--frame", default="crazyflie2x", help="vehicle model name (crazyflie2x, quad_x500) or YAML file")
@@ -31,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bind", default="127.0.0.1", help="address to bind sockets to (default loopback only)")
     p.add_argument("--udp-base", type=int, default=14550, help="UDP push port of vehicle 0 (+10 per vehicle)")
     p.add_argument("--tcp-base", type=int, default=5760, help="TCP server port of vehicle 0 (+10 per vehicle)")
+    p.add_argument("--tcp-max-clients", type=int, default=TCP_MAX_CLIENTS, metavar="N",
+                   help=f"TCP clients served at once per vehicle; more are closed at once (default {TCP_MAX_CLIENTS}: "
+                        "64 vehicles stay well under the usual limit of 1024 open files)")
     p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
     p.add_argument("--sensors", default=None, choices=["ideal", "realistic"], help="override the scenario's preset")
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
@@ -44,11 +53,13 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--sysid-base {args.sysid_base} leaves no room for {args.vehicles} vehicles (max sysid 255)")
     if args.speedup < 0:
         raise UserError(f"--speedup must be >= 0, got {args.speedup}")
+    if args.tcp_max_clients < 1:
+        raise UserError(f"--tcp-max-clients must be >= 1, got {args.tcp_max_clients}")
     key = load_signing_key(args.signing_key) if args.signing_key else None
     cfg = SimConfig(vehicles=args.vehicles, scenario=args.scenario, model=args.frame, seed=args.seed,
                     speedup=args.speedup, outs=args.out, sysid_base=args.sysid_base, params_file=args.params,
                     param_dir=args.param_dir or None, bind=args.bind, udp_base=args.udp_base, tcp_base=args.tcp_base,
-                    signing_key=key, sensor_preset=args.sensors)
+                    signing_key=key, sensor_preset=args.sensors, tcp_max_clients=args.tcp_max_clients)
     server = SwarmServer(cfg)
     try:
         print(f"swarm sim: {cfg.vehicles} x {cfg.model} in '{cfg.scenario}', seed {cfg.seed}, speedup {cfg.speedup}")
