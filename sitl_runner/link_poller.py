@@ -2,12 +2,13 @@
 
 The loop waits on the sockets until a tick's deadline (`poll(timeout)`), reading whatever arrives, within a
 receive budget per tick as ArduPilot's GCS_MAVLINK::update_receive(max_time_us) has per channel:
-- each socket (a vehicle's UDP socket, each TCP client) reads at most RX_LINK_S and RX_LINK_BYTES per tick; one
-  that has used its share sits out of the wait until a later tick, its data left in the kernel (TCP slows the
-  sender down; UDP drops what overflows the socket buffer, and the vehicle counts it), so a flood slows only
-  its own link;
+- each socket (a vehicle's UDP socket, each TCP client) reads at most RX_LINK_BYTES and RX_SHARE of the tick
+  period per tick (at most RX_LINK_S, at least RX_LINK_MIN_S; at 1x that is 1 ms of 4.17), so a flooded link
+  takes at most a quarter of the wall time at any speed-up; one that has used its share sits out of the wait
+  until a later tick, its data left in the kernel (TCP slows the sender down; UDP drops what overflows the
+  socket buffer, and the vehicle counts it), so a flood slows only its own link;
 - all sockets together read at most RX_TICK_BYTES per tick, and once the loop is behind its deadline (a
-  `poll(0)`; always so at speedup 0) at most RX_LATE_SHARE of the tick period (at least RX_LATE_MIN_S) of time;
+  `poll(0)`; always so at speedup 0) for at most RX_SHARE of the tick period (at least RX_LATE_MIN_S);
 - sockets that are ready at once share the time left in turn, the first of them rotating from tick to tick.
 Anything else registered on the selector with a callable as its data (a wake-up socket, say) is called, unbudgeted.
 """
@@ -22,9 +23,10 @@ from collections.abc import Callable
 
 from autopilot.mavlink.links import RX_LINK_BYTES, RX_LINK_S, RxBudget, TcpServerLink, UdpLink
 
+RX_SHARE = 0.25             # of the tick period: receive time per tick of one socket, and of all once the loop is late
+RX_LINK_MIN_S = 0.0001      # the least per socket per tick (speedup 0 has no tick period)
+RX_LATE_MIN_S = 0.0002      # the least for all sockets together per tick once the loop is late
 RX_TICK_BYTES = 64 * 1024   # all sockets together per tick
-RX_LATE_SHARE = 0.25        # of the tick period: receive time per tick, all sockets together, once the loop is late
-RX_LATE_MIN_S = 0.0005      # the least of that (speedup 0 has no tick period)
 OnData = Callable[[bytes, str], None]
 
 
@@ -41,9 +43,11 @@ class LinkPoller:
     def __init__(self, selector: selectors.BaseSelector | None = None, link_s: float = RX_LINK_S,
                  link_bytes: int = RX_LINK_BYTES, tick_bytes: int = RX_TICK_BYTES) -> None:
         self.selector = selector if selector is not None else selectors.DefaultSelector()
-        self.link_s, self.link_bytes = link_s, link_bytes
+        self.max_link_s, self.link_bytes = link_s, link_bytes
+        self.link_s = link_s                                # per socket per tick, for the current tick period
         self.total = RxBudget(math.inf, tick_bytes)
         self.late_s = RX_LATE_MIN_S
+        self._period_s: float | None = None
         self._readers: dict[socket.socket, _Reader] = {}
         self._resting: set[socket.socket] = set()          # used their share: out of the wait until refilled
         self._paused: dict[socket.socket, float] = {}       # listening sockets not accepting until (monotonic)
@@ -96,7 +100,13 @@ class LinkPoller:
     def start_tick(self, period_s: float) -> None:
         """A new tick of `period_s` wall seconds (0 at speedup 0): refill the budgets spent, bring back the
         sockets that rested or paused long enough."""
-        self.late_s = max(RX_LATE_SHARE * period_s, RX_LATE_MIN_S)
+        if period_s != self._period_s:
+            self._period_s = period_s
+            self.late_s = max(RX_SHARE * period_s, RX_LATE_MIN_S)
+            self.link_s = min(self.max_link_s, max(RX_SHARE * period_s, RX_LINK_MIN_S))
+            for reader in self._readers.values():
+                if reader.budget is not None:
+                    reader.budget.per_tick_s = self.link_s
         self.total.refill()
         for reader in self._spent:
             if reader.budget is not None:

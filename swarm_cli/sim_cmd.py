@@ -21,9 +21,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `swarm sim`."""
     p.epilog = (f"Peers: each vehicle sends its telemetry to its UDP push targets (--udp-base, --out), to up to "
                 f"{MAX_UDP_PEERS} other UDP senders while they keep sending (one silent for {UDP_PEER_TIMEOUT_S:g} s "
-                f"is dropped), and to its TCP clients. Each link reads at most {RX_LINK_S * 1e3:g} ms and "
-                f"{RX_LINK_BYTES // 1024} KB per physics tick, so a flooding peer slows only its own link "
-                "(docs/architecture.md, 'Links and peers').")
+                f"is dropped), and to its TCP clients. Each link reads at most a quarter of a physics tick (at most "
+                f"{RX_LINK_S * 1e3:g} ms) and {RX_LINK_BYTES // 1024} KB per tick, so a flooding peer slows only its "
+                "own link (docs/architecture.md, 'Links and peers').")
     p.add_argument("--vehicles", type=int, default=1, help="number of vehicles (1-64)")
     p.add_argument("--scenario", default="empty", help="scenario name (empty, room, obstacle_course) or YAML file")
     p.add_argument("--frame", default="crazyflie2x", help="vehicle model name (crazyflie2x, quad_x500) or YAML file")
