@@ -11,6 +11,7 @@ import logging
 import math
 import socket
 import struct
+import sys
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -28,10 +29,13 @@ ACCEPT_RETRY_S = 1.0        # after accept() fails for lack of resources (EMFILE
 RX_LINK_S = 0.001           # receive time per socket per tick (ArduPilot: GCS_MAVLINK::update_receive(1000 us))
 RX_LINK_BYTES = 8192        # receive bytes per socket per tick (ArduPilot SITL reads <= 10000 per port per tick)
 RX_CHUNK_BYTES = 512        # TCP bytes per recv(): the budget is checked between chunks
-SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)   # Linux: datagrams the kernel dropped, on each recvmsg
+# Linux tells, on each recvmsg, how many datagrams the kernel has dropped for lack of socket buffer
+SO_RXQ_OVFL: int | None = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
 _OVFL_SPACE = socket.CMSG_SPACE(4)
-_TRANSIENT_ACCEPT = {errno.ECONNABORTED, errno.EPROTO, errno.EPERM, errno.ETIMEDOUT, errno.ENETDOWN,
-                     errno.ENETUNREACH, errno.EHOSTUNREACH, errno.EHOSTDOWN, errno.ENONET, errno.EOPNOTSUPP}
+# accept() errors that concern one connection only (the next may succeed), as the Linux accept(2) page lists them
+_TRANSIENT_ACCEPT = {getattr(errno, name) for name in ("ECONNABORTED", "EPROTO", "EPERM", "ETIMEDOUT", "ENETDOWN",
+                     "ENETUNREACH", "EHOSTUNREACH", "EHOSTDOWN", "ENONET", "EOPNOTSUPP", "ENOPROTOOPT")
+                     if hasattr(errno, name)}
 
 
 class RxBudget:
@@ -96,10 +100,11 @@ class UdpLink:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((bind_host, bind_port))
         self.sock.setblocking(False)
-        try:
-            self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
-        except OSError:
-            pass                                     # not Linux: kernel drops go uncounted
+        if SO_RXQ_OVFL is not None:                  # elsewhere kernel drops go uncounted
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+            except OSError:
+                pass
         self.port: int = self.sock.getsockname()[1]
         self.push_targets: list[Address] = list(dict.fromkeys(push_targets))
         self.peer_timeout_s = peer_timeout_s
@@ -168,7 +173,7 @@ class UdpLink:
             if anc:
                 self._kernel_dropped(anc)
             if flags & socket.MSG_TRUNC:
-                self.oversize_datagrams += 1       # the endpoint counts the frame cut short as "truncated"
+                self.oversize_datagrams += 1       # what follows the cut is lost (a frame cut: "truncated")
                 _once(self._logged, "trunc", "udp %d: datagram from %s:%d longer than %d bytes: cut (logged once)",
                       self.port, *addr, UDP_MAX_DATAGRAM)
             n += len(data)
