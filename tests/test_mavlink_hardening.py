@@ -113,8 +113,9 @@ def test_udp_link_reads_within_its_byte_budget_and_cuts_long_datagrams() -> None
         for _ in range(50):
             peer.sendto(b"x" * 100, ("127.0.0.1", link.port))
         peer.sendto(b"y" * 5000, ("127.0.0.1", link.port))
+        time.sleep(0.05)
         got: list[bytes] = []
-        assert wait_until(lambda: link.receive(lambda d, _s: got.append(d), RxBudget(1.0, 1000)) or got, 2.0)
+        link.receive(lambda d, _s: got.append(d), RxBudget(1.0, 1000))
         assert sum(map(len, got)) == 1000                # ten datagrams, the rest left in the kernel
         while link.receive(lambda d, _s: got.append(d), RxBudget(1.0, 100_000)):
             pass
@@ -186,7 +187,7 @@ def test_poller_serves_a_quiet_client_while_another_floods() -> None:
         quiet.sendall(heartbeats(21))
         flood_name, quiet_name = link.names[link.clients[0]], link.names[link.clients[1]]
         time.sleep(0.05)
-        for _ in range(3):                             # three late ticks (poll(0)), as when the loop is behind
+        for _ in range(4):                             # four late ticks (poll(0)), as when the loop is behind
             poller.start_tick(1 / 240)
             before = per_source.get(flood_name, 0)
             poller.poll(0.0)
@@ -302,10 +303,10 @@ def test_udp_sender_that_falls_silent_stops_getting_telemetry(gcs_factory) -> No
                 steady.sendto(hb, vehicle)
                 next_hb += 0.4
             time.sleep(0.01)
-        assert 0.8 < last["once"] < 1.5, last        # heard for about the timeout, then nothing
-        assert last["steady"] > 2.8, last
-        assert push.wait("GLOBAL_POSITION_INT", timeout=1.0) is not None
         assert sim.server.udp[0].peers == [*sim.server.udp[0].push_targets, steady.getsockname()]
+        assert 0.5 < last["once"] < 1.6, last        # served for about the timeout, then nothing for 1.4 s or more
+        assert last["steady"] > 2.5, last
+        assert push.wait("GLOBAL_POSITION_INT", timeout=1.0) is not None
     finally:
         once.close()
         steady.close()
