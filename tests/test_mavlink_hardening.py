@@ -10,6 +10,7 @@ import socket
 import threading
 import time
 
+import pytest
 from conftest import Gcs, SimProcess, ThreadedSim, wait_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -26,33 +27,40 @@ def heartbeats(n_bytes: int, sysid: int = 250) -> bytes:
     return frame * (n_bytes // len(frame))
 
 
-class TcpFlood(threading.Thread):
-    """Sends valid HEARTBEATs at up to `rate` bytes/s for `seconds` over one TCP connection, and reads what comes back
-    (so the link's telemetry can be checked): bounded in time, whatever the server does."""
+class Flood(threading.Thread):
+    """Sends valid HEARTBEATs at up to `rate` bytes/s for `seconds` to `addr`, over TCP or in 1 KB UDP datagrams, and
+    reads what comes back (so the flooded link's own telemetry can be checked): bounded in time, whatever the
+    server does."""
 
-    def __init__(self, port: int, rate: float = FLOOD_BYTES_PER_S, seconds: float = FLOOD_S) -> None:
+    def __init__(self, kind: str, addr: tuple[str, int], rate: float = FLOOD_BYTES_PER_S,
+                 seconds: float = FLOOD_S) -> None:
         super().__init__(daemon=True)
-        self.sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+        self.kind, self.addr = kind, addr
+        if kind == "tcp":
+            self.sock = socket.create_connection(addr, timeout=5)
+        else:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
         self.rate, self.seconds = rate, seconds
         self.sent = 0
         self.received = bytearray()
 
     def run(self) -> None:
-        block = heartbeats(16384)
+        block = heartbeats(16384 if self.kind == "tcp" else 1024)
         t0 = time.perf_counter()
         try:
             while (elapsed := time.perf_counter() - t0) < self.seconds:
                 if self.sent < elapsed * self.rate:
                     try:
-                        self.sent += self.sock.send(block)
-                    except BlockingIOError:
+                        self.sent += self.sock.send(block) if self.kind == "tcp" else self.sock.sendto(block, self.addr)
+                    except (BlockingIOError, ConnectionRefusedError):
                         time.sleep(0.001)
                 else:
                     time.sleep(0.001)
                 try:
                     self.received += self.sock.recv(65536)
-                except BlockingIOError:
+                except (BlockingIOError, ConnectionRefusedError):
                     pass
         finally:
             self.sock.close()
@@ -63,14 +71,21 @@ class TcpFlood(threading.Thread):
         return {m.get_type() for m in p.parse_buffer(bytes(self.received)) or []}
 
 
-def test_tcp_flood_on_one_vehicle_slows_only_that_link(sim_process, gcs_factory) -> None:
-    """2 MB/s of valid HEARTBEATs over TCP at vehicle 1 of 4 at 1x (before the fix: 0 telemetry from vehicle 2 and
-    no answer from vehicle 1 over UDP for the whole flood, the sim at 0.2x)."""
+@pytest.mark.parametrize("kind", ["tcp", "udp"])
+def test_flood_on_one_vehicle_slows_only_that_link(sim_process, gcs_factory, kind: str) -> None:
+    """2 MB/s of valid HEARTBEATs at vehicle 1 of 4 at 1x, over TCP or at its UDP socket; vehicle 1 is commanded over
+    its other link. Before the fix (TCP): no telemetry from vehicle 2 and no answer from vehicle 1 over UDP for the
+    whole flood, the sim at 0.2x."""
     sim: SimProcess = sim_process(4, speedup=1)
-    v1: Gcs = gcs_factory(sim.udp(0), target=1)
     v2: Gcs = gcs_factory(sim.udp(1), target=2)
+    v1: Gcs = gcs_factory(sim.udp(0) if kind == "tcp" else sim.tcp(0), target=1)
     assert v1.wait("HEARTBEAT", timeout=15) and v2.wait("HEARTBEAT", timeout=15)
-    flood = TcpFlood(sim.tcp_base)
+    if kind == "tcp":
+        flood = Flood("tcp", ("127.0.0.1", sim.tcp_base))
+    else:
+        udp_push: Gcs = gcs_factory(sim.udp(0), target=1)
+        assert udp_push.wait("HEARTBEAT", timeout=5)
+        flood = Flood("udp", udp_push.vehicle_address())     # vehicle 1's own UDP socket
     flood.start()
     t_wall: list[float] = []
     t_boot_ms: list[int] = []
@@ -81,7 +96,7 @@ def test_tcp_flood_on_one_vehicle_slows_only_that_link(sim_process, gcs_factory)
         if m is not None and m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 2:
             t_wall.append(time.monotonic())
             t_boot_ms.append(m.time_boot_ms)
-        if time.monotonic() > next_cmd:                 # vehicle 1 stays controllable over its UDP link
+        if time.monotonic() > next_cmd:                 # vehicle 1 stays controllable over its other link
             t0 = time.monotonic()
             ack = v1.command(mav.MAV_CMD_GET_HOME_POSITION, timeout=1.0, retries=0)
             acks.append(None if ack is None else time.monotonic() - t0)
@@ -93,7 +108,7 @@ def test_tcp_flood_on_one_vehicle_slows_only_that_link(sim_process, gcs_factory)
     assert max(gaps) < 0.6, f"vehicle 2 telemetry gap {max(gaps):.2f} s (4 Hz stream)"
     sim_rate = (t_boot_ms[-1] - t_boot_ms[0]) / 1000 / (t_wall[-1] - t_wall[0])
     assert sim_rate > 0.8, f"the sim ran at {sim_rate:.2f}x during the flood"
-    assert acks and all(a is not None for a in acks), f"vehicle 1 over UDP: {acks}"
+    assert acks and all(a is not None for a in acks), f"vehicle 1 over {'UDP' if kind == 'tcp' else 'TCP'}: {acks}"
     assert "HEARTBEAT" in flood.received_types()    # the flooded link itself still works, only slower
     out = sim.stop()
     assert "Traceback" not in out and "stopped after" in out
