@@ -115,6 +115,7 @@ def flood_main(kind: str, addr: tuple[str, int], rate: float, seconds: float, re
     start.wait(120)
     sent = 0
     t0 = time.perf_counter()
+    ru0 = resource.getrusage(resource.RUSAGE_SELF)
     while (elapsed := time.perf_counter() - t0) < seconds:
         if sent < elapsed * rate:
             try:
@@ -129,7 +130,9 @@ def flood_main(kind: str, addr: tuple[str, int], rate: float, seconds: float, re
             except BlockingIOError:
                 pass
     sock.close()
-    out.put({"sent": sent, "seconds": time.perf_counter() - t0})
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    out.put({"sent": sent, "seconds": time.perf_counter() - t0,
+             "cpu_s": (ru.ru_utime + ru.ru_stime) - (ru0.ru_utime + ru0.ru_stime)})
 
 
 @dataclass
@@ -146,6 +149,7 @@ class Case:
     lost: int = 0
     offered_bps: float = 0.0         # what the flooder got into its socket per second
     consumed_bps: float = 0.0        # flood bytes vehicle 1 parsed per second
+    flooder_cpu_s: float = 0.0       # the flooding process's own CPU time (it shares the machine)
     rested: int = 0                  # times a socket used up its share
 
     @property
@@ -182,7 +186,7 @@ def run_case(name: str, flood: str | None, seconds: float, rate: float) -> Case:
         rx = server.endpoints[0].rx_messages - rx0
         stop.set()
         result = out.get(timeout=30)
-        flooded = flood_out.get(timeout=30) if flooder is not None else {"sent": 0, "seconds": 1.0}
+        flooded = flood_out.get(timeout=30) if flooder is not None else {"sent": 0, "seconds": 1.0, "cpu_s": 0.0}
     finally:
         for proc in (gcs, flooder):
             if proc is not None:
@@ -197,7 +201,7 @@ def run_case(name: str, flood: str | None, seconds: float, rate: float) -> Case:
     return Case(name, stats.sim_s, stats.wall_s, stats.ticks, stats.deadline_misses, stats.max_lateness_s * 1e3,
                 (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime), max(gaps, default=float("nan")),
                 [x * 1e3 for x in result["rtts"]], result["lost"], flooded["sent"] / flooded["seconds"],
-                rx * frame_len / stats.wall_s if flood else 0.0, server.poller.rested - rested0)
+                rx * frame_len / stats.wall_s if flood else 0.0, flooded["cpu_s"], server.poller.rested - rested0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -216,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
           f"flood offered {args.rate / 1e6:g} MB/s of HEARTBEATs")
     quiet = cases[0]
     head = f"{'case':<10} {'misses':>16} {'max late':>9} {'speed':>6} {'CPU':>5} {'v2-4 gap':>9} " \
-           f"{'v1 cmd p50/p99/lost':>22} {'flood in':>10} {'parsed':>10} {'rested':>7}"
+           f"{'v1 cmd p50/p99/lost':>22} {'flood in':>10} {'parsed':>10} {'rested':>7} {'flooder CPU':>11}"
     print(head)
     ok = True
     for c in cases:
@@ -224,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{c.name:<10} {c.miss_pct:>7.2f} % {c.misses:>4}/{c.ticks:<4} {c.max_late_ms:>6.1f} ms "
               f"{c.sim_s / c.wall_s:>5.2f}x {100 * c.cpu_s / c.wall_s:>4.0f}% {c.others_gap_s:>7.2f} s "
               f"{pct(lat, 50):>7.2f}/{pct(lat, 99):>6.2f} ms/{c.lost:<3} "
-              f"{c.offered_bps / 1e3:>7.0f} kB/s {c.consumed_bps / 1e3:>6.0f} kB/s {c.rested:>7}")
+              f"{c.offered_bps / 1e3:>7.0f} kB/s {c.consumed_bps / 1e3:>6.0f} kB/s {c.rested:>7} "
+              f"{100 * c.flooder_cpu_s / c.wall_s:>10.0f}%")
         ok &= c.miss_pct < GOALS["miss_pct"] and c.others_gap_s <= GOALS["gap_s"]
     tcp = cases[1]
     ok &= tcp.lost == 0
