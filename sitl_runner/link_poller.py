@@ -77,8 +77,8 @@ class LinkPoller:
 
     def _add(self, sock: socket.socket, read: Callable[[RxBudget | None], object], budget: RxBudget | None) -> None:
         reader = _Reader(sock, read, budget)
-        self._readers[sock] = reader
         self.selector.register(sock, selectors.EVENT_READ, reader)
+        self._readers[sock] = reader
 
     def _remove(self, sock: socket.socket) -> None:
         reader = self._readers.pop(sock, None)

@@ -308,7 +308,15 @@ class TcpServerLink:
             self.names[client] = f"tcp:{self.port}:{next(self._ids)}"
             self.pending[client] = bytearray()
             if self.on_accept is not None:
-                self.on_accept(client)
+                try:
+                    self.on_accept(client)
+                except OSError as exc:                # e.g. the selector cannot watch one more socket
+                    _once(self._logged, "watch", "tcp %d: cannot serve a new client: %s (logged once)", self.port, exc)
+                    self.clients.remove(client)
+                    self.names.pop(client, None)
+                    self.pending.pop(client, None)
+                    client.close()
+                    continue
             accepted += 1
         return accepted
 
