@@ -1,5 +1,6 @@
 """`GroundStation`: links to N vehicles, our GCS heartbeat at 1 Hz, stream requests, and one MCAP
-log of the session (raw frames in/out, decoded JSON, poses, fixes, STATUSTEXT, events)."""
+log of the session (raw frames in/out, decoded JSON, poses, fixes, STATUSTEXT, events); optionally a
+live view (any RecordSink, e.g. flightlog.FoxgloveLiveView) gets the same poses, fixes, texts and events."""
 
 from __future__ import annotations
 
@@ -14,12 +15,12 @@ from pymavlink import mavutil
 
 from frames import euler_to_quat
 from ground_station.flightlog import FlightLogWriter
+from ground_station.flightlog.records import RecordSink
 from ground_station.link import LinkError, VehicleLink
 from ground_station.vehicle import Vehicle
 
 log = logging.getLogger("swarm.gcs")
 mavlink = mavutil.mavlink
-SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
 STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0, mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0,
                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
                    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 2.0}
@@ -38,15 +39,17 @@ def sitl_urls(n_vehicles: int, udp_base: int = 14550, sysid_base: int = 1) -> di
 
 class GroundStation:
     def __init__(self, urls: Mapping[int, str], log_path: str | Path | None = None,
-                 metadata: Mapping[str, object] | None = None, request_streams: bool = True) -> None:
+                 metadata: Mapping[str, object] | None = None, request_streams: bool = True,
+                 live: RecordSink | None = None) -> None:
         self.writer = FlightLogWriter(log_path, {k: str(v) for k, v in (metadata or {}).items()}) \
             if log_path else None
         self.log_path = Path(log_path) if log_path else None
+        self.live = live
         self.vehicles: list[Vehicle] = []
-        self._poses_logged: dict[int, float] = {}
+        recording = self.writer is not None or live is not None
         try:
             for sysid, url in urls.items():
-                self.vehicles.append(Vehicle(VehicleLink(url, sysid, self._record if self.writer else None,
+                self.vehicles.append(Vehicle(VehicleLink(url, sysid, self._record if recording else None,
                                                          on_status=self._link_status)))
         except LinkError:
             self.close()
@@ -58,30 +61,41 @@ class GroundStation:
         self.request_streams = request_streams
 
     # ---- logging ----------------------------------------------------------------------------
+    def _sinks(self) -> list[RecordSink]:
+        """Where poses, fixes, texts, events and the scene go: the open log and the live view."""
+        sinks: list[RecordSink] = [self.writer] if self.writer is not None and not self.writer.closed else []
+        if self.live is not None:
+            sinks.append(self.live)
+        return sinks
+
     def _record(self, sysid: int, direction: str, frame: bytes, msg) -> None:
         w = self.writer
-        if w is None or w.closed:
-            return
-        w.add_mavlink(sysid, direction, frame, msg)   # type: ignore[arg-type]
+        if w is not None and not w.closed:
+            w.add_mavlink(sysid, direction, frame, msg)   # type: ignore[arg-type]
         if direction != "in":
             return
         kind = msg.get_type()
+        if kind not in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "STATUSTEXT"):
+            return
         now = time.time_ns()
+        sinks = self._sinks()
         if kind == "LOCAL_POSITION_NED":
             state = self.by_sysid[sysid].state if hasattr(self, "by_sysid") else None
             rpy = state.rpy_rad if state is not None and np.all(np.isfinite(state.rpy_rad)) else np.zeros(3)
-            quat = euler_to_quat(*rpy)
-            w.add_pose(sysid, now, [msg.y, msg.x, -msg.z], quat.tolist())
-            if state is not None:
-                w.add_state(sysid, now, state.snapshot())
+            quat = euler_to_quat(*rpy).tolist()
+            snapshot = state.snapshot() if state is not None else None
+            for sink in sinks:
+                sink.add_pose(sysid, now, [msg.y, msg.x, -msg.z], quat)
+                if snapshot is not None:
+                    sink.add_state(sysid, now, snapshot)
         elif kind == "GLOBAL_POSITION_INT":
-            w.add_fix(sysid, now, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
-        elif kind == "STATUSTEXT":
+            for sink in sinks:
+                sink.add_fix(sysid, now, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
+        else:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             text = text.rstrip("\x00")
-            w.add_log(now, SEVERITY_LEVEL.get(msg.severity, "info"), text, f"vehicle{sysid}")
-            if text.startswith("Collision:"):
-                w.add_event(now, "sim/collision", {"sysid": sysid, "text": text})
+            for sink in sinks:
+                sink.add_statustext(sysid, now, msg.severity, text)
 
     def _link_status(self, sysid: int, up: bool, reason: str) -> None:
         self.event("link/restored" if up else "link/lost", {"sysid": sysid, "reason": reason},
@@ -93,17 +107,18 @@ class GroundStation:
         return self.writer.error if self.writer is not None else None
 
     def event(self, topic: str, payload: Mapping[str, object], level: str | None = None) -> None:
-        """A planner/mission decision into the log (and a foxglove Log line when `level` is given)."""
-        if self.writer is not None and not self.writer.closed:
-            now = time.time_ns()
-            self.writer.add_event(now, topic, payload)
+        """A planner/mission decision into the log and the live view (and a foxglove Log line when `level`
+        is given)."""
+        now = time.time_ns()
+        for sink in self._sinks():
+            sink.add_event(now, topic, payload)
             if level is not None:
-                self.writer.add_log(now, level, f"{topic}: {payload}", "ground_station")
+                sink.add_log(now, level, f"{topic}: {payload}", "ground_station")
 
     def add_scene(self, obstacles: Sequence[Mapping[str, object]], goals: Sequence[Sequence[float]] = ()) -> None:
-        if self.writer is not None and not self.writer.closed:
-            vehicles = {v.sysid: v.state.pos_enu_m.tolist() for v in self.vehicles if v.state.has_position}
-            self.writer.add_scene(time.time_ns(), obstacles, goals, vehicles)
+        vehicles = {v.sysid: v.state.pos_enu_m.tolist() for v in self.vehicles if v.state.has_position}
+        for sink in self._sinks():
+            sink.add_scene(time.time_ns(), obstacles, goals, vehicles)
 
     # ---- link housekeeping ------------------------------------------------------------------
     def _heartbeat_loop(self) -> None:

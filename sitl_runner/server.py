@@ -22,6 +22,7 @@ from autopilot.mavlink.endpoint import VehicleEndpoint
 from autopilot.mavlink.links import TcpServerLink, UdpLink
 from autopilot.mavlink.telemetry import VehicleView
 from autopilot.params import ParamError, ParamTable
+from sitl_runner.live_feed import LIVE_RATE_HZ, LiveFeed, LiveSink
 from sitl_runner.swarm import SimSwarm, default_params
 
 log = logging.getLogger("swarm.sim")
@@ -131,6 +132,12 @@ class SwarmServer:
         self.stats = LoopStats()
         self.collisions = 0
         self.running = False
+        self.live_feed: LiveFeed | None = None
+
+    def attach_live_view(self, sink: LiveSink, rate_hz: float = LIVE_RATE_HZ) -> LiveFeed:
+        """Publish every vehicle's truth, the scene and STATUSTEXTs to `sink` from the loop (sitl_runner.live_feed)."""
+        self.live_feed = LiveFeed(self, sink, rate_hz)
+        return self.live_feed
 
     def sysid(self, i: int) -> int:
         return self.cfg.sysid_base + i
@@ -259,6 +266,8 @@ class SwarmServer:
             if self.swarm.world.events:
                 self._report_collisions()
             self._update_endpoints(self.stats.ticks)
+            if self.live_feed is not None:
+                self.live_feed.publish()
             if period > 0:
                 lateness = time.perf_counter() - deadline
                 if lateness > period:

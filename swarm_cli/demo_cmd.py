@@ -19,6 +19,7 @@ from ground_station.flightlog import info, plot
 from ground_station.station import GroundStation, sitl_urls
 from rl_agents.policy import PolicyError, load_policy, scripted_baseline
 from swarm_cli.errors import UserError
+from swarm_cli.live_view import add_foxglove_argument, live_view
 
 POLICIES_DIR = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
 
@@ -42,6 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also push every vehicle to this address, e.g. udp:127.0.0.1:14550 for QGroundControl")
     p.add_argument("--log-dir", default="logs")
     p.add_argument("--timeout", type=float, default=60.0, help="sim seconds the planner may take")
+    add_foxglove_argument(p, "the ground station's view (poses, goals, STATUSTEXTs, the planner's setpoints)")
 
 
 def shipped_checkpoint(task: str, vehicles: int) -> Path:
@@ -94,14 +96,15 @@ def run(args: argparse.Namespace) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path, png_path = log_dir / f"demo-{args.task}-{stamp}.mcap", log_dir / f"demo-{args.task}-{stamp}.png"
     t0 = time.monotonic()
-    sim = _start_sim(args)
-    try:
-        meta = {"task": args.task, "checkpoint": str(policy.path), "vehicles": args.vehicles, "seed": args.seed,
-                "speedup": args.speedup, "scenario": "empty"}
-        with GroundStation(sitl_urls(args.vehicles, args.udp_base), log_path, meta) as gs:
-            result, landed = fly_swap(gs, policy, args.seed, args.timeout)
-    finally:
-        _stop_sim(sim)
+    with live_view(args.foxglove) as view:
+        sim = _start_sim(args)
+        try:
+            meta = {"task": args.task, "checkpoint": str(policy.path), "vehicles": args.vehicles, "seed": args.seed,
+                    "speedup": args.speedup, "scenario": "empty"}
+            with GroundStation(sitl_urls(args.vehicles, args.udp_base), log_path, meta, live=view) as gs:
+                result, landed = fly_swap(gs, policy, args.seed, args.timeout)
+        finally:
+            _stop_sim(sim)
     wall = time.monotonic() - t0
     summary = info(log_path)
     plot(log_path, png_path)

@@ -9,6 +9,7 @@ from pathlib import Path
 from ground_station.mission_file import load_mission_file
 from ground_station.mission_runner import MissionRunner
 from ground_station.station import GroundStation
+from swarm_cli.live_view import add_foxglove_argument, live_view
 
 EXIT_SUCCESS, EXIT_MISSION_FAILED = 0, 1
 EXIT_LOG_INCOMPLETE = 3            # the mission succeeded, the flight log stopped early
@@ -30,6 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", help="mission YAML file (see missions/)")
     p.add_argument("--log", default=None, help="MCAP output (default logs/<mission>-<time>.mcap)")
     p.add_argument("--udp-base", type=int, default=None, help="override the mission's UDP base port")
+    add_foxglove_argument(p, "the ground station's view (poses, fixes, STATUSTEXTs, the planner's setpoints)")
 
 
 def default_log_path(name: str) -> Path:
@@ -44,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     log_path.parent.mkdir(parents=True, exist_ok=True)
     meta = {"mission_file": str(Path(args.mission).resolve()), "mission": mission.name,
             "vehicles": ",".join(map(str, mission.urls)), "scenario": mission.scenario or ""}
-    with GroundStation(mission.urls, log_path, meta) as gs:
+    with live_view(args.foxglove) as view, GroundStation(mission.urls, log_path, meta, live=view) as gs:
         if mission.scenario:
             from sitl.scenario import load_scenario  # obstacles for the log's scene only
             gs.add_scene([o.as_dict() for o in load_scenario(mission.scenario).obstacles])

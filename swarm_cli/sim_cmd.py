@@ -7,6 +7,7 @@ import argparse
 from autopilot.mavlink.endpoint import load_signing_key
 from sitl_runner.server import SimConfig, SwarmServer
 from swarm_cli.errors import UserError
+from swarm_cli.live_view import add_foxglove_argument, live_view
 
 
 def _udp_target(text: str) -> tuple[str, int]:
@@ -34,6 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
     p.add_argument("--sensors", default=None, choices=["ideal", "realistic"], help="override the scenario's preset")
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
+    add_foxglove_argument(p, "every vehicle's true pose and location, the scenario's obstacles and STATUSTEXTs")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,13 +51,18 @@ def run(args: argparse.Namespace) -> int:
                     speedup=args.speedup, outs=args.out, sysid_base=args.sysid_base, params_file=args.params,
                     param_dir=args.param_dir or None, bind=args.bind, udp_base=args.udp_base, tcp_base=args.tcp_base,
                     signing_key=key, sensor_preset=args.sensors)
-    server = SwarmServer(cfg)
-    try:
-        print(f"swarm sim: {cfg.vehicles} x {cfg.model} in '{cfg.scenario}', seed {cfg.seed}, speedup {cfg.speedup}")
-        print(server.vehicle_table(), flush=True)
-        stats = server.run(args.duration)
-        print(f"swarm sim: stopped after {stats.sim_s:.1f} sim s in {stats.wall_s:.1f} wall s "
-              f"({stats.achieved_speedup:.2f}x), deadline misses {stats.deadline_misses}/{stats.ticks}", flush=True)
-    finally:
-        server.close()
+    # the view first (a taken port fails before the world loads); the sim bounds its rate (sitl_runner.live_feed)
+    with live_view(args.foxglove, host=args.bind, max_rate_hz=None) as view:
+        server = SwarmServer(cfg)
+        try:
+            if view is not None:
+                server.attach_live_view(view)
+            print(f"swarm sim: {cfg.vehicles} x {cfg.model} in '{cfg.scenario}', seed {cfg.seed}, "
+                  f"speedup {cfg.speedup}")
+            print(server.vehicle_table(), flush=True)
+            stats = server.run(args.duration)
+        finally:
+            server.close()
+    print(f"swarm sim: stopped after {stats.sim_s:.1f} sim s in {stats.wall_s:.1f} wall s "
+          f"({stats.achieved_speedup:.2f}x), deadline misses {stats.deadline_misses}/{stats.ticks}", flush=True)
     return 0

@@ -11,6 +11,7 @@ import logging
 import struct
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -104,6 +105,7 @@ class VehicleEndpoint:
         self.next_heartbeat_s = 0.0
         self.view: VehicleView | None = None
         self._last_drop_log_s = -1e9      # monotonic time of the last drop log line
+        self.on_statustext: Callable[[int, str], None] | None = None   # told of every STATUSTEXT sent
 
     # ---- outgoing ---------------------------------------------------------------------------
     def send(self, msg: mav.MAVLink_message) -> None:
@@ -112,6 +114,8 @@ class VehicleEndpoint:
     def say(self, severity: Severity, text: str) -> None:
         """STATUSTEXT (MAV_SEVERITY, at most 50 characters)."""
         self.send(self.m.statustext_encode(severity, text[:50].encode()))
+        if self.on_statustext is not None:
+            self.on_statustext(severity, text[:50])
 
     def queue_message(self, msg_id: int) -> None:
         """Send one copy of a message at the next update (REQUEST_MESSAGE and friends)."""

@@ -15,9 +15,7 @@ from __future__ import annotations
 import importlib
 import json
 import logging
-import math
 import os
-import re
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -28,167 +26,13 @@ from mcap.writer import Writer as McapWriter
 
 from . import schemas as S
 from .reader import LogError, best_compression
+from .records import Record, RecordSink, dumps_json, jsonable
+from .records import log_time_ns as _log_time
 
 log = logging.getLogger("swarm.flightlog")
-Vec = Sequence[float]
 Direction = Literal["in", "out"]
 
-WORLD_FRAME = "world"
 RAW_MESSAGE_ENCODING = "mavlink"
-_TOPIC_RE = re.compile(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*")
-_LOG_LEVELS = {
-    "unknown": 0, "debug": 1, "info": 2, "warn": 3, "warning": 3,
-    "error": 4, "err": 4, "fatal": 5, "critical": 5,
-}
-_PALETTE = [
-    (0.12, 0.47, 0.71), (1.0, 0.50, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
-    (0.58, 0.40, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.50, 0.50, 0.50),
-]
-
-
-# --- plain-JSON helpers -----------------------------------------------------------------------
-
-
-def stamp(t_ns: int) -> dict[str, int]:
-    """Foxglove ``time``: ``{"sec", "nsec"}``."""
-    return {"sec": int(t_ns) // 1_000_000_000, "nsec": int(t_ns) % 1_000_000_000}
-
-
-def jsonable(obj: Any) -> Any:
-    """Convert to plain JSON values: NaN/inf -> None, numpy -> Python, bytes -> str, tuples -> lists."""
-    if obj is None or isinstance(obj, (bool, str, int)):
-        return obj
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (bytes, bytearray)):
-        return bytes(obj).decode("utf-8", errors="backslashreplace")
-    if hasattr(obj, "tolist"):  # numpy arrays and scalars
-        return jsonable(obj.tolist())
-    if isinstance(obj, (list, tuple, set, frozenset)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"cannot log value of type {type(obj).__name__} as JSON")
-
-
-def _dumps(obj: Any) -> bytes:
-    return json.dumps(jsonable(obj), allow_nan=False, separators=(",", ":")).encode()
-
-
-def _vec3(v: Vec | Mapping[str, float], name: str = "vector") -> dict[str, float]:
-    if isinstance(v, Mapping):
-        return {k: float(v[k]) for k in "xyz"}
-    vals = [float(x) for x in v]
-    if len(vals) != 3:
-        raise ValueError(f"{name} needs 3 components, got {len(vals)}")
-    return dict(zip("xyz", vals, strict=True))
-
-
-def _quat(q: Vec) -> dict[str, float]:
-    vals = [float(x) for x in q]
-    if len(vals) != 4:
-        raise ValueError(f"quaternion needs 4 components (x, y, z, w), got {len(vals)}")
-    return dict(zip("xyzw", vals, strict=True))
-
-
-def _pose(pos: Vec, quat: Vec = (0.0, 0.0, 0.0, 1.0)) -> dict[str, Any]:
-    return {"position": _vec3(pos, "position"), "orientation": _quat(quat)}
-
-
-def _rgba(c: Sequence[float]) -> dict[str, float]:
-    vals = [float(x) for x in c] + [1.0] * (4 - len(c))
-    return dict(zip("rgba", vals[:4], strict=True))
-
-
-def vehicle_color(sysid: int) -> tuple[float, float, float]:
-    return _PALETTE[(int(sysid) - 1) % len(_PALETTE)]
-
-
-# --- Foxglove SceneUpdate helpers -------------------------------------------------------------
-
-
-def scene_entity(
-    t_ns: int, entity_id: str, frame_id: str = WORLD_FRAME, **primitives: list
-) -> dict[str, Any]:
-    """A SceneEntity with every list field present (``cubes=[...]``, ``texts=[...]``, ...)."""
-    unknown = set(primitives) - set(S.SCENE_ENTITY_LIST_FIELDS)
-    if unknown:
-        raise ValueError(f"unknown SceneEntity fields: {sorted(unknown)}")
-    entity: dict[str, Any] = {
-        "timestamp": stamp(t_ns), "frame_id": frame_id, "id": entity_id,
-        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-    }
-    for field in S.SCENE_ENTITY_LIST_FIELDS:
-        entity[field] = list(primitives.get(field, []))
-    return entity
-
-
-def _label(pos: Vec, text: str, dz: float) -> dict[str, Any]:
-    x, y, z = (float(v) for v in pos)
-    return {
-        "pose": _pose((x, y, z + dz)), "billboard": True, "font_size": 14.0,
-        "scale_invariant": True, "color": _rgba((1, 1, 1, 1)), "text": text,
-    }
-
-
-def obstacle_entity(t_ns: int, index: int, obstacle: Mapping[str, Any]) -> dict[str, Any]:
-    """Box ``{"type": "box", "pos", "size"}``, cylinder ``{"pos", "radius", "height"}`` or sphere
-    ``{"pos", "radius"}``; ``pos`` is the centre (ENU, m). Optional ``"id"``, ``"color"`` (rgba)."""
-    kind = str(obstacle.get("type", "")).lower()
-    pos = obstacle["pos"]
-    color = _rgba(obstacle.get("color", (0.55, 0.55, 0.6, 0.8)))
-    eid = str(obstacle.get("id", f"obstacle_{index}"))
-    meta = [{"key": "type", "value": kind}]
-    if kind in ("box", "cube"):
-        prim = {"pose": _pose(pos), "size": _vec3(obstacle["size"], "size"), "color": color}
-        return scene_entity(t_ns, eid, cubes=[prim], metadata=meta)
-    if kind == "cylinder":
-        d = 2.0 * float(obstacle["radius"])
-        prim = {
-            "pose": _pose(pos), "size": {"x": d, "y": d, "z": float(obstacle["height"])},
-            "bottom_scale": 1.0, "top_scale": 1.0, "color": color,
-        }
-        return scene_entity(t_ns, eid, cylinders=[prim], metadata=meta)
-    if kind == "sphere":
-        d = 2.0 * float(obstacle["radius"])
-        prim = {"pose": _pose(pos), "size": {"x": d, "y": d, "z": d}, "color": color}
-        return scene_entity(t_ns, eid, spheres=[prim], metadata=meta)
-    raise ValueError(f"obstacle {index}: unknown type {kind!r} (expected box, cylinder or sphere)")
-
-
-def goal_entity(t_ns: int, index: int, goal: Sequence[float]) -> dict[str, Any]:
-    """Goal ``[x, y, z]`` or ``[x, y, z, radius]`` as a translucent green sphere."""
-    pos = [float(v) for v in goal[:3]]
-    d = 2.0 * (float(goal[3]) if len(goal) > 3 else 0.3)
-    prim = {"pose": _pose(pos), "size": {"x": d, "y": d, "z": d}, "color": _rgba((0.1, 0.8, 0.2, 0.5))}
-    return scene_entity(t_ns, f"goal_{index}", spheres=[prim], texts=[_label(pos, f"goal {index}", d)])
-
-
-def vehicle_entity(t_ns: int, sysid: int, pos: Vec) -> dict[str, Any]:
-    """A small cube with a label at the vehicle position."""
-    prim = {"pose": _pose(pos), "size": {"x": 0.3, "y": 0.3, "z": 0.1}, "color": _rgba(vehicle_color(sysid))}
-    return scene_entity(t_ns, f"vehicle_{sysid}", cubes=[prim], texts=[_label(pos, f"vehicle{sysid}", 0.3)])
-
-
-def scene_update(
-    t_ns: int, obstacles: Sequence[Mapping[str, Any]], goals: Sequence[Sequence[float]],
-    vehicles: Mapping[int, Vec],
-) -> dict[str, Any]:
-    entities = [obstacle_entity(t_ns, i, o) for i, o in enumerate(obstacles)]
-    entities += [goal_entity(t_ns, i, g) for i, g in enumerate(goals)]
-    entities += [vehicle_entity(t_ns, s, p) for s, p in sorted(vehicles.items())]
-    return {"deletions": [], "entities": entities}
-
-
-def event_topic(topic: str) -> str:
-    """``"planner/setpoint"`` or ``"/mission/result"`` -> ``/planner/setpoint``; a bare name goes
-    under ``/events/``."""
-    t = topic.strip("/")
-    if not _TOPIC_RE.fullmatch(t):
-        raise ValueError(f"bad event topic {topic!r}")
-    return f"/{t}" if "/" in t else f"/events/{t}"
 
 
 def _mavlink_version(frame: bytes) -> str:
@@ -198,8 +42,9 @@ def _mavlink_version(frame: bytes) -> str:
 # --- the writer -------------------------------------------------------------------------------
 
 
-class FlightLogWriter:
-    """Thread-safe MCAP flight-log writer (context manager)."""
+class FlightLogWriter(RecordSink):
+    """Thread-safe MCAP flight-log writer (context manager): raw MAVLink frames (``add_mavlink``) and the
+    :class:`~.records.RecordSink` topics (poses, fixes, scene, log, events, states)."""
 
     def __init__(
         self,
@@ -351,14 +196,7 @@ class FlightLogWriter:
         self.message_count += 1
 
     def _write_json(self, topic: str, schema: Mapping[str, Any], t_ns: int, obj: Any) -> None:
-        self._write(self._json_channel(topic, schema), t_ns, _dumps(obj))
-
-    @staticmethod
-    def _t(t_ns: int | None) -> int:
-        t = time.time_ns() if t_ns is None else int(t_ns)
-        if t < 0:
-            raise ValueError(f"log time must be >= 0 ns since the Unix epoch, got {t}")
-        return t
+        self._write(self._json_channel(topic, schema), t_ns, dumps_json(obj))
 
     def _decode(self, frame: bytes) -> Any:
         try:
@@ -384,7 +222,7 @@ class FlightLogWriter:
         sub = "" if direction == "in" else "out/"
         topic = f"/vehicle{sysid}/{sub}{name.lower()}"
         cid = self._channel(topic, f"mavlink.{name}", "jsonschema", data, "json")
-        self._write(cid, t_ns, _dumps(obj))
+        self._write(cid, t_ns, dumps_json(obj))
 
     # public API
 
@@ -401,7 +239,7 @@ class FlightLogWriter:
         if not frame:
             raise ValueError("empty MAVLink frame")
         sysid = int(vehicle_sysid)
-        t = self._t(log_time_ns)
+        t = _log_time(log_time_ns)
         with self._lock:
             if not self._writable():
                 return
@@ -419,92 +257,12 @@ class FlightLogWriter:
                 self._write_decoded(sysid, direction, msg, t)
             self._after_write()
 
-    def add_pose(self, sysid: int, t_ns: int | None, pos_enu: Vec, quat_xyzw: Vec) -> None:
-        """Vehicle pose in the world (ENU) frame: ``/vehicle{sysid}/tf`` and ``/vehicle{sysid}/pose``."""
-        t = self._t(t_ns)
-        pos, rot = _vec3(pos_enu, "pos_enu"), _quat(quat_xyzw)
-        tf = {
-            "timestamp": stamp(t), "parent_frame_id": WORLD_FRAME, "child_frame_id": f"vehicle{sysid}",
-            "translation": pos, "rotation": rot,
-        }
-        pose = {"timestamp": stamp(t), "frame_id": WORLD_FRAME, "pose": {"position": pos, "orientation": rot}}
+    def _emit(self, t_ns: int, records: Sequence[Record]) -> None:
         with self._lock:
             if not self._writable():
                 return
-            self._write_json(f"/vehicle{sysid}/tf", S.FRAME_TRANSFORM, t, tf)
-            self._write_json(f"/vehicle{sysid}/pose", S.POSE_IN_FRAME, t, pose)
-            self._after_write()
-
-    def add_fix(self, sysid: int, t_ns: int | None, lat: float, lon: float, alt: float) -> None:
-        """GNSS fix (degrees, metres AMSL) on ``/vehicle{sysid}/fix``."""
-        t = self._t(t_ns)
-        fix = {
-            "timestamp": stamp(t), "frame_id": f"vehicle{sysid}", "latitude": float(lat),
-            "longitude": float(lon), "altitude": float(alt),
-            "position_covariance": [0.0] * 9, "position_covariance_type": 0,
-        }
-        with self._lock:
-            if not self._writable():
-                return
-            self._write_json(f"/vehicle{sysid}/fix", S.LOCATION_FIX, t, fix)
-            self._after_write()
-
-    def add_scene(
-        self, t_ns: int | None, obstacles: Sequence[Mapping[str, Any]], goals: Sequence[Sequence[float]],
-        vehicles: Mapping[int, Vec] | None = None,
-    ) -> None:
-        """Obstacles, goals and vehicles as one ``foxglove.SceneUpdate`` on ``/scene``."""
-        t = self._t(t_ns)
-        update = scene_update(t, obstacles, goals, vehicles or {})
-        with self._lock:
-            if not self._writable():
-                return
-            self._write_json("/scene", S.SCENE_UPDATE, t, update)
-            self._after_write()
-
-    def add_log(self, t_ns: int | None, level: str, message: str, name: str) -> None:
-        """``foxglove.Log`` on ``/log``; level is debug/info/warning/error/fatal (case-insensitive)."""
-        t = self._t(t_ns)
-        lvl = _LOG_LEVELS.get(str(level).lower(), 0)
-        entry = {"timestamp": stamp(t), "level": lvl, "message": str(message), "name": str(name),
-                 "file": "", "line": 0}
-        with self._lock:
-            if not self._writable():
-                return
-            self._write_json("/log", S.LOG, t, entry)
-            self._after_write()
-
-    def add_event(self, t_ns: int | None, topic: str, payload: Mapping[str, Any]) -> None:
-        """Planner/mission/simulator event as JSON, e.g. topic ``"planner/setpoint"`` ->
-        ``/planner/setpoint``, ``"mission/result"``, ``"sim/collision"``."""
-        t = self._t(t_ns)
-        full = event_topic(topic)
-        if not isinstance(payload, Mapping):
-            raise TypeError("event payload must be a dict")
-        data = _dumps(payload)
-        with self._lock:
-            if not self._writable():
-                return
-            self._write(self._json_channel(full, S.EVENT), t, data)
-            self._after_write()
-
-    def add_state(self, sysid: int, t_ns: int | None, state: Mapping[str, Any]) -> None:
-        """Vehicle state on ``/vehicle{sysid}/state``; ``pos``/``vel`` may be 3-sequences or
-        ``{"x", "y", "z"}`` dicts (ENU); other keys are kept as given."""
-        t = self._t(t_ns)
-        obj = {k: v for k, v in state.items() if k not in ("pos", "vel", "att")}
-        for key in ("pos", "vel"):
-            if state.get(key) is not None:
-                obj[key] = _vec3(state[key], key)
-        if state.get("att") is not None:
-            att = state["att"]
-            obj["att"] = dict(att) if isinstance(att, Mapping) else _quat(att)
-        obj["timestamp"] = stamp(t)
-        obj["sysid"] = int(sysid)
-        with self._lock:
-            if not self._writable():
-                return
-            self._write_json(f"/vehicle{sysid}/state", S.VEHICLE_STATE, t, obj)
+            for r in records:
+                self._write_json(r.topic, r.schema, t_ns, r.message)
             self._after_write()
 
 

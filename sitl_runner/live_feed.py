@@ -1,0 +1,96 @@
+"""The simulator's side of a live view: each vehicle's true pose and location, the scenario's obstacles
+and every STATUSTEXT the vehicles send, handed to a view from the sim loop at a bounded rate.
+
+The view is anything with the flight log's sink methods (:class:`LiveSink`); ``swarm sim --foxglove``
+hands it ``ground_station.flightlog.FoxgloveLiveView``, so the live view shows the topics a flight log
+holds. This module knows nothing of Foxglove and imports nothing of the ground station.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from functools import partial
+from typing import TYPE_CHECKING, Any, Protocol
+
+from frames import local_enu_to_global
+
+if TYPE_CHECKING:
+    from sitl_runner.server import SwarmServer
+
+LIVE_RATE_HZ = 30.0      # publishes per sim second
+MAX_WALL_HZ = 60.0       # and never more per wall second (above real time a display shows no more)
+
+
+class LiveSink(Protocol):
+    """What the feed calls (ground_station.flightlog.records.RecordSink has these). Times are Unix ns."""
+
+    def add_pose(self, sysid: int, t_ns: int | None, pos_enu: Sequence[float], quat_xyzw: Sequence[float]) -> None:
+        ...
+
+    def add_fix(self, sysid: int, t_ns: int | None, lat: float, lon: float, alt: float) -> None:
+        ...
+
+    def add_scene(self, t_ns: int | None, obstacles: Sequence[Mapping[str, Any]],
+                  goals: Sequence[Sequence[float]], vehicles: Mapping[int, Sequence[float]] | None = None) -> None:
+        ...
+
+    def add_statustext(self, sysid: int, t_ns: int | None, severity: int, text: str) -> None:
+        ...
+
+
+class LiveFeed:
+    """Publishes every vehicle's ground truth to `sink` at most `rate_hz` per sim second (and at most
+    `max_wall_hz` per wall second; None = no wall limit); STATUSTEXTs as they are sent. Message times are
+    the vehicles' clock: the Unix time the feed started at plus the sim time since then."""
+
+    def __init__(self, server: SwarmServer, sink: LiveSink, rate_hz: float = LIVE_RATE_HZ,
+                 max_wall_hz: float | None = MAX_WALL_HZ) -> None:
+        if rate_hz <= 0:
+            raise ValueError(f"live view rate must be > 0 Hz, got {rate_hz}")
+        world = server.swarm.world
+        self.server, self.sink = server, sink
+        self.every_ticks = max(1, round(world.physics_hz / rate_hz))
+        self.min_wall_s = 0.0 if max_wall_hz is None else 1.0 / max_wall_hz
+        self.boot_ns = time.time_ns() - int(round(server.swarm.time_s * 1e9))
+        self.sysids = [server.sysid(i) for i in range(server.swarm.n)]
+        self.publishes = 0
+        self._next_tick = server.stats.ticks
+        self._next_wall_s = 0.0
+        for sysid, ep in zip(self.sysids, server.endpoints, strict=True):
+            ep.on_statustext = partial(self._statustext, sysid)
+        sink.add_scene(self.now_ns(), [o.as_dict() for o in world.scenario.obstacles], [])
+        self.publish()                     # every topic exists (is advertised) before the loop starts
+
+    def now_ns(self) -> int:
+        return self.boot_ns + int(round(self.server.swarm.time_s * 1e9))
+
+    def _statustext(self, sysid: int, severity: int, text: str) -> None:
+        self.sink.add_statustext(sysid, self.now_ns(), severity, text)
+
+    def publish(self) -> bool:
+        """Called by the server loop after every tick: returns at once unless a publish is due. True if it
+        published."""
+        ticks = self.server.stats.ticks
+        if ticks < self._next_tick:
+            return False
+        wall = time.perf_counter()
+        if wall < self._next_wall_s:
+            return False
+        self._next_tick = ticks + self.every_ticks
+        self._next_wall_s = wall + self.min_wall_s
+        world = self.server.swarm.world
+        home = world.scenario.home
+        pos, quat = world.state.pos_m, world.state.quat
+        fixes = local_enu_to_global(pos, home.lat_deg, home.lon_deg, home.alt_m)
+        t = self.now_ns()
+        for i, sysid in enumerate(self.sysids):
+            self.sink.add_pose(sysid, t, pos[i].tolist(), quat[i].tolist())
+            self.sink.add_fix(sysid, t, *fixes[i].tolist())
+        self.publishes += 1
+        return True
+
+    def close(self) -> None:
+        """Stop telling the sink of STATUSTEXTs (the sink itself is the caller's to close)."""
+        for ep in self.server.endpoints:
+            ep.on_statustext = None
