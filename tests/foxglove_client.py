@@ -31,6 +31,7 @@ class Received:
     topic: str
     log_time_ns: int
     message: Any                  # decoded JSON (every swarm topic is JSON-encoded)
+    payload: bytes = b""          # the bytes as sent
 
 
 @dataclass
@@ -89,7 +90,8 @@ class FoxgloveClient:
             channel = self.channels[self.subscriptions[sub_id]]
             if channel["encoding"] != "json":
                 raise AssertionError(f"{channel['topic']}: unexpected encoding {channel['encoding']!r}")
-            got = Received(channel["topic"], log_time, json.loads(frame[_HEADER.size:]))
+            payload = bytes(frame[_HEADER.size:])
+            got = Received(channel["topic"], log_time, json.loads(payload), payload)
             self.received.append(got)
             return got
         return None
