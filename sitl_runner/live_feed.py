@@ -8,6 +8,7 @@ holds. This module knows nothing of Foxglove and imports nothing of the ground s
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Mapping, Sequence
 from functools import partial
@@ -18,6 +19,7 @@ from frames import local_enu_to_global
 if TYPE_CHECKING:
     from sitl_runner.server import SwarmServer
 
+log = logging.getLogger("swarm.sim")
 LIVE_RATE_HZ = 30.0      # publishes per sim second
 MAX_WALL_HZ = 60.0       # and never more per wall second (above real time a display shows no more)
 
@@ -42,7 +44,8 @@ class LiveSink(Protocol):
 class LiveFeed:
     """Publishes every vehicle's ground truth to `sink` at most `rate_hz` per sim second (and at most
     `max_wall_hz` per wall second; None = no wall limit); STATUSTEXTs as they are sent. Message times are
-    the vehicles' clock: the Unix time the feed started at plus the sim time since then."""
+    the vehicles' clock: the Unix time the feed started at plus the sim time since then. A sink that raises
+    is logged once and dropped: the view never stops the simulation."""
 
     def __init__(self, server: SwarmServer, sink: LiveSink, rate_hz: float = LIVE_RATE_HZ,
                  max_wall_hz: float | None = MAX_WALL_HZ) -> None:
@@ -55,6 +58,7 @@ class LiveFeed:
         self.boot_ns = time.time_ns() - int(round(server.swarm.time_s * 1e9))
         self.sysids = [server.sysid(i) for i in range(server.swarm.n)]
         self.publishes = 0
+        self.failed = False
         self._next_tick = server.stats.ticks
         self._next_wall_s = 0.0
         for sysid, ep in zip(self.sysids, server.endpoints, strict=True):
@@ -65,14 +69,23 @@ class LiveFeed:
     def now_ns(self) -> int:
         return self.boot_ns + int(round(self.server.swarm.time_s * 1e9))
 
+    def _fail(self) -> None:
+        log.exception("live view failed; the simulation goes on without it")
+        self.failed = True
+
     def _statustext(self, sysid: int, severity: int, text: str) -> None:
-        self.sink.add_statustext(sysid, self.now_ns(), severity, text)
+        if self.failed:
+            return
+        try:
+            self.sink.add_statustext(sysid, self.now_ns(), severity, text)
+        except Exception:
+            self._fail()
 
     def publish(self) -> bool:
         """Called by the server loop after every tick: returns at once unless a publish is due. True if it
         published."""
         ticks = self.server.stats.ticks
-        if ticks < self._next_tick:
+        if ticks < self._next_tick or self.failed:
             return False
         wall = time.perf_counter()
         if wall < self._next_wall_s:
@@ -84,13 +97,12 @@ class LiveFeed:
         pos, quat = world.state.pos_m, world.state.quat
         fixes = local_enu_to_global(pos, home.lat_deg, home.lon_deg, home.alt_m)
         t = self.now_ns()
-        for i, sysid in enumerate(self.sysids):
-            self.sink.add_pose(sysid, t, pos[i].tolist(), quat[i].tolist())
-            self.sink.add_fix(sysid, t, *fixes[i].tolist())
+        try:
+            for i, sysid in enumerate(self.sysids):
+                self.sink.add_pose(sysid, t, pos[i].tolist(), quat[i].tolist())
+                self.sink.add_fix(sysid, t, *fixes[i].tolist())
+        except Exception:
+            self._fail()
+            return False
         self.publishes += 1
         return True
-
-    def close(self) -> None:
-        """Stop telling the sink of STATUSTEXTs (the sink itself is the caller's to close)."""
-        for ep in self.server.endpoints:
-            ep.on_statustext = None

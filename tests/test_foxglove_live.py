@@ -236,3 +236,23 @@ def test_log_and_live_view_build_the_same_records(tmp_path: Path) -> None:
     assert live == logged
     assert live["/log"][1]["level"] == 4 and live["/sim/collision"][1] == {"sysid": 3, "text": logged[
         "/sim/collision"][1]["text"]}
+
+
+def test_a_sink_that_fails_is_dropped_and_the_sim_flies_on(tmp_path: Path, caplog) -> None:
+    """Any RecordSink can take the sim's feed, the MCAP writer too; once it raises (here: closed under the
+    feed) it is logged once and dropped, and the loop runs on."""
+    server = SwarmServer(SimConfig(vehicles=2, speedup=0, tcp_base=0, udp_base=free_ports(2)[0], param_dir=None))
+    try:
+        writer = FlightLogWriter(tmp_path / "truth.mcap", {"source": "swarm sim live feed"})
+        feed = server.attach_live_view(writer)
+        server.run(1.0, install_signals=False)
+        writer.close()
+        server.run(1.0, install_signals=False)
+    finally:
+        server.close()
+    assert feed.failed and server.stats.sim_s == pytest.approx(2.0, abs=0.01)
+    assert caplog.text.count("live view failed") == 1
+    with open(tmp_path / "truth.mcap", "rb") as f:
+        topics = [ch.topic for _s, ch, _m in make_reader(f).iter_messages()]
+    assert {"/scene", "/vehicle1/tf", "/vehicle1/pose", "/vehicle2/fix"} <= set(topics)
+    assert 2 <= topics.count("/vehicle1/tf") <= 31                   # 1 s at most 30 Hz of sim time, + the first
