@@ -4,9 +4,11 @@
 
 Cases, side by side in one run (a SwarmServer in this process, the Foxglove client in another process, as
 the Foxglove app would be):
-- flat out (--speedup 0): sim seconds per wall second with no view / a view nobody watches / a client that
+- flat out (--speedup 0): sim seconds per wall second, and the sim process's CPU time per sim second (its
+  own threads and the SDK's, which serialise and send), with no view / a view nobody watches / a client that
   subscribes to every topic and reads all / a client that subscribes to every topic and never reads.
-  Ratios are against "no view". Goal: a client that never reads costs no more than one that reads.
+  Ratios are against "no view". Goal: a client that never reads costs no more than one that reads. On a
+  shared machine the CPU-time column is the steadier one.
 - real time (1x): deadline misses and loop CPU with a reading client vs no view.
 docs/benchmarks.md ("Live Foxglove view") records the figures.
 """
@@ -76,7 +78,7 @@ def run_case(vehicles: int, seconds: float, speedup: float, view_mode: str | Non
         server.run(seconds, install_signals=False)
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         ticks = server.stats.ticks - ticks0
-        res = {"sim_per_wall": seconds / wall, "cpu_pct": 100 * cpu / wall,
+        res = {"sim_per_wall": seconds / wall, "cpu_pct": 100 * cpu / wall, "cpu_ms_per_sim_s": 1e3 * cpu / seconds,
                "miss_pct": 100 * (server.stats.deadline_misses - misses0) / ticks,
                "published_per_s": ((view.published - published0) / wall) if view else 0.0, "client_read": None}
         if proc is not None:
@@ -114,14 +116,16 @@ def main() -> None:
                 best[name] = r
     base = best["no view"]["sim_per_wall"]
     print(f"\n{args.vehicles} vehicles, {args.seconds:g} sim s per case, best of {args.repeat}")
-    print(f"{'case':28} {'sim s/wall s':>12} {'ratio':>6} {'loop CPU':>9} {'misses':>7} {'msgs/s out':>10} "
-          f"{'client got':>10}")
+    base_cpu = best["no view"]["cpu_ms_per_sim_s"]
+    print(f"{'case':28} {'sim s/wall s':>12} {'ratio':>6} {'CPU ms/sim s':>12} {'ratio':>6} {'loop CPU':>9} "
+          f"{'misses':>7} {'msgs/s out':>10} {'client got':>10}")
     for name, speedup, _ in cases:
         r = best[name]
         ratio = f"{r['sim_per_wall'] / base:.3f}" if speedup == 0.0 else ""
+        cpu_ratio = f"{r['cpu_ms_per_sim_s'] / base_cpu:.3f}" if speedup == 0.0 else ""
         got = "" if r["client_read"] is None else str(r["client_read"])
-        print(f"{name:28} {r['sim_per_wall']:12.2f} {ratio:>6} {r['cpu_pct']:8.0f}% {r['miss_pct']:6.2f}% "
-              f"{r['published_per_s']:10.0f} {got:>10}")
+        print(f"{name:28} {r['sim_per_wall']:12.2f} {ratio:>6} {r['cpu_ms_per_sim_s']:12.1f} {cpu_ratio:>6} "
+              f"{r['cpu_pct']:8.0f}% {r['miss_pct']:6.2f}% {r['published_per_s']:10.0f} {got:>10}")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 

@@ -17,7 +17,6 @@ start, so that "Arming motors" is not lost behind the next line.
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 from collections.abc import Sequence
@@ -26,7 +25,6 @@ from typing import Any
 from . import schemas as S
 from .records import LOG_TOPIC, Record, RecordSink, dumps_json
 
-log = logging.getLogger("swarm.foxglove")
 DEFAULT_RATE_HZ = 30.0
 LINGER_S = 0.25          # close() waits this long after the newest advertisement, for its subscribers
 INSTALL_HINT = "pip install 'swarm-sitl[foxglove]' (or: pip install foxglove-sdk)"
