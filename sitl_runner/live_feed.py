@@ -21,6 +21,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("swarm.sim")
 LIVE_RATE_HZ = 30.0      # publishes per sim second
+FIX_RATE_HZ = 5.0        # location fixes per sim second (a map needs no more; GLOBAL_POSITION_INT's GCS rate)
 MAX_WALL_HZ = 60.0       # and never more per wall second (above real time a display shows no more)
 
 
@@ -43,7 +44,8 @@ class LiveSink(Protocol):
 
 class LiveFeed:
     """Publishes every vehicle's ground truth to `sink` at most `rate_hz` per sim second (and at most
-    `max_wall_hz` per wall second; None = no wall limit); STATUSTEXTs as they are sent. Message times are
+    `max_wall_hz` per wall second; None = no wall limit), location fixes at FIX_RATE_HZ; STATUSTEXTs as
+    they are sent. Message times are
     the vehicles' clock: the Unix time the feed started at plus the sim time since then. A sink that raises
     is logged once and dropped: the view never stops the simulation."""
 
@@ -54,12 +56,13 @@ class LiveFeed:
         world = server.swarm.world
         self.server, self.sink = server, sink
         self.every_ticks = max(1, round(world.physics_hz / rate_hz))
+        self.fix_every_ticks = max(self.every_ticks, round(world.physics_hz / FIX_RATE_HZ))
         self.min_wall_s = 0.0 if max_wall_hz is None else 1.0 / max_wall_hz
         self.boot_ns = time.time_ns() - int(round(server.swarm.time_s * 1e9))
         self.sysids = [server.sysid(i) for i in range(server.swarm.n)]
         self.publishes = 0
         self.failed = False
-        self._next_tick = server.stats.ticks
+        self._next_tick = self._next_fix_tick = server.stats.ticks
         self._next_wall_s = 0.0
         for sysid, ep in zip(self.sysids, server.endpoints, strict=True):
             ep.on_statustext = partial(self._statustext, sysid)
@@ -95,12 +98,16 @@ class LiveFeed:
         world = self.server.swarm.world
         home = world.scenario.home
         pos, quat = world.state.pos_m, world.state.quat
-        fixes = local_enu_to_global(pos, home.lat_deg, home.lon_deg, home.alt_m)
+        fixes = None
+        if ticks >= self._next_fix_tick:
+            self._next_fix_tick = ticks + self.fix_every_ticks
+            fixes = local_enu_to_global(pos, home.lat_deg, home.lon_deg, home.alt_m).tolist()
         t = self.now_ns()
         try:
             for i, sysid in enumerate(self.sysids):
                 self.sink.add_pose(sysid, t, pos[i].tolist(), quat[i].tolist())
-                self.sink.add_fix(sysid, t, *fixes[i].tolist())
+                if fixes is not None:
+                    self.sink.add_fix(sysid, t, *fixes[i])
         except Exception:
             self._fail()
             return False

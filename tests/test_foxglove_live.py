@@ -177,8 +177,9 @@ def test_a_client_that_stops_reading_never_blocks_the_publisher() -> None:
 
 
 def test_sim_publishes_at_30_hz_of_sim_time_to_a_client_that_does_not_read() -> None:
-    """The sim's side: 5 s of sim time as fast as it goes, with no wall-clock limit, is 151 publishes
-    (one at attach, then every 8th 240 Hz tick) of 4 transforms, poses and fixes, and the loop finishes."""
+    """The sim's side: 5 s of sim time as fast as it goes, with no wall-clock limit, is 151 publishes (one
+    at attach, then every 8th 240 Hz tick: 30 Hz) of 4 transforms and poses, with the 4 fixes in every 6th
+    (5 Hz), and the loop finishes."""
     server = SwarmServer(SimConfig(vehicles=4, speedup=0, tcp_base=0, udp_base=free_ports(4)[0], param_dir=None))
     try:
         with FoxgloveLiveView(0, max_rate_hz=None) as view:
@@ -194,7 +195,7 @@ def test_sim_publishes_at_30_hz_of_sim_time_to_a_client_that_does_not_read() -> 
                 assert not runner.is_alive(), "the sim loop stalled"
         assert server.stats.sim_s == pytest.approx(5.0, abs=0.01)
         assert server.live_feed.publishes == 151
-        assert view.published == 1 + 150 * 12                          # the latched /scene, 150 publishes after it
+        assert view.published == 1 + 150 * 8 + 25 * 4                  # the latched /scene, then 150 publishes
     finally:
         server.close()
 
