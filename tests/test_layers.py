@@ -23,6 +23,8 @@ ALLOWED = {
     "autopilot.flight_controller": {"autopilot", "frames"},
     "autopilot.mavlink.endpoint": {"autopilot", "frames"},
     "sitl_runner.server": {"sitl_runner", "sitl", "autopilot", "frames", "pybullet"},
+    "sitl_runner.live_feed": {"sitl_runner", "frames"},          # the sim's live view: no ground_station
+    "ground_station.flightlog.foxglove_live": {"ground_station"},
     "ground_station.station": {"ground_station", "frames"},
     "ground_station.mission_runner": {"ground_station", "frames"},
 }
