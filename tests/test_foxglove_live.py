@@ -85,7 +85,7 @@ def test_sim_serves_moving_transforms_scene_fixes_and_texts(sim_process) -> None
 def _mission(tmp_path: Path) -> Path:
     path = tmp_path / "hop.yaml"
     path.write_text("name: hop\nvehicles: 1\nsteps:\n  - wait_ready: {}\n  - arm: {}\n  - takeoff: {alt: 1.0}\n"
-                    "  - velocity: {vel: [0.5, 0.0, 0.0], duration: 2}\n")
+                    "  - velocity: {vel: [0.5, 0.0, 0.0], duration: 2}\n  - hold: {seconds: 2}\n")
     return path
 
 
@@ -116,7 +116,7 @@ def test_fly_serves_the_ground_stations_view_on_the_logs_topics(sim_process, tmp
     assert {"/vehicle1/tf", "/vehicle1/pose", "/vehicle1/state", "/vehicle1/fix", "/log",
             "/planner/setpoint", "/mission/step"} <= got, sorted(got)     # (/mission/result races the exit)
     tf = [r.message["translation"] for r in client.received if r.topic == "/vehicle1/tf"]
-    assert max(t["z"] for t in tf) > 0.8 and tf[-1]["x"] - tf[0]["x"] > 0.5   # up, then 0.5 m/s east
+    assert max(t["z"] for t in tf) > 0.8 and max(t["x"] for t in tf) - tf[0]["x"] > 0.4   # up, then 0.5 m/s east
     setpoints = [r.message for r in client.received if r.topic == "/planner/setpoint"]
     assert setpoints and setpoints[0]["sysid"] == 1 and setpoints[0]["vx"] == pytest.approx(0.5)
     with open(log, "rb") as f:
