@@ -192,10 +192,10 @@ class SwarmServer:
     def _update_endpoints(self, tick: int | None = None) -> None:
         """Endpoint updates at telemetry_hz; with `tick`, only the vehicles whose turn it is (vehicle i on ticks
         where (tick + i) % telemetry_every == 0), so a swarm's telemetry work is spread over the ticks."""
-        every = self.telemetry_every
-        for i, ep in enumerate(self.endpoints):
-            if tick is None or (tick + i) % every == 0:
-                ep.update(self._view(i))
+        now_s = self.swarm.time_s
+        first, step = (0, 1) if tick is None else ((-tick) % self.telemetry_every, self.telemetry_every)
+        for i in range(first, len(self.endpoints), step):
+            self.endpoints[i].tick(now_s, lambda i=i: self._view(i))   # the view is built only if it is sent
         self._save_changed_params()
 
     def _save_changed_params(self, force: bool = False) -> None:

@@ -187,3 +187,33 @@ def test_positions_times_and_frames_consistent(loop: Loop) -> None:
     assert ekf.flags & mav.EKF_POS_HORIZ_ABS and ekf.flags & mav.EKF_PRED_POS_HORIZ_ABS
     gps = loop.last("GPS_RAW_INT")
     assert gps.fix_type >= 3 and gps.satellites_visible >= 6
+
+
+def test_fast_packed_frames_equal_pymavlink_frames(loop: Loop) -> None:
+    """Every streamed message is packed without pymavlink objects (autopilot.mavlink.fastpack): byte for byte
+    pymavlink's frame, with the same sequence numbers, trailing-zero truncation and counters."""
+    from autopilot.mavlink.fastpack import packer_for
+    from autopilot.mavlink.telemetry import BUILDERS
+    from autopilot.modes import Mode
+
+    ap = loop.ap()
+    ap.set_mode(Mode.GUIDED)
+    assert ap.arm()[0]
+    ap.takeoff(1.0)
+    loop.run(2.0)
+    ep = loop.ep()
+    assert ep.view is not None and ep.view.pos_enu[2] > 0.3
+    cases = [f for mid in BUILDERS for f in ep.telemetry.fields(mid, ep.view)]
+    cases.append((mav.MAVLink_mission_current_message, (0, 0, 0, 0)))       # an all-zero payload keeps one byte
+    fast, ref = (mav.MAVLink(None, srcSystem=ep.sysid, srcComponent=1) for _ in range(2))
+    fast.seq = ref.seq = 250                                                # wraps at 256
+    parser = mav.MAVLink(None)
+    for cls, args in cases:
+        frame = packer_for(cls).frame(fast, args)
+        want = getattr(ref, f"{cls.msgname.lower()}_encode")(*args).pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        assert frame == want, cls.msgname
+        assert fast.seq == ref.seq
+        decoded = parser.parse_char(frame)
+        assert decoded is not None and decoded.get_type() == cls.msgname
+    assert fast.total_packets_sent == len(cases) > 20

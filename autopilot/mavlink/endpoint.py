@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.events import ArmingChanged, MissionCurrent, MissionItemReached, ModeChanged, Severity, StatusText
 from autopilot.mavlink.commands import handle_command
+from autopilot.mavlink.fastpack import send_fields
 from autopilot.mavlink.mission_service import MissionService
 from autopilot.mavlink.param_service import ParamService
 from autopilot.mavlink.setpoints import apply_global_int, apply_local_ned
@@ -301,6 +302,20 @@ class VehicleEndpoint:
         self.send(self.m.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), body))
 
     # ---- the endpoint tick --------------------------------------------------------------------
+    def idle(self, now_s: float) -> bool:
+        """Would `update` at `now_s` do nothing (no event, reply, heartbeat or stream due, no signing clock)?"""
+        return (now_s < self.next_heartbeat_s and now_s + 1e-9 < self.streams.earliest_s and not self.ap.events
+                and not self.queued and not self.params.pending and self.missions.upload is None
+                and self.signing.key is None)
+
+    def tick(self, now_s: float, view: Callable[[], VehicleView]) -> None:
+        """`update(view())` unless the endpoint is idle at `now_s` (then only its clock moves): the runner's
+        cheap call for every vehicle at telemetry rate, building the view only when something is sent."""
+        if self.idle(now_s):
+            self.now_s = now_s
+        else:
+            self.update(view())
+
     def update(self, view: VehicleView) -> None:
         """Called by the runner on the sim clock: events, heartbeat, due streams, paced replies."""
         opened = self._batch_begin()
@@ -325,12 +340,13 @@ class VehicleEndpoint:
                 self.send(self.m.mission_item_reached_encode(ev.seq))
             elif isinstance(ev, MissionCurrent):
                 self.queued.append(mav.MAVLINK_MSG_ID_MISSION_CURRENT)
+        m = self.m
         if heartbeat_now or self.now_s >= self.next_heartbeat_s:
-            self.send(self.telemetry.heartbeat())
+            send_fields(m, *self.telemetry.heartbeat_fields())
             self.next_heartbeat_s = self.now_s + 1.0
         for msg_id in self.streams.due(self.now_s):
-            for msg in self.telemetry.build(msg_id, view):
-                self.send(msg)
+            for cls, args in self.telemetry.fields(msg_id, view):
+                send_fields(m, cls, args)        # packed directly: the streams are most of what is sent
         if self.queued:
             queued, self.queued = self.queued, []
             for msg_id in dict.fromkeys(queued):

@@ -3,6 +3,8 @@ or MAV_CMD_SET_MESSAGE_INTERVAL, with non-zero defaults so plain pymavlink scrip
 
 from __future__ import annotations
 
+import math
+
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 # REQUEST_DATA_STREAM groups, as ArduCopter fills them.
@@ -52,10 +54,15 @@ class StreamScheduler:
     def __init__(self, phase: float = 0.0) -> None:
         self.interval_s: dict[int, float] = {}
         self.next_due_s: dict[int, float] = {}
+        self.earliest_s = 0.0          # the earliest of next_due_s (inf if none): due() is [] before it
         for mid in DEFAULT_RATES_HZ:
             self.set_rate(mid, None)
             if mid in self.interval_s:
                 self.next_due_s[mid] = self.interval_s[mid] * (phase % 1.0)
+        self._recompute_earliest()
+
+    def _recompute_earliest(self) -> None:
+        self.earliest_s = min(self.next_due_s.values(), default=math.inf)
 
     def set_rate(self, msg_id: int, rate_hz: float | None, now_s: float = 0.0) -> None:
         """rate None = default, 0 = off; the interval is kept within 1 / MAX_RATE_HZ .. MAX_INTERVAL_S (so it
@@ -64,9 +71,11 @@ class StreamScheduler:
         if rate <= 0:
             self.interval_s.pop(msg_id, None)
             self.next_due_s.pop(msg_id, None)
+            self._recompute_earliest()
             return
         self.interval_s[msg_id] = min(1.0 / rate, MAX_INTERVAL_S)
         self.next_due_s[msg_id] = now_s
+        self.earliest_s = min(self.earliest_s, now_s)
 
     def set_interval_us(self, msg_id: int, interval_us: float, now_s: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: 0 default, -1 off, else the interval."""
@@ -92,6 +101,8 @@ class StreamScheduler:
 
     def due(self, now_s: float) -> list[int]:
         """Message ids to send now; each is rescheduled one interval on (no bursts after a stall)."""
+        if now_s + 1e-9 < self.earliest_s:
+            return []
         out = []
         for mid, t in self.next_due_s.items():
             if now_s + 1e-9 >= t:
@@ -99,4 +110,5 @@ class StreamScheduler:
                 interval = self.interval_s[mid]
                 nxt = t + interval
                 self.next_due_s[mid] = nxt if nxt > now_s else now_s + interval
+        self._recompute_earliest()
         return out

@@ -10,8 +10,9 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.control import POS, VEL, YAW_ANGLE
+from autopilot.mavlink.fastpack import packer_for
 from autopilot.modes import LandedState, Mode, VehicleAutopilot
-from frames import EARTH_RADIUS_M, enu_to_ned, flu_to_frd
+from frames import EARTH_RADIUS_M
 
 # Scalar fast paths of the frames module's conversions for one vehicle (numpy's per-call overhead on 3- and
 # 4-element arrays cost more than the MAVLink packing); tests/test_mavlink_streams.py checks them against frames.
@@ -19,12 +20,24 @@ from frames import EARTH_RADIUS_M, enu_to_ned, flu_to_frd
 
 def rpy_ned_of(q_enu_flu) -> tuple[float, float, float]:
     """Roll, pitch, yaw (NED/FRD) of an FLU body in ENU given as an xyzw quaternion: (roll, -pitch, pi/2 - yaw)."""
-    x, y, z, w = (float(c) for c in q_enu_flu)
+    x, y, z, w = q_enu_flu.tolist() if isinstance(q_enu_flu, np.ndarray) else map(float, q_enu_flu)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     yaw_ned = math.remainder(math.pi / 2 - yaw, 2 * math.pi)
     return roll, -pitch, yaw_ned
+
+
+def ned_of(v_enu) -> tuple[float, float, float]:
+    """frames.enu_to_ned of one vector, as floats: (y, x, -z)."""
+    x, y, z = v_enu.tolist() if isinstance(v_enu, np.ndarray) else map(float, v_enu)
+    return y, x, -z
+
+
+def frd_of(v_flu) -> tuple[float, float, float]:
+    """frames.flu_to_frd of one vector, as floats: (x, -y, -z)."""
+    x, y, z = v_flu.tolist() if isinstance(v_flu, np.ndarray) else map(float, v_flu)
+    return x, -y, -z
 
 
 def quat_wxyz_of(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -65,6 +78,17 @@ CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPAB
                 | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
                 | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mav.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+
+
+Fields = tuple[type, tuple]      # (pymavlink message class, its field values in declared order)
+
+
+def _fields(cls: type, *args) -> Fields:
+    return cls, args
+
+
+def _message(f: Fields) -> mav.MAVLink_message:
+    return packer_for(f[0]).message(f[1])
 
 
 @dataclass
@@ -144,22 +168,29 @@ class TelemetryBuilder:
         return mav.MAV_STATE_ACTIVE if ap.flying else mav.MAV_STATE_STANDBY
 
     def heartbeat(self) -> mav.MAVLink_message:
-        return self.m.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, self.base_mode(),
-                                       int(self.ap.mode), self.system_status())
+        return _message(self.heartbeat_fields())
+
+    def heartbeat_fields(self) -> Fields:
+        return _fields(mav.MAVLink_heartbeat_message, mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                       self.base_mode(), int(self.ap.mode), self.system_status())
 
     def autopilot_version(self, sysid: int) -> mav.MAVLink_message:
         major, minor, patch = FIRMWARE_VERSION
         sw = major << 24 | minor << 16 | patch << 8 | mav.FIRMWARE_VERSION_TYPE_OFFICIAL
-        return self.m.autopilot_version_encode(CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5740,
-                                               0x5357_4152_4D00 + sysid, [0] * 18)
+        return _message(_fields(mav.MAVLink_autopilot_version_message, CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8,
+                                [0] * 8, 0x1209, 0x5740, 0x5357_4152_4D00 + sysid, [0] * 18))
 
     # ---- streamed ---------------------------------------------------------------------------
     def build(self, msg_id: int, v: VehicleView) -> list[mav.MAVLink_message]:
         """The message(s) for `msg_id` now (DISTANCE_SENSOR: one per range finder); [] for unknown ids."""
+        return [_message(f) for f in self.fields(msg_id, v)]
+
+    def fields(self, msg_id: int, v: VehicleView) -> list[Fields]:
+        """What `build` returns, as (message class, field values) pairs for autopilot.mavlink.fastpack."""
         method = BUILDERS.get(msg_id)
         return method(self, v) if method else []
 
-    def sys_status(self, v: VehicleView) -> list:
+    def sys_status(self, v: VehicleView) -> list[Fields]:
         ap = self.ap
         ready = ap.armed or ap.prearm_failure(check_mode=False) is None
         healthy = SENSORS if ready else SENSORS & ~mav.MAV_SYS_STATUS_PREARM_CHECK
@@ -171,66 +202,63 @@ class TelemetryBuilder:
         b = ap.battery
         load = int(min(1000, v.thrust_ratio * 300))
         mv, ca = min(int(b.voltage_v * 1000), 65535), max(-1, min(int(b.current_a * 100), 32767))
-        return [self.m.sys_status_encode(SENSORS | FENCE_BIT, enabled, healthy, load, mv, ca,
-                                         max(0, min(int(b.remaining_frac * 100), 100)), 0,
-                                         min(self.errors_comm, 65535), 0, 0, 0, 0)]
+        return [_fields(mav.MAVLink_sys_status_message, SENSORS | FENCE_BIT, enabled, healthy, load, mv, ca,
+                        max(0, min(int(b.remaining_frac * 100), 100)), 0, min(self.errors_comm, 65535), 0, 0, 0, 0)]
 
-    def gps_raw_int(self, v: VehicleView) -> list:
+    def gps_raw_int(self, v: VehicleView) -> list[Fields]:
         lat, lon, alt = self.global_now(v)
-        ned = enu_to_ned(v.vel_enu)
-        cog = (math.degrees(math.atan2(ned[1], ned[0])) % 360) * 100
-        return [self.m.gps_raw_int_encode(int(v.time_s * 1e6), mav.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7),
-                                          int(lon * 1e7), int(alt * 1000), 70, 90,
-                                          int(math.hypot(ned[0], ned[1]) * 100), int(cog), 16)]
+        vn, ve, _vd = ned_of(v.vel_enu)
+        cog = (math.degrees(math.atan2(ve, vn)) % 360) * 100
+        return [_fields(mav.MAVLink_gps_raw_int_message, int(v.time_s * 1e6), mav.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7),
+                        int(lon * 1e7), int(alt * 1000), 70, 90, int(math.hypot(vn, ve) * 100), int(cog), 16)]
 
-    def global_position_int(self, v: VehicleView) -> list:
+    def global_position_int(self, v: VehicleView) -> list[Fields]:
         lat, lon, alt = self.global_now(v)
-        ned = enu_to_ned(v.vel_enu) * 100
-        heading = (math.degrees(float(self.rpy_ned(v)[2])) % 360) * 100
-        rel = (v.pos_enu[2] - self.ap.home[2]) * 1000
-        return [self.m.global_position_int_encode(self.time_boot_ms(v), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
-                                                  int(rel), int(ned[0]), int(ned[1]), int(ned[2]), int(heading))]
+        vn, ve, vd = ned_of(v.vel_enu)
+        heading = (math.degrees(self.rpy_ned(v)[2]) % 360) * 100
+        rel = (float(v.pos_enu[2]) - float(self.ap.home[2])) * 1000
+        return [_fields(mav.MAVLink_global_position_int_message, self.time_boot_ms(v), int(lat * 1e7), int(lon * 1e7),
+                        int(alt * 1000), int(rel), int(vn * 100), int(ve * 100), int(vd * 100), int(heading))]
 
-    def local_position_ned(self, v: VehicleView) -> list:
-        p, vel = enu_to_ned(v.pos_enu), enu_to_ned(v.vel_enu)
-        return [self.m.local_position_ned_encode(self.time_boot_ms(v), *map(float, p), *map(float, vel))]
+    def local_position_ned(self, v: VehicleView) -> list[Fields]:
+        return [_fields(mav.MAVLink_local_position_ned_message, self.time_boot_ms(v), *ned_of(v.pos_enu),
+                        *ned_of(v.vel_enu))]
 
-    def attitude(self, v: VehicleView) -> list:
-        rpy = self.rpy_ned(v)
-        rates = flu_to_frd(v.gyro_flu)
-        return [self.m.attitude_encode(self.time_boot_ms(v), *map(float, rpy), *map(float, rates))]
+    def attitude(self, v: VehicleView) -> list[Fields]:
+        return [_fields(mav.MAVLink_attitude_message, self.time_boot_ms(v), *self.rpy_ned(v), *frd_of(v.gyro_flu))]
 
-    def vfr_hud(self, v: VehicleView) -> list:
-        ned_v = enu_to_ned(v.vel_enu)
-        heading = int(math.degrees(float(self.rpy_ned(v)[2])) % 360)
-        ground = float(math.hypot(ned_v[0], ned_v[1]))
+    def vfr_hud(self, v: VehicleView) -> list[Fields]:
+        vn, ve, _vd = ned_of(v.vel_enu)
+        heading = int(math.degrees(self.rpy_ned(v)[2]) % 360)
+        ground = math.hypot(vn, ve)
         alt = self.global_now(v)[2]
         throttle = int(round(100 * float(np.mean(v.motor_cmd))))
-        return [self.m.vfr_hud_encode(ground, ground, heading, throttle, alt, float(v.vel_enu[2]))]
+        return [_fields(mav.MAVLink_vfr_hud_message, ground, ground, heading, throttle, alt, float(v.vel_enu[2]))]
 
-    def home_position(self, v: VehicleView) -> list:
+    def home_position(self, v: VehicleView) -> list[Fields]:
         lat, lon, alt = self.home_global()
-        h = enu_to_ned(self.ap.home)
-        return [self.m.home_position_encode(int(lat * 1e7), int(lon * 1e7), int(alt * 1000), *map(float, h),
-                                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(v.time_s * 1e6))]
+        h = ned_of(self.ap.home)
+        return [_fields(mav.MAVLink_home_position_message, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), *h,
+                        [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(v.time_s * 1e6))]
 
-    def extended_sys_state(self, v: VehicleView) -> list:
-        return [self.m.extended_sys_state_encode(mav.MAV_VTOL_STATE_UNDEFINED, int(self.ap.landed_state))]
+    def extended_sys_state(self, v: VehicleView) -> list[Fields]:
+        return [_fields(mav.MAVLink_extended_sys_state_message, mav.MAV_VTOL_STATE_UNDEFINED,
+                        int(self.ap.landed_state))]
 
-    def system_time(self, v: VehicleView) -> list:
-        return [self.m.system_time_encode(int((self.boot_unix_s + v.time_s) * 1e6), self.time_boot_ms(v))]
+    def system_time(self, v: VehicleView) -> list[Fields]:
+        return [_fields(mav.MAVLink_system_time_message, int((self.boot_unix_s + v.time_s) * 1e6),
+                        self.time_boot_ms(v))]
 
-    def battery_status(self, v: VehicleView) -> list:
+    def battery_status(self, v: VehicleView) -> list[Fields]:
         b = self.ap.battery
         cells = [int(b.voltage_v / b.cells * 1000)] * b.cells + [65535] * (10 - b.cells)
-        return [self.m.battery_status_encode(0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, 32767,
-                                             cells, int(b.current_a * 100), int(b.used_mah), -1,
-                                             int(b.remaining_frac * 100))]
+        return [_fields(mav.MAVLink_battery_status_message, 0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO,
+                        32767, cells, int(b.current_a * 100), int(b.used_mah), -1, int(b.remaining_frac * 100))]
 
-    def ekf_status_report(self, v: VehicleView) -> list:
-        return [self.m.ekf_status_report_encode(EKF_FLAGS_OK, 0.02, 0.02, 0.02, 0.0, 0.0)]
+    def ekf_status_report(self, v: VehicleView) -> list[Fields]:
+        return [_fields(mav.MAVLink_ekf_status_report_message, EKF_FLAGS_OK, 0.02, 0.02, 0.02, 0.0, 0.0)]
 
-    def mission_current(self, v: VehicleView) -> list:
+    def mission_current(self, v: VehicleView) -> list[Fields]:
         total = max(len(self.ap.mission) - 1, 0)
         if total == 0:
             state = mav.MISSION_STATE_NO_MISSION
@@ -240,27 +268,26 @@ class TelemetryBuilder:
             state = mav.MISSION_STATE_ACTIVE
         else:
             state = mav.MISSION_STATE_NOT_STARTED
-        return [self.m.mission_current_encode(self.ap.mission_seq, total, state, int(self.ap.mode == Mode.AUTO))]
+        return [_fields(mav.MAVLink_mission_current_message, self.ap.mission_seq, total, state,
+                        int(self.ap.mode == Mode.AUTO))]
 
-    def position_target_local_ned(self, v: VehicleView) -> list:
+    def position_target_local_ned(self, v: VehicleView) -> list[Fields]:
         t, i = self.ap.t, self.ap.i
         mode = t.xy_mode[i]
         mask = 0b111000000 if mode == POS else 0b111000111 if mode == VEL else 0b000111111
         mask |= 2048 if t.yaw_mode[i] == YAW_ANGLE else 1024
-        p, vel, acc = enu_to_ned(t.pos[i]), enu_to_ned(t.vel[i]), enu_to_ned(t.acc[i])
         yaw = float(math.pi / 2 - t.yaw[i])
-        return [self.m.position_target_local_ned_encode(self.time_boot_ms(v), mav.MAV_FRAME_LOCAL_NED, mask,
-                                                        *map(float, p), *map(float, vel), *map(float, acc),
-                                                        yaw, float(-t.yaw_rate[i]))]
+        return [_fields(mav.MAVLink_position_target_local_ned_message, self.time_boot_ms(v), mav.MAV_FRAME_LOCAL_NED,
+                        mask, *ned_of(t.pos[i]), *ned_of(t.vel[i]), *ned_of(t.acc[i]), yaw, float(-t.yaw_rate[i]))]
 
-    def distance_sensor(self, v: VehicleView) -> list:
+    def distance_sensor(self, v: VehicleView) -> list[Fields]:
         max_cm = int(v.range_max_m * 100)
         out = []
-        for k, orientation in enumerate(RANGE_ORIENTATIONS):
-            d = float(v.ranges_m[k])
-            cm = int(d * 100) if d < v.range_max_m - 1e-3 else max_cm + 1
-            out.append(self.m.distance_sensor_encode(self.time_boot_ms(v), 2, max_cm, cm,
-                                                     mav.MAV_DISTANCE_SENSOR_LASER, k, orientation, 0))
+        boot_ms, limit = self.time_boot_ms(v), v.range_max_m - 1e-3
+        for k, d in enumerate(v.ranges_m.tolist()):
+            cm = int(d * 100) if d < limit else max_cm + 1
+            out.append(_fields(mav.MAVLink_distance_sensor_message, boot_ms, 2, max_cm, cm,
+                               mav.MAV_DISTANCE_SENSOR_LASER, k, RANGE_ORIENTATIONS[k], 0))
         return out
 
     def truth_ned(self, v: VehicleView):
@@ -270,35 +297,33 @@ class TelemetryBuilder:
             return quat_wxyz_of(*rpy), rpy, self.global_of(v.truth_pos_enu)
         return self._cached(v, "truth", make)
 
-    def simstate(self, v: VehicleView) -> list:
+    def simstate(self, v: VehicleView) -> list[Fields]:
         _q, rpy, (lat, lon, _alt) = self.truth_ned(v)
-        acc, gyro = flu_to_frd(v.accel_flu), flu_to_frd(v.truth_gyro_flu)
-        return [self.m.simstate_encode(*map(float, rpy), *map(float, acc), *map(float, gyro),
-                                       int(lat * 1e7), int(lon * 1e7))]
+        return [_fields(mav.MAVLink_simstate_message, *rpy, *frd_of(v.accel_flu), *frd_of(v.truth_gyro_flu),
+                        int(lat * 1e7), int(lon * 1e7))]
 
-    def sim_state(self, v: VehicleView) -> list:
+    def sim_state(self, v: VehicleView) -> list[Fields]:
         q_wxyz, rpy, (lat, lon, alt) = self.truth_ned(v)
-        acc, gyro, vel = flu_to_frd(v.accel_flu), flu_to_frd(v.truth_gyro_flu), enu_to_ned(v.truth_vel_enu)
-        return [self.m.sim_state_encode(*q_wxyz, *map(float, rpy), *map(float, acc), *map(float, gyro), lat, lon,
-                                        alt, 0.0, 0.0, *map(float, vel), int(lat * 1e7), int(lon * 1e7))]
+        return [_fields(mav.MAVLink_sim_state_message, *q_wxyz, *rpy, *frd_of(v.accel_flu), *frd_of(v.truth_gyro_flu),
+                        lat, lon, alt, 0.0, 0.0, *ned_of(v.truth_vel_enu), int(lat * 1e7), int(lon * 1e7))]
 
-    def servo_output_raw(self, v: VehicleView) -> list:
+    def servo_output_raw(self, v: VehicleView) -> list[Fields]:
         pwm = [int(1000 + 1000 * c) for c in v.motor_cmd] + [0] * 12
-        return [self.m.servo_output_raw_encode(int(v.time_s * 1e6) & 0xFFFFFFFF, 0, *pwm[:16])]
+        return [_fields(mav.MAVLink_servo_output_raw_message, int(v.time_s * 1e6) & 0xFFFFFFFF, 0, *pwm[:16])]
 
-    def raw_imu(self, v: VehicleView) -> list:
-        acc = flu_to_frd(v.accel_flu) / 9.80665 * 1000
-        gyro = flu_to_frd(v.gyro_flu) * 1000
-        return [self.m.raw_imu_encode(int(v.time_s * 1e6), *map(int, acc), *map(int, gyro), 0, 0, 0)]
+    def raw_imu(self, v: VehicleView) -> list[Fields]:
+        acc = [a / 9.80665 * 1000 for a in frd_of(v.accel_flu)]
+        gyro = [g * 1000 for g in frd_of(v.gyro_flu)]
+        return [_fields(mav.MAVLink_raw_imu_message, int(v.time_s * 1e6), *map(int, acc), *map(int, gyro), 0, 0, 0)]
 
-    def scaled_pressure(self, v: VehicleView) -> list:
+    def scaled_pressure(self, v: VehicleView) -> list[Fields]:
         alt_amsl = self.origin[2] + v.baro_alt_m
         press_hpa = 1013.25 * (1 - 2.25577e-5 * alt_amsl) ** 5.25588
-        return [self.m.scaled_pressure_encode(self.time_boot_ms(v), press_hpa, 0.0, 2000)]
+        return [_fields(mav.MAVLink_scaled_pressure_message, self.time_boot_ms(v), press_hpa, 0.0, 2000)]
 
 
 BUILDERS = {
-    mav.MAVLINK_MSG_ID_HEARTBEAT: lambda b, v: [b.heartbeat()],
+    mav.MAVLINK_MSG_ID_HEARTBEAT: lambda b, v: [b.heartbeat_fields()],
     mav.MAVLINK_MSG_ID_SYS_STATUS: TelemetryBuilder.sys_status,
     mav.MAVLINK_MSG_ID_GPS_RAW_INT: TelemetryBuilder.gps_raw_int,
     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: TelemetryBuilder.global_position_int,
@@ -320,4 +345,4 @@ BUILDERS = {
     mav.MAVLINK_MSG_ID_SCALED_PRESSURE: TelemetryBuilder.scaled_pressure,
 }
 
-__all__ = ["BUILDERS", "TelemetryBuilder", "VehicleView", "LandedState"]
+__all__ = ["BUILDERS", "Fields", "TelemetryBuilder", "VehicleView", "LandedState"]
