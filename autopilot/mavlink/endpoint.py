@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.events import ArmingChanged, MissionCurrent, MissionItemReached, ModeChanged, Severity, StatusText
 from autopilot.mavlink.commands import handle_command
-from autopilot.mavlink.fastpack import send_fields
+from autopilot.mavlink.fastpack import send_all
 from autopilot.mavlink.mission_service import MissionService
 from autopilot.mavlink.param_service import ParamService
 from autopilot.mavlink.setpoints import apply_global_int, apply_local_ned
@@ -60,8 +60,21 @@ class _Sink:
         for link in self.endpoint.links:
             link.send(data)
 
+    def write_frames(self, frames: list[bytes]) -> None:
+        """`write` for each of `frames` (autopilot.mavlink.fastpack.send_all)."""
+        if self.batching:
+            self.endpoint.tx_frames += len(frames)
+            self.frames += frames
+        else:
+            for f in frames:
+                self.write(f)
+
     def flush(self) -> None:
         frames, self.frames = self.frames, []
+        if sum(map(len, frames)) <= MAX_DATAGRAM:
+            if frames:
+                self._deliver(b"".join(frames))
+            return
         chunk: list[bytes] = []
         size = 0
         for f in frames:
@@ -340,13 +353,15 @@ class VehicleEndpoint:
                 self.send(self.m.mission_item_reached_encode(ev.seq))
             elif isinstance(ev, MissionCurrent):
                 self.queued.append(mav.MAVLINK_MSG_ID_MISSION_CURRENT)
-        m = self.m
+        out = []                                # packed straight into frames: most of what a vehicle sends
         if heartbeat_now or self.now_s >= self.next_heartbeat_s:
-            send_fields(m, *self.telemetry.heartbeat_fields())
+            out.append(self.telemetry.heartbeat_fields())
             self.next_heartbeat_s = self.now_s + 1.0
+        fields = self.telemetry.fields
         for msg_id in self.streams.due(self.now_s):
-            for cls, args in self.telemetry.fields(msg_id, view):
-                send_fields(m, cls, args)        # packed directly: the streams are most of what is sent
+            out += fields(msg_id, view)
+        if out:
+            send_all(self.m, out)
         if self.queued:
             queued, self.queued = self.queued, []
             for msg_id in dict.fromkeys(queued):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import inspect
 import struct
 from collections.abc import Sequence
+from operator import itemgetter
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -24,16 +25,21 @@ except ImportError:                       # pymavlink's own (pure Python) X.25 C
 _HEADER = struct.Struct("<BBBBBBHB")      # len, incompat, compat, seq, sysid, compid, msgid low 16, msgid high 8
 
 
-def _crc(data: bytes) -> int:
-    if _mcrf4xx is not None:
-        return _mcrf4xx(data, 0xFFFF)
-    return mav.x25crc(data).crc
+def _crc_py(data: bytes, crc: int = 0xFFFF) -> int:
+    c = mav.x25crc()
+    c.crc = crc
+    c.accumulate(data)
+    return c.crc
+
+
+_crc = _mcrf4xx or _crc_py
 
 
 class MessagePacker:
     """One message type: declared-order field values -> the wire-order payload, then a MAVLink 2 frame."""
 
-    __slots__ = ("cls", "msg_id", "crc_extra", "n_args", "defaults", "plan", "struct", "simple")
+    __slots__ = ("cls", "msg_id", "crc_extra", "n_args", "defaults", "plan", "struct", "simple", "in_order", "wire",
+                 "header_tail")
 
     def __init__(self, cls: type[mav.MAVLink_message]) -> None:
         self.cls, self.msg_id = cls, cls.id
@@ -48,7 +54,10 @@ class MessagePacker:
         self.plan = [(cls.fieldnames.index(name), lengths[name] if fieldtypes[name] != "char" else 0)
                      for name in cls.ordered_fieldnames]
         self.simple = all(n == 0 for _, n in self.plan)
+        self.in_order = self.simple and [k for k, _ in self.plan] == list(range(self.n_args))   # pack(*args) as is
+        self.wire = itemgetter(*[k for k, _ in self.plan]) if self.simple and self.n_args > 1 else None
         self.struct = cls.unpacker
+        self.header_tail = (self.msg_id & 0xFFFF, self.msg_id >> 16)
 
     def complete(self, args: Sequence) -> Sequence:
         """`args` with the encode function's defaults for the fields left out."""
@@ -59,9 +68,12 @@ class MessagePacker:
         return self.cls(*self.complete(args))
 
     def payload(self, args: Sequence) -> bytes:
-        args = self.complete(args)
-        if self.simple:
-            return self.struct.pack(*[args[k] for k, _ in self.plan])
+        if len(args) < self.n_args:
+            args = self.complete(args)
+        if self.in_order:
+            return self.struct.pack(*args)
+        if self.wire is not None:
+            return self.struct.pack(*self.wire(args))
         flat: list = []
         for k, n in self.plan:
             if n:
@@ -72,16 +84,17 @@ class MessagePacker:
 
     def frame(self, m: mav.MAVLink, args: Sequence) -> bytes:
         """The frame pymavlink's m.send(cls(*args)) would write, advancing m's sequence and counters."""
-        payload = self.payload(args)
-        payload = payload.rstrip(b"\0") or payload[:1]           # MAVLink 2 trailing-zero truncation
-        mid = self.msg_id
-        body = _HEADER.pack(len(payload), 0, 0, m.seq, m.srcSystem, m.srcComponent, mid & 0xFFFF, mid >> 16) + payload
-        crc = _crc(body + self.crc_extra)
-        frame = b"\xfd" + body + crc.to_bytes(2, "little")
+        frame = self.frame_at(m.seq, m.srcSystem, m.srcComponent, args)
         m.seq = (m.seq + 1) % 256
         m.total_packets_sent += 1
         m.total_bytes_sent += len(frame)
         return frame
+
+    def frame_at(self, seq: int, sysid: int, compid: int, args: Sequence) -> bytes:
+        payload = self.payload(args)
+        payload = payload.rstrip(b"\0") or payload[:1]           # MAVLink 2 trailing-zero truncation
+        body = _HEADER.pack(len(payload), 0, 0, seq, sysid, compid, *self.header_tail) + payload
+        return b"\xfd" + body + _crc(self.crc_extra, _crc(body, 0xFFFF)).to_bytes(2, "little")
 
 
 _PACKERS: dict[type, MessagePacker] = {}
@@ -94,6 +107,40 @@ def packer_for(cls: type[mav.MAVLink_message]) -> MessagePacker:
     return p
 
 
+def send_all(m: mav.MAVLink, messages: Sequence[tuple[type[mav.MAVLink_message], Sequence]]) -> None:
+    """send_fields for each (class, field values) in order, the frames written one after another."""
+    if m.signing.sign_outgoing or m.send_callback is not None:
+        for cls, args in messages:
+            m.send(packer_for(cls).message(args))
+        return
+    seq, sysid, compid, get = m.seq, m.srcSystem, m.srcComponent, _PACKERS.get
+    frames = []
+    header, crc = _HEADER.pack, _crc
+    for cls, args in messages:                 # MessagePacker.frame_at, inlined: this loop is the hot path
+        p = get(cls) or packer_for(cls)
+        if len(args) < p.n_args:
+            args = p.complete(args)
+        if p.in_order:
+            payload = p.struct.pack(*args)
+        elif p.wire is not None:
+            payload = p.struct.pack(*p.wire(args))
+        else:
+            payload = p.payload(args)
+        payload = payload.rstrip(b"\0") or payload[:1]
+        body = header(len(payload), 0, 0, seq, sysid, compid, *p.header_tail) + payload
+        frames.append(b"\xfd" + body + crc(p.crc_extra, crc(body, 0xFFFF)).to_bytes(2, "little"))
+        seq = (seq + 1) & 0xFF
+    m.seq = seq
+    m.total_packets_sent += len(frames)
+    m.total_bytes_sent += sum(map(len, frames))
+    write_frames = getattr(m.file, "write_frames", None)
+    if write_frames is not None:
+        write_frames(frames)
+    else:
+        for f in frames:
+            m.file.write(f)
+
+
 def send_fields(m: mav.MAVLink, cls: type[mav.MAVLink_message], args: Sequence) -> None:
     """m.send(cls(*args)), packed directly unless m signs its frames (then through pymavlink, which signs)."""
     p = packer_for(cls)
@@ -103,4 +150,4 @@ def send_fields(m: mav.MAVLink, cls: type[mav.MAVLink_message], args: Sequence) 
     m.file.write(p.frame(m, args))
 
 
-__all__ = ["MessagePacker", "packer_for", "send_fields"]
+__all__ = ["MessagePacker", "packer_for", "send_all", "send_fields"]

@@ -47,9 +47,10 @@ GOLDEN = 0.6180339887498949
 class StreamScheduler:
     """Which streamed messages are due at a given sim time.
 
-    The default streams of one vehicle start at `phase` (in [0, 1) of each interval): a vehicle's messages of
-    one rate fall due together (one datagram), while the vehicles of a swarm are spread over the loop's
-    ticks instead of all of them sending in the same tick four times a second."""
+    The default streams of one vehicle start at `phase` (in [0, 1)) of the shortest default interval: as every
+    default interval is a multiple of it, a vehicle's default messages of all rates fall due together (one
+    update, one datagram: the 1 Hz ones ride along with every fourth 4 Hz batch), while the vehicles of a swarm
+    are spread over the loop's ticks instead of all of them sending in the same tick four times a second."""
 
     def __init__(self, phase: float = 0.0) -> None:
         self.interval_s: dict[int, float] = {}
@@ -57,8 +58,9 @@ class StreamScheduler:
         self.earliest_s = 0.0          # the earliest of next_due_s (inf if none): due() is [] before it
         for mid in DEFAULT_RATES_HZ:
             self.set_rate(mid, None)
-            if mid in self.interval_s:
-                self.next_due_s[mid] = self.interval_s[mid] * (phase % 1.0)
+        offset_s = min(self.interval_s.values(), default=0.0) * (phase % 1.0)
+        for mid in self.next_due_s:
+            self.next_due_s[mid] = offset_s
         self._recompute_earliest()
 
     def _recompute_earliest(self) -> None:

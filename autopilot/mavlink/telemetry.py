@@ -128,14 +128,19 @@ class TelemetryBuilder:
         """Conversions several messages share (attitude, global position), computed once per view."""
         if v is not self._memo_view:
             self._memo_view, self._memo = v, {}
-        if key not in self._memo:
-            self._memo[key] = fn()
-        return self._memo[key]
+        value = self._memo.get(key)
+        if value is None:
+            value = self._memo[key] = fn()
+        return value
 
     def rpy_ned(self, v: VehicleView) -> tuple[float, float, float]:
+        if v is self._memo_view and "rpy" in self._memo:
+            return self._memo["rpy"]
         return self._cached(v, "rpy", lambda: rpy_ned_of(v.quat))
 
     def global_now(self, v: VehicleView) -> tuple[float, float, float]:
+        if v is self._memo_view and "global" in self._memo:
+            return self._memo["global"]
         return self._cached(v, "global", lambda: self.global_of(v.pos_enu))
 
     def global_of(self, pos_enu: np.ndarray) -> tuple[float, float, float]:
@@ -232,7 +237,8 @@ class TelemetryBuilder:
         heading = int(math.degrees(self.rpy_ned(v)[2]) % 360)
         ground = math.hypot(vn, ve)
         alt = self.global_now(v)[2]
-        throttle = int(round(100 * float(np.mean(v.motor_cmd))))
+        cmd = v.motor_cmd.tolist()
+        throttle = int(round(100 * (sum(cmd) / len(cmd))))
         return [_fields(mav.MAVLink_vfr_hud_message, ground, ground, heading, throttle, alt, float(v.vel_enu[2]))]
 
     def home_position(self, v: VehicleView) -> list[Fields]:
