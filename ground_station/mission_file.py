@@ -186,8 +186,8 @@ def load_mission_file(path: str | Path) -> MissionFile:
             urls[k] = v
     else:
         n = data.get("vehicles", 1)
-        if not isinstance(n, int) or not 1 <= n <= 64:
-            raise _fail(path, "vehicles", f"must be an integer 1..64, got {n!r}")
+        if not isinstance(n, int) or not 1 <= n <= 128:       # what one `swarm sim` serves (sitl.world.MAX_VEHICLES)
+            raise _fail(path, "vehicles", f"must be an integer 1..128, got {n!r}")
         base = data.get("udp_base", 14550)
         if not isinstance(base, int) or not 1024 <= base <= 65000:
             raise _fail(path, "udp_base", f"must be a port number, got {base!r}")

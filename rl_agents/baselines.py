@@ -32,7 +32,7 @@ from rl_agents.envs.core import SwarmCore
 from rl_agents.observations import ObservationSpec
 from sitl.sensors import RANGE_DIRECTIONS
 from sitl.vehicle_model import GRAVITY_M_S2
-from sitl.world import MAX_VEHICLES
+from sitl.world import PACKED_WORLD_VEHICLES
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 RANGE_DIRS = RANGE_DIRECTIONS[:4, :2]   # front, back, left, right (body FLU, horizontal)
@@ -292,7 +292,7 @@ def evaluate(task: str, policy_fn: PolicyFn | str | None = "baseline", episodes:
     from rl_agents.registry import make_options, make_vec_env, resolve_task
     cls = resolve_task(task)
     per_env = make_options(cls, **options).n_agents + cls.n_npcs
-    num_envs = max(1, min(num_envs, episodes, MAX_VEHICLES // per_env))
+    num_envs = max(1, min(num_envs, episodes, PACKED_WORLD_VEHICLES // per_env))
     env = make_vec_env(task, num_envs=num_envs, seed=seed, **options)
     try:
         policy = scripted_policy(env.core) if policy_fn in (None, "baseline") else policy_fn

@@ -1,4 +1,4 @@
-"""The simulated world: one PyBullet client holding 1-64 quadrotors stepped in lockstep."""
+"""The simulated world: one PyBullet client holding 1-128 quadrotors stepped in lockstep."""
 
 from __future__ import annotations
 
@@ -16,7 +16,9 @@ from sitl.scenario import Scenario, load_scenario
 from sitl.sensors import RANGE_DIRECTIONS, SENSOR_PRESETS, SensorSample, SensorSpec, SensorSuite
 from sitl.vehicle_model import GRAVITY_M_S2, VehicleModel, load_vehicle_model
 
-MAX_VEHICLES = 64
+MAX_VEHICLES = 128
+# vehicles per world the RL tools pack by default (kept when MAX_VEHICLES rose from 64, so evaluations batch as before)
+PACKED_WORLD_VEHICLES = 64
 
 
 @dataclass

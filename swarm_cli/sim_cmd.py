@@ -6,7 +6,8 @@ import argparse
 
 from autopilot.mavlink.endpoint import load_signing_key
 from autopilot.mavlink.links import MAX_UDP_PEERS, RX_LINK_BYTES, RX_LINK_S, TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S
-from sitl_runner.server import SimConfig, SwarmServer
+from sitl.world import MAX_VEHICLES
+from sitl_runner.server import PORT_STRIDE, SimConfig, SwarmServer
 from swarm_cli.errors import UserError
 from swarm_cli.live_view import add_foxglove_argument, live_view
 
@@ -24,8 +25,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                 f"{MAX_UDP_PEERS} other UDP senders while they keep sending (one silent for {UDP_PEER_TIMEOUT_S:g} s "
                 f"is dropped), and to its TCP clients. Each link reads at most a quarter of a physics tick (at most "
                 f"{RX_LINK_S * 1e3:g} ms) and {RX_LINK_BYTES // 1024} KB per tick, so a flooding peer slows only its "
-                "own link (docs/architecture.md, 'Links and peers').")
-    p.add_argument("--vehicles", type=int, default=1, help="number of vehicles (1-64)")
+                "own link (docs/architecture.md, 'Links and peers'). "
+                f"Vehicle k (0-based, up to {MAX_VEHICLES} vehicles) has sysid SYSID_BASE + k, pushes UDP to UDP_BASE "
+                f"+ {PORT_STRIDE} k and serves TCP on TCP_BASE + {PORT_STRIDE} k: with the defaults "
+                f"vehicle 0 is sysid 1, udp 14550, tcp 5760 and vehicle {MAX_VEHICLES - 1} is sysid {MAX_VEHICLES}, "
+                f"udp {14550 + PORT_STRIDE * (MAX_VEHICLES - 1)}, tcp {5760 + PORT_STRIDE * (MAX_VEHICLES - 1)}.")
+    p.add_argument("--vehicles", type=int, default=1, help=f"number of vehicles (1-{MAX_VEHICLES})")
     p.add_argument("--scenario", default="empty", help="scenario name (empty, room, obstacle_course) or YAML file")
     p.add_argument("--frame", default="crazyflie2x", help="vehicle model name (crazyflie2x, quad_x500) or YAML file")
     p.add_argument("--seed", type=int, default=0)
@@ -40,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tcp-base", type=int, default=5760, help="TCP server port of vehicle 0 (+10 per vehicle)")
     p.add_argument("--tcp-max-clients", type=int, default=TCP_MAX_CLIENTS, metavar="N",
                    help=f"TCP clients served at once per vehicle; more are closed at once (default {TCP_MAX_CLIENTS}: "
-                        "64 vehicles stay well under the usual limit of 1024 open files)")
+                        "128 vehicles with a client each stay well under the usual limit of 1024 open files)")
     p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
     p.add_argument("--sensors", default=None, choices=["ideal", "realistic"], help="override the scenario's preset")
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
@@ -49,8 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Validate, start the server, print the vehicle table, run until stopped, save and close."""
-    if not 1 <= args.vehicles <= 64:
-        raise UserError(f"--vehicles must be 1..64, got {args.vehicles}")
+    if not 1 <= args.vehicles <= MAX_VEHICLES:
+        raise UserError(f"--vehicles must be 1..{MAX_VEHICLES}, got {args.vehicles}")
     if not 1 <= args.sysid_base <= 255 - args.vehicles + 1:
         raise UserError(f"--sysid-base {args.sysid_base} leaves no room for {args.vehicles} vehicles (max sysid 255)")
     if args.speedup < 0:

@@ -59,7 +59,8 @@ def test_duration_stops_by_itself(capsys: pytest.CaptureFixture) -> None:
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (["--vehicles", "0"], "--vehicles must be 1..64"),
+    (["--vehicles", "0"], "--vehicles must be 1..128"),
+    (["--vehicles", "129"], "--vehicles must be 1..128"),
     (["--vehicles", "3", "--sysid-base", "254"], "leaves no room"),
     (["--speedup", "-1"], "--speedup must be >= 0"),
     (["--signing-key", "/nonexistent/key"], "signing key file not found"),

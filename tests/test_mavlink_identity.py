@@ -134,3 +134,20 @@ def test_other_frame_and_scenario() -> None:
         assert lp.last("GLOBAL_POSITION_INT").relative_alt == pytest.approx(1000, abs=60)
     finally:
         lp.close()
+
+
+def test_128_vehicles_in_one_sim_have_their_sysids_and_ports() -> None:
+    """The cap is 128 vehicles (sitl.world.MAX_VEHICLES): vehicle k is sysid 1 + k and pushes to udp_base + 10 k."""
+    lp = Loop(128)
+    try:
+        rows = lp.server.vehicle_table().splitlines()[1:]
+        assert len(rows) == 128
+        sysid, target = rows[-1].split()[:2]
+        assert sysid == "128" and target == f"127.0.0.1:{lp.server.cfg.udp_base + 10 * 127}"
+        lp.run(1.1)
+        for k in (0, 64, 127):
+            beats = lp.msgs("HEARTBEAT", vehicle=k)
+            assert beats and {m.get_srcSystem() for m in beats} == {1 + k}
+            assert lp.msgs("LOCAL_POSITION_NED", vehicle=k)
+    finally:
+        lp.close()
