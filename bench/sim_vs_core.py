@@ -1,0 +1,307 @@
+"""`swarm sim` against its own flight core, side by side: what the MAVLink layer costs.
+
+    .venv/bin/python bench/sim_vs_core.py [--vehicles 8,32,64] [--rounds 10] [--no-128] [--no-startup]
+
+For each N, one child process holds one SwarmServer (N Crazyflies, `empty`, speedup 0, default streams) flying
+the flight of bench/speed_vs_pyflyt.py (GUIDED, airborne at 1 m, 0.5 m/s east renewed each round). It alternates
+half-second chunks: `server.run(0.5)` (the whole `swarm sim` loop: sockets, endpoints, telemetry) and 120 bare
+`SimSwarm.step()` calls on the same swarm (the in-process core of bench/speed_vs_pyflyt.py, no MAVLink), so both
+sides see the same vehicles and the same machine load; the ratio core time / sim time is the share of the
+in-process RTF that `swarm sim` keeps, by wall clock and by this process's CPU time (the machine is shared).
+- "no client": nobody listens on the push ports (a plain `swarm sim`);
+- "GCS 50 Hz": another process binds every vehicle's push port, sends a 1 Hz HEARTBEAT and asks each vehicle for
+  LOCAL_POSITION_NED and ATTITUDE at 50 Hz (SET_MESSAGE_INTERVAL), and counts what arrives (the planner's load).
+Then: 128 vehicles at speedup 0 (no client), 128 vehicles at 1x with bench/mavlink_loop.py's GCS (deadline misses),
+and the time from process start to the first HEARTBEAT of `swarm sim --vehicles 1` (5 runs) next to the time to
+import the libraries underneath (numpy, numba, pybullet, pymavlink).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+SETPOINT = (0.5, 0.0, 0.0)
+CHUNK_S = 0.5
+GCS_RATE_HZ = 50.0
+
+
+def bound_block(n: int) -> tuple[int, list[socket.socket]]:
+    """n UDP sockets bound at base + 10 k (kept open: bind first, then use)."""
+    import random
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - 10 * n, 10)
+        socks: list[socket.socket] = []
+        try:
+            for k in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + 10 * k))
+            return base, socks
+        except OSError:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free block of UDP ports")
+
+
+# ---- the GCS process ----------------------------------------------------------------------------
+def gcs_main(base: int, n: int, ready, stop, start_ms, out) -> None:
+    """Bind every push port, heartbeat at 1 Hz, ask for LOCAL_POSITION_NED and ATTITUDE at 50 Hz, count those
+    stamped (time_boot_ms) from `start_ms` on, by a header scan (no full decode, so this process stays light)."""
+    import select
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    socks = []
+    for k in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        s.bind(("127.0.0.1", base + 10 * k))
+        s.setblocking(False)
+        socks.append(s)
+    index = {s: k for k, s in enumerate(socks)}
+    me = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    hb = me.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(me)
+    addrs: list = [None] * n
+    asked = [False] * n
+    counts = {mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0, mav.MAVLINK_MSG_ID_ATTITUDE: 0}
+    frames = 0
+    next_hb = 0.0
+    ready.set()
+    while not stop.is_set():
+        now = time.monotonic()
+        if now >= next_hb:
+            next_hb = now + 1.0
+            for k, a in enumerate(addrs):
+                if a is not None:
+                    socks[k].sendto(hb, a)
+        readable, _, _ = select.select(socks, [], [], 0.05)
+        for s in readable:
+            k = index[s]
+            while True:
+                try:
+                    data, addr = s.recvfrom(65535)
+                except BlockingIOError:
+                    break
+                if addrs[k] is None:
+                    addrs[k] = addr
+                if not asked[k]:
+                    asked[k] = True
+                    sysid = data[5] if data[:1] == b"\xfd" else 1
+                    for mid in counts:
+                        s.sendto(me.command_long_encode(sysid, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid,
+                                                        1e6 / GCS_RATE_HZ, 0, 0, 0, 0, 0).pack(me), addr)
+                    s.sendto(hb, addr)
+                i = 0
+                while i + 12 <= len(data) and data[i] == 0xFD:      # MAVLink 2 frames, unsigned
+                    mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+                    if mid in counts and int.from_bytes(data[i + 10:i + 14], "little") >= start_ms.value:
+                        counts[mid] += 1
+                    frames += 1
+                    i += 12 + data[i + 1]
+    out.put({"counts": counts, "frames": frames, "asked": sum(asked)})
+    for s in socks:
+        s.close()
+
+
+# ---- one N: server chunks against core chunks ---------------------------------------------------
+def airborne_server(n: int, udp_base: int):
+    from autopilot.modes import LandedState, Mode
+    from sitl_runner.server import SimConfig, SwarmServer
+
+    server = SwarmServer(SimConfig(vehicles=n, speedup=0.0, udp_base=udp_base, tcp_base=0, param_dir=None))
+    for v in server.swarm.vehicles:
+        v.set_mode(Mode.GUIDED)
+        ok, why = v.arm()
+        if not ok:
+            raise RuntimeError(why)
+        v.takeoff(1.0)
+    for _ in range(20):
+        server.run(0.5, install_signals=False)
+        if all(v.landed_state == LandedState.IN_AIR for v in server.swarm.vehicles):
+            break
+    else:
+        raise RuntimeError("not every vehicle got airborne")
+    for v in server.swarm.vehicles:
+        v.guided_velocity(SETPOINT)
+    server.run(1.0, install_signals=False)
+    return server
+
+
+def compare(n: int, rounds: int, gcs: bool) -> dict:
+    base, holders = bound_block(n)
+    for s in holders:            # the block was free a moment ago; the GCS (or nobody) binds it again now
+        s.close()
+    proc = None
+    if gcs:
+        ctx = mp.get_context("spawn")
+        ready, stop, out, start_ms = ctx.Event(), ctx.Event(), ctx.Queue(), ctx.Value("d", float("inf"))
+        proc = ctx.Process(target=gcs_main, args=(base, n, ready, stop, start_ms, out), daemon=True)
+        proc.start()
+        ready.wait(60)
+    server = airborne_server(n, base)
+    try:
+        if gcs:
+            server.run(1.0, install_signals=False)      # requests answered, rates switched to 50 Hz
+        sw = server.swarm
+        ticks = int(round(CHUNK_S * sw.world.physics_hz))
+        t_sim = {"server": 0.0, "core": 0.0}
+        wall = {"server": 0.0, "core": 0.0}
+        cpu = {"server": 0.0, "core": 0.0}
+        frames0 = sum(ep.tx_frames for ep in server.endpoints)
+        if gcs:
+            start_ms.value = sw.time_s * 1000 + 1      # the GCS counts what is stamped from here on
+        for _ in range(rounds):
+            for v in sw.vehicles:
+                v.guided_velocity(SETPOINT)
+            s0, w0, c0 = sw.time_s, time.perf_counter(), time.process_time()
+            server.run(CHUNK_S, install_signals=False)
+            wall["server"] += time.perf_counter() - w0
+            cpu["server"] += time.process_time() - c0
+            t_sim["server"] += sw.time_s - s0
+            s0, w0, c0 = sw.time_s, time.perf_counter(), time.process_time()
+            for _ in range(ticks):
+                sw.step()
+            wall["core"] += time.perf_counter() - w0
+            cpu["core"] += time.process_time() - c0
+            t_sim["core"] += sw.time_s - s0
+        frames = sum(ep.tx_frames for ep in server.endpoints) - frames0
+        airborne = int((sw.world.state.pos_m[:, 2] > 0.5).sum())
+        got = None
+        if proc is not None:
+            stop.set()
+            got = out.get(timeout=60)
+    finally:
+        server.close()
+        if proc is not None:
+            proc.join(10)
+            if proc.is_alive():
+                proc.terminate()
+    rtf = {k: t_sim[k] / wall[k] for k in wall}
+    cpu_rtf = {k: t_sim[k] / cpu[k] for k in cpu}
+    row = {"vehicles": n, "gcs": gcs, "rtf_server": rtf["server"], "rtf_core": rtf["core"],
+           "ratio_wall": rtf["server"] / rtf["core"], "cpu_rtf_server": cpu_rtf["server"],
+           "cpu_rtf_core": cpu_rtf["core"], "ratio_cpu": cpu_rtf["server"] / cpu_rtf["core"],
+           "mavlink_ms_per_vehicle_sim_s": (cpu["server"] / t_sim["server"] - cpu["core"] / t_sim["core"]) / n * 1e3,
+           "frames_per_vehicle_sim_s": frames / n / t_sim["server"], "airborne": airborne}
+    if got is not None:
+        # per sim second of the server's chunks (the core chunks send nothing)
+        row["gcs_hz_per_vehicle"] = {str(k): v / n / t_sim["server"] for k, v in got["counts"].items()}
+        row["gcs_asked"] = got["asked"]
+    return row
+
+
+# ---- start-up -----------------------------------------------------------------------------------
+def first_heartbeat_s() -> float:
+    """Wall seconds from starting `swarm sim --vehicles 1` to its first HEARTBEAT on the push port."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(30)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "swarm_cli.main", "sim", "--vehicles", "1", "--udp-base",
+                             str(s.getsockname()[1]), "--tcp-base", "0", "--param-dir", "", "--duration", "1"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parser = mav.MAVLink(None)
+    try:
+        while True:
+            if any(m.get_type() == "HEARTBEAT" for m in parser.parse_buffer(s.recv(4096)) or []):
+                return time.perf_counter() - t0
+    finally:
+        proc.wait(30)
+        s.close()
+
+
+def import_s(modules: str) -> float:
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", f"import {modules}"], check=True)
+    return time.perf_counter() - t0
+
+
+def child(args: list[str]) -> dict:
+    proc = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"sim_vs_core {' '.join(args)} failed:\n{proc.stderr[-2000:]}")
+    return json.loads([ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicles", default="8,32,64")
+    ap.add_argument("--rounds", type=int, default=10, help="half-second chunks per side")
+    ap.add_argument("--no-128", action="store_true")
+    ap.add_argument("--no-startup", action="store_true")
+    ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--gcs", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--realtime", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker is not None:
+        if args.realtime:
+            sys.path.insert(0, str(ROOT / "bench"))
+            from mavlink_loop import idle_loop_misses, run_case
+            floor = idle_loop_misses(10.0)
+            r = run_case(args.worker, 1.0, 20.0)
+            res = {"vehicles": args.worker, "miss_pct": r.miss_pct, "misses": r.misses, "ticks": r.ticks,
+                   "max_late_ms": r.max_late_ms, "cpu_pct": r.cpu_pct, "gcs_msgs_per_s": r.gcs_msgs / r.wall_s,
+                   "idle_floor_miss_pct": 100 * floor[0] / floor[1]}
+        else:
+            res = compare(args.worker, args.rounds, args.gcs)
+        print(json.dumps(res), flush=True)
+        return 0
+
+    print(f"machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, Python "
+          f"{platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; load average at start "
+          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}", flush=True)
+    rows = []
+    ns = [int(x) for x in args.vehicles.split(",") if x]
+    for n in ns + ([] if args.no_128 else [128]):
+        for gcs in (False, True):
+            if n == 128 and gcs:
+                continue
+            r = child(["--worker", str(n), "--rounds", str(args.rounds)] + (["--gcs"] if gcs else []))
+            rows.append(r)
+            print(json.dumps(r), file=sys.stderr, flush=True)
+    print("| vehicles | client | `swarm sim` RTF | in-process core RTF | share (wall) | share (CPU) | goal | "
+          "MAVLink CPU per vehicle per sim s | frames sent per vehicle per sim s | GCS got (Hz per vehicle) |")
+    print("|---:|---|---:|---:|---:|---:|---|---:|---:|---|")
+    for r in rows:
+        goal = 0.6 if r["gcs"] else 0.8
+        got = ", ".join(f"{v:.1f}" for v in r.get("gcs_hz_per_vehicle", {}).values()) or "–"
+        ok = "met" if r["ratio_cpu"] >= goal else "NOT met"
+        print(f"| {r['vehicles']} | {'GCS 50 Hz LPN+ATT' if r['gcs'] else 'none'} | {r['rtf_server']:.2f}× | "
+              f"{r['rtf_core']:.2f}× | {100 * r['ratio_wall']:.0f} % | {100 * r['ratio_cpu']:.0f} % | "
+              f"≥ {100 * goal:.0f} %: {ok} | {r['mavlink_ms_per_vehicle_sim_s']:.2f} ms | "
+              f"{r['frames_per_vehicle_sim_s']:.0f} | {got} |")
+    if not args.no_128:
+        rt = child(["--worker", "128", "--realtime"])
+        print(f"128 vehicles at 1x with a GCS (bench/mavlink_loop.py's): deadline misses {rt['miss_pct']:.2f} % "
+              f"({rt['misses']}/{rt['ticks']}), max late {rt['max_late_ms']:.1f} ms, loop CPU {rt['cpu_pct']:.0f} % "
+              f"of a core, GCS got {rt['gcs_msgs_per_s']:.0f} msg/s; an idle 240 Hz loop missed "
+              f"{rt['idle_floor_miss_pct']:.2f} % (goal < 1 %: {'met' if rt['miss_pct'] < 1 else 'NOT met'})")
+    if not args.no_startup:
+        runs = [first_heartbeat_s() for _ in range(5)]
+        floor = [import_s("numpy, numba, pybullet, pymavlink.dialects.v20.ardupilotmega") for _ in range(3)]
+        med = statistics.median(runs)
+        print(f"start-up to the first HEARTBEAT (1 vehicle, from process start): median {med:.2f} s, "
+              f"runs {', '.join(f'{x:.2f}' for x in runs)} (goal <= 1.5 s: {'met' if med <= 1.5 else 'NOT met'}); "
+              f"importing numpy, numba, pybullet and pymavlink alone: median {statistics.median(floor):.2f} s")
+    print(f"load average at the end {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
