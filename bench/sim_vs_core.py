@@ -2,12 +2,12 @@
 
     .venv/bin/python bench/sim_vs_core.py [--vehicles 8,32,64] [--rounds 10] [--no-128] [--no-startup]
 
-For each N, one child process holds one SwarmServer (N Crazyflies, `empty`, speedup 0, default streams) flying
-the flight of bench/speed_vs_pyflyt.py (GUIDED, airborne at 1 m, 0.5 m/s east renewed each round). It alternates
-half-second chunks: `server.run(0.5)` (the whole `swarm sim` loop: sockets, endpoints, telemetry) and 120 bare
-`SimSwarm.step()` calls on the same swarm (the in-process core of bench/speed_vs_pyflyt.py, no MAVLink), so both
-sides see the same vehicles and the same machine load; the ratio core time / sim time is the share of the
-in-process RTF that `swarm sim` keeps, by wall clock and by this process's CPU time (the machine is shared).
+For each N, one child process holds a SwarmServer (N Crazyflies, `empty`, speedup 0, default streams) and the
+in-process SimSwarm of bench/speed_vs_pyflyt.py (`airborne_swarm`: the same N, no MAVLink), both flying that
+bench's flight (GUIDED, airborne at 1 m, 0.5 m/s east renewed each round). It alternates half-second chunks,
+`server.run(0.5)` (the whole `swarm sim` loop: sockets, endpoints, telemetry) and `swarm.run_for(0.5)`, so both
+sides see the same machine load; the ratio of their RTFs is the share of the in-process RTF that `swarm sim`
+keeps, by wall clock and by this process's CPU time (the machine is shared).
 - "no client": nobody listens on the push ports (a plain `swarm sim`);
 - "GCS 50 Hz": another process binds every vehicle's push port, sends a 1 Hz HEARTBEAT and asks each vehicle for
   LOCAL_POSITION_NED and ATTITUDE at 50 Hz (SET_MESSAGE_INTERVAL), and counts what arrives (the planner's load).
@@ -153,11 +153,13 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
         proc.start()
         ready.wait(60)
     server = airborne_server(n, base)
+    sys.path.insert(0, str(ROOT / "bench"))
+    from speed_vs_pyflyt import airborne_swarm
+    core = airborne_swarm(n)
     try:
         if gcs:
             server.run(1.0, install_signals=False)      # requests answered, rates switched to 50 Hz
         sw = server.swarm
-        ticks = int(round(CHUNK_S * sw.world.physics_hz))
         t_sim = {"server": 0.0, "core": 0.0}
         wall = {"server": 0.0, "core": 0.0}
         cpu = {"server": 0.0, "core": 0.0}
@@ -165,27 +167,27 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
         if gcs:
             start_ms.value = sw.time_s * 1000 + 1      # the GCS counts what is stamped from here on
         for _ in range(rounds):
-            for v in sw.vehicles:
+            for v in [*sw.vehicles, *core.vehicles]:
                 v.guided_velocity(SETPOINT)
             s0, w0, c0 = sw.time_s, time.perf_counter(), time.process_time()
             server.run(CHUNK_S, install_signals=False)
             wall["server"] += time.perf_counter() - w0
             cpu["server"] += time.process_time() - c0
             t_sim["server"] += sw.time_s - s0
-            s0, w0, c0 = sw.time_s, time.perf_counter(), time.process_time()
-            for _ in range(ticks):
-                sw.step()
+            s0, w0, c0 = core.time_s, time.perf_counter(), time.process_time()
+            core.run_for(CHUNK_S)
             wall["core"] += time.perf_counter() - w0
             cpu["core"] += time.process_time() - c0
-            t_sim["core"] += sw.time_s - s0
+            t_sim["core"] += core.time_s - s0
         frames = sum(ep.tx_frames for ep in server.endpoints) - frames0
-        airborne = int((sw.world.state.pos_m[:, 2] > 0.5).sum())
+        airborne = int((sw.world.state.pos_m[:, 2] > 0.5).sum() + (core.world.state.pos_m[:, 2] > 0.5).sum())
         got = None
         if proc is not None:
             stop.set()
             got = out.get(timeout=60)
     finally:
         server.close()
+        core.close()
         if proc is not None:
             proc.join(10)
             if proc.is_alive():
@@ -196,7 +198,7 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
            "ratio_wall": rtf["server"] / rtf["core"], "cpu_rtf_server": cpu_rtf["server"],
            "cpu_rtf_core": cpu_rtf["core"], "ratio_cpu": cpu_rtf["server"] / cpu_rtf["core"],
            "mavlink_ms_per_vehicle_sim_s": (cpu["server"] / t_sim["server"] - cpu["core"] / t_sim["core"]) / n * 1e3,
-           "frames_per_vehicle_sim_s": frames / n / t_sim["server"], "airborne": airborne}
+           "frames_per_vehicle_sim_s": frames / n / t_sim["server"], "airborne": airborne, "of": 2 * n}
     if got is not None:
         # per sim second of the server's chunks (the core chunks send nothing)
         row["gcs_hz_per_vehicle"] = {str(k): v / n / t_sim["server"] for k, v in got["counts"].items()}

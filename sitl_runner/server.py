@@ -195,7 +195,11 @@ class SwarmServer:
         now_s = self.swarm.time_s
         first, step = (0, 1) if tick is None else ((-tick) % self.telemetry_every, self.telemetry_every)
         for i in range(first, len(self.endpoints), step):
-            self.endpoints[i].tick(now_s, lambda i=i: self._view(i))   # the view is built only if it is sent
+            ep = self.endpoints[i]
+            if ep.idle(now_s):
+                ep.now_s = now_s            # nothing due: only its clock moves, and no view is built
+            else:
+                ep.update(self._view(i))
         self._save_changed_params()
 
     def _save_changed_params(self, force: bool = False) -> None:

@@ -316,18 +316,11 @@ class VehicleEndpoint:
 
     # ---- the endpoint tick --------------------------------------------------------------------
     def idle(self, now_s: float) -> bool:
-        """Would `update` at `now_s` do nothing (no event, reply, heartbeat or stream due, no signing clock)?"""
+        """Would `update` at `now_s` do nothing (no event, reply, heartbeat or stream due, no signing clock)? The
+        runner then skips it, and building its view."""
         return (now_s < self.next_heartbeat_s and now_s + 1e-9 < self.streams.earliest_s and not self.ap.events
                 and not self.queued and not self.params.pending and self.missions.upload is None
                 and self.signing.key is None)
-
-    def tick(self, now_s: float, view: Callable[[], VehicleView]) -> None:
-        """`update(view())` unless the endpoint is idle at `now_s` (then only its clock moves): the runner's
-        cheap call for every vehicle at telemetry rate, building the view only when something is sent."""
-        if self.idle(now_s):
-            self.now_s = now_s
-        else:
-            self.update(view())
 
     def update(self, view: VehicleView) -> None:
         """Called by the runner on the sim clock: events, heartbeat, due streams, paced replies."""

@@ -11,8 +11,9 @@ pymavlink, which signs.
 from __future__ import annotations
 
 import inspect
+import re
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from operator import itemgetter
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -23,6 +24,15 @@ except ImportError:                       # pymavlink's own (pure Python) X.25 C
     _mcrf4xx = None
 
 _HEADER = struct.Struct("<BBBBBBHB")      # len, incompat, compat, seq, sysid, compid, msgid low 16, msgid high 8
+
+
+def _zero(value: object) -> bool:
+    """Packs to zero bytes only: 0, 0.0, b"", or a sequence of zeros."""
+    if isinstance(value, (int, float)):
+        return value == 0
+    if isinstance(value, (bytes, str)):
+        return not value
+    return all(v == 0 for v in value)      # type: ignore[union-attr]
 
 
 def _crc_py(data: bytes, crc: int = 0xFFFF) -> int:
@@ -38,8 +48,7 @@ _crc = _mcrf4xx or _crc_py
 class MessagePacker:
     """One message type: declared-order field values -> the wire-order payload, then a MAVLink 2 frame."""
 
-    __slots__ = ("cls", "msg_id", "crc_extra", "n_args", "defaults", "plan", "struct", "simple", "in_order", "wire",
-                 "header_tail")
+    __slots__ = ("cls", "msg_id", "crc_extra", "n_args", "defaults", "plan", "tokens", "header_tail", "by_count")
 
     def __init__(self, cls: type[mav.MAVLink_message]) -> None:
         self.cls, self.msg_id = cls, cls.id
@@ -53,11 +62,11 @@ class MessagePacker:
         # per wire field: (index into the declared-order args, array length to expand or 0)
         self.plan = [(cls.fieldnames.index(name), lengths[name] if fieldtypes[name] != "char" else 0)
                      for name in cls.ordered_fieldnames]
-        self.simple = all(n == 0 for _, n in self.plan)
-        self.in_order = self.simple and [k for k, _ in self.plan] == list(range(self.n_args))   # pack(*args) as is
-        self.wire = itemgetter(*[k for k, _ in self.plan]) if self.simple and self.n_args > 1 else None
-        self.struct = cls.unpacker
+        self.tokens = re.findall(r"\d*[a-zA-Z?]", cls.unpacker.format.lstrip("<"))   # one struct code per wire field
+        if len(self.tokens) != len(self.plan):
+            raise ValueError(f"{cls.msgname}: cannot split its struct format {cls.unpacker.format!r} by field")
         self.header_tail = (self.msg_id & 0xFFFF, self.msg_id >> 16)
+        self.by_count: dict[int, Callable[[Sequence], bytes]] = {}
 
     def complete(self, args: Sequence) -> Sequence:
         """`args` with the encode function's defaults for the fields left out."""
@@ -67,20 +76,47 @@ class MessagePacker:
         """What m.<name>_encode(*args) returns."""
         return self.cls(*self.complete(args))
 
+    def payload_fn(self, n_given: int) -> Callable[[Sequence], bytes]:
+        """The function packing `n_given` declared-order values into the (untruncated) payload. When the fields
+        left out are the last ones on the wire (MAVLink 2 extensions) and default to zero, only the given ones
+        are packed: the zeros would be cut off by the trailing-zero truncation anyway."""
+        fn = self.by_count.get(n_given)
+        if fn is None:
+            fn = self.by_count[n_given] = self._make_payload_fn(n_given)
+        return fn
+
+    def _make_payload_fn(self, n_given: int) -> Callable[[Sequence], bytes]:
+        omitted = list(range(n_given, self.n_args))
+        plan, tokens = self.plan, self.tokens
+        tail = sorted(k for k, _ in plan[len(plan) - len(omitted):]) if omitted else []
+        if omitted and len(omitted) < len(plan) and tail == omitted and all(_zero(self.defaults[k]) for k in omitted):
+            plan, tokens, complete = plan[:len(plan) - len(omitted)], tokens[:len(plan) - len(omitted)], None
+        else:
+            complete = self.complete if omitted else None
+        packer = struct.Struct("<" + "".join(tokens))
+        order = [k for k, _ in plan]
+        if any(n for _, n in plan):                            # numeric arrays: flattened
+            def pack(args: Sequence) -> bytes:
+                flat: list = []
+                for k, n in plan:
+                    if n:
+                        flat.extend(args[k][:n])
+                    else:
+                        flat.append(args[k])
+                return packer.pack(*flat)
+        elif order == list(range(len(order))):
+            def pack(args: Sequence) -> bytes:
+                return packer.pack(*args)
+        else:
+            wire = itemgetter(*order)
+            def pack(args: Sequence) -> bytes:
+                return packer.pack(*wire(args)) if len(order) > 1 else packer.pack(args[order[0]])
+        if complete is None:
+            return pack
+        return lambda args: pack(complete(args))
+
     def payload(self, args: Sequence) -> bytes:
-        if len(args) < self.n_args:
-            args = self.complete(args)
-        if self.in_order:
-            return self.struct.pack(*args)
-        if self.wire is not None:
-            return self.struct.pack(*self.wire(args))
-        flat: list = []
-        for k, n in self.plan:
-            if n:
-                flat.extend(args[k][:n])
-            else:
-                flat.append(args[k])
-        return self.struct.pack(*flat)
+        return self.payload_fn(len(args))(args)
 
     def frame(self, m: mav.MAVLink, args: Sequence) -> bytes:
         """The frame pymavlink's m.send(cls(*args)) would write, advancing m's sequence and counters."""
@@ -118,14 +154,7 @@ def send_all(m: mav.MAVLink, messages: Sequence[tuple[type[mav.MAVLink_message],
     header, crc = _HEADER.pack, _crc
     for cls, args in messages:                 # MessagePacker.frame_at, inlined: this loop is the hot path
         p = get(cls) or packer_for(cls)
-        if len(args) < p.n_args:
-            args = p.complete(args)
-        if p.in_order:
-            payload = p.struct.pack(*args)
-        elif p.wire is not None:
-            payload = p.struct.pack(*p.wire(args))
-        else:
-            payload = p.payload(args)
+        payload = (p.by_count.get(len(args)) or p.payload_fn(len(args)))(args)
         payload = payload.rstrip(b"\0") or payload[:1]
         body = header(len(payload), 0, 0, seq, sysid, compid, *p.header_tail) + payload
         frames.append(b"\xfd" + body + crc(p.crc_extra, crc(body, 0xFFFF)).to_bytes(2, "little"))

@@ -76,5 +76,7 @@ class ParamService:
 
     def next_batch(self) -> list[mav.MAVLink_message]:
         """The next PARAMS_PER_TICK values of a pending full-list download."""
+        if not self.pending:
+            return []
         batch, self.pending = self.pending[:PARAMS_PER_TICK], self.pending[PARAMS_PER_TICK:]
         return [self.value_msg(self.names[i], i) for i in batch]

@@ -103,14 +103,14 @@ class StreamScheduler:
 
     def due(self, now_s: float) -> list[int]:
         """Message ids to send now; each is rescheduled one interval on (no bursts after a stall)."""
-        if now_s + 1e-9 < self.earliest_s:
+        limit = now_s + 1e-9
+        if limit < self.earliest_s:
             return []
-        out = []
-        for mid, t in self.next_due_s.items():
-            if now_s + 1e-9 >= t:
-                out.append(mid)
-                interval = self.interval_s[mid]
-                nxt = t + interval
-                self.next_due_s[mid] = nxt if nxt > now_s else now_s + interval
-        self._recompute_earliest()
+        out = [mid for mid, t in self.next_due_s.items() if limit >= t]
+        next_due, intervals = self.next_due_s, self.interval_s
+        for mid in out:
+            interval = intervals[mid]
+            nxt = next_due[mid] + interval
+            next_due[mid] = nxt if nxt > now_s else now_s + interval
+        self.earliest_s = min(next_due.values())
         return out
