@@ -136,18 +136,46 @@ def test_other_frame_and_scenario() -> None:
         lp.close()
 
 
+def _bind_block(n: int) -> tuple[int, list]:
+    """n UDP sockets bound at base + 10 k for a random free base (bound first, then used)."""
+    import random
+    import socket
+    rng = random.Random()
+    for _ in range(100):
+        base, socks = rng.randrange(20000, 60000 - 10 * n, 10), []
+        try:
+            for k in range(n):
+                socks.append(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+                socks[-1].bind(("127.0.0.1", base + 10 * k))
+            return base, socks
+        except OSError:
+            for sock in socks:
+                sock.close()
+    raise RuntimeError("no free block of UDP ports")
+
+
 def test_128_vehicles_in_one_sim_have_their_sysids_and_ports() -> None:
-    """The cap is 128 vehicles (sitl.world.MAX_VEHICLES): vehicle k is sysid 1 + k and pushes to udp_base + 10 k."""
-    lp = Loop(128)
+    """The cap is 128 vehicles (sitl.world.MAX_VEHICLES): vehicle k is sysid 1 + k and pushes its telemetry to
+    udp_base + 10 k (a GCS bound on those ports hears each vehicle on its own port)."""
+    from sitl_runner.server import SimConfig, SwarmServer
+
+    base, socks = _bind_block(128)
+    server = SwarmServer(SimConfig(vehicles=128, speedup=0, udp_base=base, tcp_base=0, param_dir=None))
     try:
-        rows = lp.server.vehicle_table().splitlines()[1:]
+        rows = server.vehicle_table().splitlines()[1:]
         assert len(rows) == 128
         sysid, target = rows[-1].split()[:2]
-        assert sysid == "128" and target == f"127.0.0.1:{lp.server.cfg.udp_base + 10 * 127}"
-        lp.run(1.1)
+        assert sysid == "128" and target == f"127.0.0.1:{base + 10 * 127}"
+        server.run(1.1, install_signals=False)
         for k in (0, 64, 127):
-            beats = lp.msgs("HEARTBEAT", vehicle=k)
-            assert beats and {m.get_srcSystem() for m in beats} == {1 + k}
-            assert lp.msgs("LOCAL_POSITION_NED", vehicle=k)
+            socks[k].settimeout(5)
+            parser = mav.MAVLink(None)
+            seen: dict[str, set[int]] = {}
+            while "HEARTBEAT" not in seen or "LOCAL_POSITION_NED" not in seen:
+                for m in parser.parse_buffer(socks[k].recv(65535)) or []:
+                    seen.setdefault(m.get_type(), set()).add(m.get_srcSystem())
+            assert seen["HEARTBEAT"] == {1 + k} and seen["LOCAL_POSITION_NED"] == {1 + k}
     finally:
-        lp.close()
+        server.close()
+        for sock in socks:
+            sock.close()
