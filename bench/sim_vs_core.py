@@ -206,6 +206,39 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
     return row
 
 
+# ---- the training path --------------------------------------------------------------------------
+TRAINING = (("goto", 64, {}), ("swap-8", 8, {"n_agents": 8}))
+
+
+def training_path(label: str, seconds: float = 6.0) -> dict:
+    """Agent-steps/s of the packed training env (random actions) against the PyBullet-only floor of
+    bench/speed_vs_pyflyt.py for the same vehicles, as vehicle-ticks per second, in one process."""
+    import numpy as np
+
+    from rl_agents.registry import make_vec_env
+    sys.path.insert(0, str(ROOT / "bench"))
+    from speed_vs_pyflyt import pybullet_floor
+    task, num_envs, opts = next((t.split("-")[0], e, o) for t, e, o in TRAINING if t == label)
+    env = make_vec_env(task, num_envs=num_envs, seed=0, **opts)
+    vehicles = num_envs * (env.num_agents + env.core.task.n_npcs)
+    ticks = env.core.sim.ticks_per_step()
+    rng = np.random.default_rng(0)
+    env.reset()
+    act = lambda: rng.uniform(-1, 1, (num_envs, env.num_agents, env.act_dim))   # noqa: E731
+    for _ in range(10):
+        env.step(act())
+    steps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        env.step(act())
+        steps += 1
+    wall = time.perf_counter() - t0
+    floor = pybullet_floor(vehicles, 3.0)
+    ours_vt = steps * ticks * vehicles / wall
+    floor_vt = 1e6 / floor["us_per_vehicle_tick"]
+    return {"label": label, "vehicles": vehicles, "agent_steps_per_s": steps * num_envs * env.num_agents / wall,
+            "vehicle_ticks_per_s": ours_vt, "floor_vehicle_ticks_per_s": floor_vt, "ratio": ours_vt / floor_vt}
+
+
 # ---- start-up -----------------------------------------------------------------------------------
 def first_heartbeat_s() -> float:
     """Wall seconds from starting `swarm sim --vehicles 1` to its first HEARTBEAT on the push port."""
@@ -247,10 +280,23 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=10, help="half-second chunks per side")
     ap.add_argument("--no-128", action="store_true")
     ap.add_argument("--no-startup", action="store_true")
+    ap.add_argument("--training", action="store_true", help="only the training path against the PyBullet floor")
     ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--gcs", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--realtime", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--train-worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.train_worker:
+        print(json.dumps(training_path(args.train_worker)), flush=True)
+        return 0
+    if args.training:
+        for label, _, _ in TRAINING:
+            r = child(["--train-worker", label])
+            print(f"training path {label}: {r['agent_steps_per_s']:.0f} agent-steps/s, {r['vehicles']} vehicles, "
+                  f"{r['vehicle_ticks_per_s']:.0f} vehicle-ticks/s = {100 * r['ratio']:.0f} % of the PyBullet-only "
+                  f"floor ({r['floor_vehicle_ticks_per_s']:.0f}) (goal >= 60 %: "
+                  f"{'met' if r['ratio'] >= 0.6 else 'NOT met'})", flush=True)
+        return 0
     if args.worker is not None:
         if args.realtime:
             sys.path.insert(0, str(ROOT / "bench"))
