@@ -221,7 +221,7 @@ def training_path(label: str, seconds: float = 6.0) -> dict:
     task, num_envs, opts = next((t.split("-")[0], e, o) for t, e, o in TRAINING if t == label)
     env = make_vec_env(task, num_envs=num_envs, seed=0, **opts)
     vehicles = num_envs * (env.num_agents + env.core.task.n_npcs)
-    ticks = env.core.sim.ticks_per_step()
+    ticks = env.core.sim.cfg.ticks_per_step
     rng = np.random.default_rng(0)
     env.reset()
     act = lambda: rng.uniform(-1, 1, (num_envs, env.num_agents, env.act_dim))   # noqa: E731
