@@ -18,6 +18,7 @@ from operator import itemgetter
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+_mcrf4xx: Callable[[bytes, int], int] | None
 try:
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 except ImportError:                       # pymavlink's own (pure Python) X.25 CRC then
@@ -32,7 +33,9 @@ def _zero(value: object) -> bool:
         return value == 0
     if isinstance(value, (bytes, str)):
         return not value
-    return all(v == 0 for v in value)      # type: ignore[union-attr]
+    if isinstance(value, (list, tuple)):
+        return all(v == 0 for v in value)
+    return False
 
 
 def _crc_py(data: bytes, crc: int = 0xFFFF) -> int:
@@ -42,7 +45,7 @@ def _crc_py(data: bytes, crc: int = 0xFFFF) -> int:
     return c.crc
 
 
-_crc = _mcrf4xx or _crc_py
+_crc: Callable[[bytes, int], int] = _mcrf4xx if _mcrf4xx is not None else _crc_py
 
 
 class MessagePacker:

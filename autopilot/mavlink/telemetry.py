@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -122,7 +123,7 @@ class TelemetryBuilder:
         self.boot_unix_s = boot_unix_s
         self.errors_comm = 0      # set by the endpoint: packets dropped
         self._memo_view: VehicleView | None = None
-        self._memo: dict[str, object] = {}
+        self._memo: dict[str, Any] = {}
 
     def _cached(self, v: VehicleView, key: str, fn):
         """Conversions several messages share (attitude, global position), computed once per view."""
