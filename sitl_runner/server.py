@@ -4,17 +4,30 @@ One process, one lockstep loop: physics and autopilots step on the sim clock; be
 loop waits on all sockets (so commands are answered at once) until the tick's wall-clock deadline
 (`speedup` = sim seconds per wall second; 0 = as fast as possible), reading each within its receive
 budget per tick (sitl_runner.link_poller), so no peer can hold the loop up.
+
+Every socket is bound by the server itself (port 0 picks a free one) and reported by `ports()`, so a
+caller never has to guess a free port. Another thread (a test, `swarm_testing.SwarmSim`, the control
+socket of `swarm sim --control`) may `pause()`, `resume()` and `run_for()` the loop: with pace "client" the
+sim starts paused and advances only in `run_for`. While paused, sim time stands still but the sockets are
+still served (commands are answered, stamped with the frozen time); nothing that is due on the sim clock
+(heartbeats, streams, timeouts) happens until time moves again.
 """
 
 from __future__ import annotations
 
 import errno
+import json
 import logging
+import math
 import os
 import selectors
 import signal
+import socket
 import tempfile
+import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +36,7 @@ from autopilot.mavlink.endpoint import VehicleEndpoint
 from autopilot.mavlink.links import TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S, TcpServerLink, UdpLink
 from autopilot.mavlink.telemetry import VehicleView
 from autopilot.params import ParamError, ParamTable
+from sitl_runner.control import ControlServer
 from sitl_runner.link_poller import LinkPoller
 from sitl_runner.live_feed import LIVE_RATE_HZ, LiveFeed, LiveSink
 from sitl_runner.swarm import SimSwarm, default_params
@@ -30,6 +44,9 @@ from sitl_runner.swarm import SimSwarm, default_params
 log = logging.getLogger("swarm.sim")
 UDP_BASE_PORT, TCP_BASE_PORT, PORT_STRIDE = 14550, 5760, 10
 PARAM_SAVE_INTERVAL_S = 1.0     # wall seconds between saves of a changed parameter table
+PACES = ("wall", "client")
+HEARTBEAT_ID = 0
+PAUSED_POLL_S = 0.1             # longest wait on the sockets while paused (the wake-up socket cuts it short)
 
 
 class ParamDirError(OSError):
@@ -70,14 +87,33 @@ class SimConfig:
     params_file: str | None = None
     param_dir: str | None = "params"
     bind: str = "127.0.0.1"
-    udp_base: int = UDP_BASE_PORT
-    tcp_base: int = TCP_BASE_PORT
+    udp_base: int = UDP_BASE_PORT   # vehicle i pushes to 127.0.0.1:udp_base + 10 i; 0 = no such push target
+    tcp_base: int = TCP_BASE_PORT   # vehicle i's TCP server on tcp_base + 10 i; 0 = a free port picked per vehicle
     signing_key: bytes | None = None
     physics_hz: float = 240.0
     telemetry_hz: float = 60.0
     sensor_preset: str | None = None
     tcp_max_clients: int = TCP_MAX_CLIENTS       # per vehicle's TCP port
     udp_peer_timeout_s: float = UDP_PEER_TIMEOUT_S   # wall s: a silent UDP sender gets no more telemetry
+    pace: str = "wall"              # "wall": run at `speedup`; "client": start paused, advance only in run_for()
+    control: bool = False           # open the control socket (sitl_runner.control) on 127.0.0.1, a free port
+    param_values: dict[int, dict[str, float]] = field(default_factory=dict)   # sysid -> {name: value}, last word
+
+
+@dataclass(frozen=True)
+class VehiclePorts:
+    """Where one vehicle can be reached: its own UDP socket (reply-to-sender: `udpout:host:udp_port` from the
+    client's side) and its TCP server, both bound by the server, plus the UDP push targets it sends to."""
+
+    sysid: int
+    host: str
+    udp_port: int
+    tcp_port: int
+    push_targets: tuple[tuple[str, int], ...]
+
+    def as_dict(self) -> dict:
+        return {"sysid": self.sysid, "host": self.host, "udp": self.udp_port, "tcp": self.tcp_port,
+                "push": [f"{h}:{p}" for h, p in self.push_targets]}
 
 
 @dataclass
@@ -87,8 +123,9 @@ class LoopStats:
     ticks: int = 0
     deadline_misses: int = 0
     max_lateness_s: float = 0.0
-    wall_s: float = 0.0
+    wall_s: float = 0.0             # wall time spent stepping (time paused not counted)
     sim_s: float = 0.0
+    paused_wall_s: float = 0.0
 
     @property
     def achieved_speedup(self) -> float:
@@ -99,6 +136,8 @@ class SwarmServer:
     """All vehicles of one `swarm sim`: the lockstep SimSwarm, one VehicleEndpoint per vehicle, its sockets."""
 
     def __init__(self, cfg: SimConfig) -> None:
+        if cfg.pace not in PACES:
+            raise ValueError(f"pace must be one of {', '.join(PACES)}, got {cfg.pace!r}")
         self.cfg = cfg
         params = [self._initial_params(i) for i in range(cfg.vehicles)]
         self.swarm = SimSwarm(cfg.vehicles, cfg.scenario, cfg.model, cfg.seed, cfg.physics_hz, params=params,
@@ -117,8 +156,8 @@ class SwarmServer:
         try:
             for i, ap in enumerate(self.swarm.vehicles):
                 ep = VehicleEndpoint(ap, self.sysid(i), origin, boot, cfg.signing_key, self._signing_state_path(i))
-                udp = UdpLink(cfg.bind, [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i), *cfg.outs],
-                              peer_timeout_s=cfg.udp_peer_timeout_s)
+                push = [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i)] if cfg.udp_base else []
+                udp = UdpLink(cfg.bind, [*push, *cfg.outs], peer_timeout_s=cfg.udp_peer_timeout_s)
                 udp.on_overflow = lambda n, e=ep: e.count_link_drops("rx_overflow", n)
                 self.udp.append(udp)
                 tcp = TcpServerLink(cfg.bind, cfg.tcp_base + PORT_STRIDE * i if cfg.tcp_base else 0,
@@ -126,8 +165,15 @@ class SwarmServer:
                 self.tcp.append(tcp)
                 ep.links = [udp, tcp]
                 self.poller.add_udp(udp, ep.handle_bytes)
-                self.poller.add_tcp(tcp, ep.handle_bytes)
+                # a new TCP client gets a HEARTBEAT at the next endpoint update instead of up to 1 s later, so
+                # a client connecting sees the vehicle at once (tests, MAVSDK discovery)
+                self.poller.add_tcp(tcp, ep.handle_bytes, on_client=lambda _c, e=ep: e.queue_message(HEARTBEAT_ID))
                 self.endpoints.append(ep)
+            self._wake_r, self._wake_w = socket.socketpair()
+            self._wake_r.setblocking(False)
+            self._wake_w.setblocking(False)
+            self.selector.register(self._wake_r, selectors.EVENT_READ, self._drain_wakeups)
+            self.control = ControlServer(self) if cfg.control else None
             if cfg.param_dir:
                 check_param_dir(cfg.param_dir)      # last, so a start refused for a port creates no directory
         except (OSError, ValueError):      # a port in use, a bad signing state file, --param-dir unusable
@@ -139,6 +185,14 @@ class SwarmServer:
         self.collisions = 0
         self.running = False
         self.live_feed: LiveFeed | None = None
+        # pacing shared with other threads: plain attribute reads in the loop, changes under `_cond`
+        self._cond = threading.Condition()
+        self._paused = cfg.pace == "client"
+        self._target_tick = 0           # while paused, step until stats.ticks reaches this
+        self._idle = False              # the loop is waiting, not stepping (paused with no steps owed)
+        self._notify_at_tick: float = math.inf    # wake run_for() callers once stats.ticks reaches this
+        self._done_callbacks: list[tuple[int, Callable[[float], None]]] = []
+        self._calls: deque[Callable[[], None]] = deque()
 
     def attach_live_view(self, sink: LiveSink, rate_hz: float = LIVE_RATE_HZ) -> LiveFeed:
         """Publish every vehicle's truth, the scene and STATUSTEXTs to `sink` from the loop (sitl_runner.live_feed)."""
@@ -165,21 +219,150 @@ class SwarmServer:
             table.load(saved)
         if self.cfg.params_file:
             table.load(self.cfg.params_file)
+        for name, value in self.cfg.param_values.get(self.sysid(i), {}).items():
+            try:
+                table.set(name, value, force=True)
+            except ParamError as exc:
+                raise ParamError(f"params of vehicle {self.sysid(i)}: {exc}") from None
         table.set("MAV_SYSID", self.sysid(i))
         return table
+
+    def ports(self) -> list[VehiclePorts]:
+        """Every vehicle's bound ports (known as soon as the server is constructed)."""
+        out = []
+        for i, (udp, tcp) in enumerate(zip(self.udp, self.tcp, strict=True)):
+            host, port = udp.sock.getsockname()[:2]
+            out.append(VehiclePorts(self.sysid(i), host, port, tcp.port, tuple(udp.push_targets)))
+        return out
+
+    def ports_report(self, **extra: object) -> dict:
+        """The machine-readable port table (`swarm sim --ports-file`, its `ready` line)."""
+        control = self.control.port if getattr(self, "control", None) is not None else None
+        return {"version": 1, "pid": os.getpid(), "bind": self.cfg.bind, "pace": self.cfg.pace,
+                "speedup": self.cfg.speedup, "control": control, "vehicles": [p.as_dict() for p in self.ports()],
+                **extra}
+
+    def write_ports_file(self, path: str | Path, **extra: object) -> Path:
+        """Write `ports_report()` as JSON, atomically (a reader never sees half a file)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(self.ports_report(**extra), indent=1) + "\n")
+        tmp.replace(path)
+        return path
 
     def vehicle_table(self) -> str:
         """The table `swarm sim` prints on start: sysid, UDP push target, UDP local address, TCP server."""
         rows = ["sysid  udp push target        udp local          tcp server"]
-        for i, (udp, tcp) in enumerate(zip(self.udp, self.tcp, strict=True)):
-            host, port = udp.sock.getsockname()
-            rows.append(f"{self.sysid(i):<6} 127.0.0.1:{self.cfg.udp_base + PORT_STRIDE * i:<12} "
-                        f"{host}:{port:<10} {self.cfg.bind}:{tcp.port}")
+        for p in self.ports():
+            push = f"{p.push_targets[0][0]}:{p.push_targets[0][1]}" if p.push_targets else "-"
+            rows.append(f"{p.sysid:<6} {push:<22} {f'{p.host}:{p.udp_port}':<18} {self.cfg.bind}:{p.tcp_port}")
         return "\n".join(rows)
 
     # ---- io ---------------------------------------------------------------------------------
     def _service_io(self, timeout_s: float) -> None:
         self.poller.poll(timeout_s)            # within this tick's receive budget (sitl_runner.link_poller)
+
+    # ---- control from other threads -------------------------------------------------------------
+    def _wake(self) -> None:
+        try:
+            self._wake_w.send(b"\0")
+        except (BlockingIOError, OSError):
+            pass                           # already woken (buffer full) or closed
+
+    def _drain_wakeups(self) -> None:
+        try:
+            while self._wake_r.recv(4096):
+                pass
+        except (BlockingIOError, OSError):
+            pass
+
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run `fn()` in the loop's thread before its next tick (e.g. to register a socket)."""
+        self._calls.append(fn)
+        self._wake()
+
+    @property
+    def time_s(self) -> float:
+        return self.swarm.time_s
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
+
+    def _ticks_for(self, sim_s: float) -> int:
+        if not sim_s >= 0:
+            raise ValueError(f"sim_s must be >= 0, got {sim_s}")
+        return int(round(sim_s * self.cfg.physics_hz))
+
+    def pause(self, timeout_wall_s: float = 10.0) -> float:
+        """Freeze sim time after the current tick; returns the sim time it stopped at."""
+        with self._cond:
+            self._target_tick = max(self._target_tick, self.stats.ticks) if self._paused else self.stats.ticks
+            self._paused = True
+            self._wake()
+            if self.running and threading.current_thread() is not getattr(self, "_loop_thread", None):
+                self._cond.wait_for(lambda: self._idle or not self.running, timeout_wall_s)
+            return self.swarm.time_s
+
+    def resume(self) -> None:
+        """Let sim time run again at `speedup` (the wall-clock schedule starts afresh: no catching up)."""
+        with self._cond:
+            self._paused = False
+            self._wake()
+
+    def _owe_ticks(self, n: int) -> int:
+        """(Under `_cond`) the tick at which `n` more ticks will have run; paused, they are owed to the loop."""
+        target = max(self.stats.ticks, self._target_tick if self._paused else 0) + n
+        if self._paused:
+            self._target_tick = target
+        self._wake()
+        return target
+
+    def run_for(self, sim_s: float, timeout_wall_s: float | None = None) -> float:
+        """Advance sim time by `sim_s` and return the sim time. Paused (and with pace "client"), exactly that
+        many ticks run, at `speedup`, and the sim is paused again; running, this waits for them to pass.
+        Needs `run()` going in another thread. Raises TimeoutError after `timeout_wall_s` wall seconds."""
+        n = self._ticks_for(sim_s)
+        with self._cond:
+            if not self.running:
+                raise RuntimeError("the sim loop is not running (run() in another thread)")
+            target = self._owe_ticks(n)
+            deadline = None if timeout_wall_s is None else time.monotonic() + timeout_wall_s
+            while self.stats.ticks < target and self.running:
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
+                    raise TimeoutError(f"run_for({sim_s}): sim time did not reach its target in {timeout_wall_s} "
+                                       f"wall s (at {self.swarm.time_s:.3f} s)")
+                self._notify_at_tick = min(self._notify_at_tick, target)
+                self._cond.wait(remaining)
+            return self.swarm.time_s
+
+    def run_for_async(self, sim_s: float, on_done: Callable[[float], None]) -> None:
+        """From the loop's own thread (e.g. the control socket): like run_for, but returns at once and calls
+        `on_done(sim_time_s)` in the loop once the ticks have run."""
+        n = self._ticks_for(sim_s)
+        with self._cond:
+            target = self._owe_ticks(n)
+            self._done_callbacks.append((target, on_done))
+            self._notify_at_tick = min(self._notify_at_tick, target)
+
+    def _reached_notify_tick(self) -> None:
+        with self._cond:
+            self._notify_at_tick = math.inf
+            self._cond.notify_all()        # run_for() callers re-check and re-arm
+            due = [cb for cb in self._done_callbacks if cb[0] <= self.stats.ticks]
+            self._done_callbacks = [cb for cb in self._done_callbacks if cb[0] > self.stats.ticks]
+            for tick, _ in self._done_callbacks:
+                self._notify_at_tick = min(self._notify_at_tick, tick)
+        for _, fn in due:
+            fn(self.swarm.time_s)
+
+    def _may_step(self) -> bool:
+        return not self._paused or self.stats.ticks < self._target_tick
+
+    def _run_calls(self) -> None:
+        while self._calls:
+            self._calls.popleft()()
 
     def _view(self, i: int) -> VehicleView:
         w, fc = self.swarm.world, self.swarm.fc
@@ -252,39 +435,68 @@ class SwarmServer:
         if install_signals:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, lambda *_: self.stop())
+        self._loop_thread = threading.current_thread()
         self.running = True
         dt = self.swarm.world.dt
         period = dt / self.cfg.speedup if self.cfg.speedup > 0 else 0.0
         end_tick = None if duration_s is None else self.stats.ticks + int(round(duration_s / dt))
-        start_wall, start_sim = time.perf_counter(), self.swarm.time_s
-        first_tick = self.stats.ticks
+        start_wall, start_sim, start_paused = time.perf_counter(), self.swarm.time_s, self.stats.paused_wall_s
+        anchor_wall, anchor_tick = start_wall, self.stats.ticks    # the wall-clock schedule, reset after a pause
         self._update_endpoints()
-        while self.running and (end_tick is None or self.stats.ticks < end_tick):
-            k = self.stats.ticks - first_tick + 1
-            deadline = start_wall + k * period
-            self.poller.start_tick(period)
-            now = time.perf_counter()
-            if period > 0 and now < deadline:
-                while now < deadline:
-                    self._service_io(deadline - now)
-                    now = time.perf_counter()
-            else:
-                self._service_io(0.0)
-            self.swarm.step()
-            self.stats.ticks += 1
-            if self.swarm.world.events:
-                self._report_collisions()
-            self._update_endpoints(self.stats.ticks)
-            if self.live_feed is not None:
-                self.live_feed.publish()
-            if period > 0:
-                lateness = time.perf_counter() - deadline
-                if lateness > period:
-                    self.stats.deadline_misses += 1
-                self.stats.max_lateness_s = max(self.stats.max_lateness_s, lateness)
-        self.stats.wall_s += time.perf_counter() - start_wall
+        try:
+            while self.running and (end_tick is None or self.stats.ticks < end_tick):
+                if self._calls:
+                    self._run_calls()
+                if not self._may_step():
+                    self._wait_paused()
+                    anchor_wall, anchor_tick = time.perf_counter(), self.stats.ticks
+                    continue
+                self._tick(anchor_wall + (self.stats.ticks - anchor_tick + 1) * period, period)
+        finally:
+            with self._cond:
+                self.running = False
+                self._cond.notify_all()
+        self.stats.wall_s += time.perf_counter() - start_wall - (self.stats.paused_wall_s - start_paused)
         self.stats.sim_s += self.swarm.time_s - start_sim
         return self.stats
+
+    def _wait_paused(self) -> None:
+        """Serve the sockets until a step is owed, resume() or stop(); tell pause() we are idle."""
+        t0 = time.perf_counter()
+        with self._cond:
+            self._idle = True
+            self._cond.notify_all()
+        while self.running and not self._may_step() and not self._calls:
+            self.poller.start_tick(PAUSED_POLL_S)     # while paused each wait is a tick's worth of receive budget
+            self._service_io(PAUSED_POLL_S)
+        with self._cond:
+            self._idle = False
+        self.stats.paused_wall_s += time.perf_counter() - t0
+
+    def _tick(self, deadline: float, period: float) -> None:
+        """Serve the sockets until the tick's wall-clock deadline, then step physics, autopilots and endpoints."""
+        self.poller.start_tick(period)
+        now = time.perf_counter()
+        if period > 0 and now < deadline:
+            while now < deadline:
+                self._service_io(deadline - now)
+                now = time.perf_counter()
+        else:
+            self._service_io(0.0)
+        self.swarm.step()
+        self.stats.ticks += 1
+        if self.swarm.world.events:
+            self._report_collisions()
+        self._update_endpoints(self.stats.ticks)
+        if self.live_feed is not None:
+            self.live_feed.publish()
+        if period > 0:
+            lateness = time.perf_counter() - deadline
+            if lateness > period:
+                self.stats.deadline_misses += 1
+            self.stats.max_lateness_s = max(self.stats.max_lateness_s, lateness)
+        if self.stats.ticks >= self._notify_at_tick:
+            self._reached_notify_tick()    # a run_for() is done
 
     def _report_collisions(self) -> None:
         """Contacts with obstacles or other vehicles, and crashes, as STATUSTEXT from the vehicles involved
@@ -303,6 +515,7 @@ class SwarmServer:
     def stop(self) -> None:
         """Ask a running `run()` to return after the current tick (signal handlers call this)."""
         self.running = False
+        self._wake()
 
     def save_params(self) -> None:
         """Write every vehicle's parameters to --param-dir (on shutdown); a failure is logged, never raised."""
@@ -314,6 +527,11 @@ class SwarmServer:
     def _close_links(self) -> None:
         for link in [*self.udp, *self.tcp]:
             link.close()
+        if getattr(self, "control", None) is not None:
+            self.control.close()
+        for sock in (getattr(self, "_wake_r", None), getattr(self, "_wake_w", None)):
+            if sock is not None:
+                sock.close()
         self.selector.close()
 
     def close(self) -> None:
@@ -327,4 +545,5 @@ class SwarmServer:
             self.swarm.close()
 
 
-__all__ = ["SimConfig", "SwarmServer", "LoopStats", "ParamError", "ParamDirError", "check_param_dir"]
+__all__ = ["SimConfig", "SwarmServer", "LoopStats", "VehiclePorts", "ParamError", "ParamDirError", "PACES",
+           "check_param_dir"]

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import json
+import signal
+from pathlib import Path
 
 from autopilot.mavlink.endpoint import load_signing_key
 from autopilot.mavlink.links import MAX_UDP_PEERS, RX_LINK_BYTES, RX_LINK_S, TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S
 from sitl.world import MAX_VEHICLES
-from sitl_runner.server import PORT_STRIDE, SimConfig, SwarmServer
+from sitl_runner.server import PACES, PORT_STRIDE, SimConfig, SwarmServer
 from swarm_cli.errors import UserError
 from swarm_cli.live_view import add_foxglove_argument, live_view
 
@@ -41,8 +44,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", default=None, metavar="FILE", help=".parm file applied to every vehicle")
     p.add_argument("--param-dir", default="params", help="where parameters persist per vehicle ('' = nowhere)")
     p.add_argument("--bind", default="127.0.0.1", help="address to bind sockets to (default loopback only)")
-    p.add_argument("--udp-base", type=int, default=14550, help="UDP push port of vehicle 0 (+10 per vehicle)")
-    p.add_argument("--tcp-base", type=int, default=5760, help="TCP server port of vehicle 0 (+10 per vehicle)")
+    p.add_argument("--udp-base", type=int, default=14550,
+                   help="UDP push port of vehicle 0 (+10 per vehicle); 0 = push only to --out targets")
+    p.add_argument("--tcp-base", type=int, default=5760,
+                   help="TCP server port of vehicle 0 (+10 per vehicle); 0 = a free port for each vehicle")
+    p.add_argument("--ports-file", default=None, metavar="FILE",
+                   help="write the bound ports as JSON to FILE once every socket is bound (see also the "
+                        "'swarm sim: ready {...}' line on stdout)")
+    p.add_argument("--pace", default="wall", choices=PACES,
+                   help="wall: run at --speedup; client: start paused, sim time advances only on the control "
+                        "socket's run_for (implies --control)")
+    p.add_argument("--control", action="store_true",
+                   help="open a control socket on 127.0.0.1 (a free port, in the ports file): pause, resume, "
+                        "run_for, status, stop as JSON lines")
     p.add_argument("--tcp-max-clients", type=int, default=TCP_MAX_CLIENTS, metavar="N",
                    help=f"TCP clients served at once per vehicle; more are closed at once (default {TCP_MAX_CLIENTS}: "
                         "128 vehicles with a client each stay well under the usual limit of 1024 open files)")
@@ -53,7 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Validate, start the server, print the vehicle table, run until stopped, save and close."""
+    """Validate, start the server, print the vehicle table and the ready line (every socket is bound by then),
+    run until stopped, save and close."""
     if not 1 <= args.vehicles <= MAX_VEHICLES:
         raise UserError(f"--vehicles must be 1..{MAX_VEHICLES}, got {args.vehicles}")
     if not 1 <= args.sysid_base <= 255 - args.vehicles + 1:
@@ -62,23 +77,37 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--speedup must be >= 0, got {args.speedup}")
     if args.tcp_max_clients < 1:
         raise UserError(f"--tcp-max-clients must be >= 1, got {args.tcp_max_clients}")
+    for name in ("udp_base", "tcp_base"):
+        port = getattr(args, name)
+        if not 0 <= port <= 65535 - PORT_STRIDE * (args.vehicles - 1):
+            raise UserError(f"--{name.replace('_', '-')} {port} leaves no room for {args.vehicles} vehicles "
+                            f"(ports 0..65535, +{PORT_STRIDE} per vehicle)")
     key = load_signing_key(args.signing_key) if args.signing_key else None
     cfg = SimConfig(vehicles=args.vehicles, scenario=args.scenario, model=args.frame, seed=args.seed,
                     speedup=args.speedup, outs=args.out, sysid_base=args.sysid_base, params_file=args.params,
                     param_dir=args.param_dir or None, bind=args.bind, udp_base=args.udp_base, tcp_base=args.tcp_base,
-                    signing_key=key, sensor_preset=args.sensors, tcp_max_clients=args.tcp_max_clients)
+                    signing_key=key, sensor_preset=args.sensors, tcp_max_clients=args.tcp_max_clients,
+                    pace=args.pace, control=args.control or args.pace == "client")
+    ports_file = Path(args.ports_file) if args.ports_file else None
     # the view first (a taken port fails before the world loads); the sim bounds its rate (sitl_runner.live_feed)
     with live_view(args.foxglove, host=args.bind, max_rate_hz=None) as view:
         server = SwarmServer(cfg)
         try:
             if view is not None:
                 server.attach_live_view(view)
+            for sig in (signal.SIGINT, signal.SIGTERM):       # before "ready": a client may stop us at once
+                signal.signal(sig, lambda *_: server.stop())
             print(f"swarm sim: {cfg.vehicles} x {cfg.model} in '{cfg.scenario}', seed {cfg.seed}, "
-                  f"speedup {cfg.speedup}")
-            print(server.vehicle_table(), flush=True)
-            stats = server.run(args.duration)
+                  f"speedup {cfg.speedup}" + (", pace client (paused until run_for)" if cfg.pace == "client" else ""))
+            print(server.vehicle_table())
+            if ports_file is not None:
+                server.write_ports_file(ports_file)
+            print(f"swarm sim: ready {json.dumps(server.ports_report(), separators=(',', ':'))}", flush=True)
+            stats = server.run(args.duration, install_signals=False)
         finally:
             server.close()
+            if ports_file is not None:
+                ports_file.unlink(missing_ok=True)     # a stale file must not pass for a running sim
     print(f"swarm sim: stopped after {stats.sim_s:.1f} sim s in {stats.wall_s:.1f} wall s "
           f"({stats.achieved_speedup:.2f}x), deadline misses {stats.deadline_misses}/{stats.ticks}", flush=True)
     return 0
