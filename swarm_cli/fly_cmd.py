@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -31,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", help="mission YAML file (see missions/)")
     p.add_argument("--log", default=None, help="MCAP output (default logs/<mission>-<time>.mcap)")
     p.add_argument("--udp-base", type=int, default=None, help="override the mission's UDP base port")
+    p.add_argument("--ports-file", default=None, metavar="FILE",
+                   help="reach the mission's vehicles over TCP at the ports a `swarm sim --ports-file FILE` "
+                        "bound (overrides the mission's urls and --udp-base)")
     add_foxglove_argument(p, "the ground station's view (poses, fixes, STATUSTEXTs, the planner's setpoints)")
 
 
@@ -38,9 +42,27 @@ def default_log_path(name: str) -> Path:
     return Path("logs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
 
 
+def urls_from_ports_file(path: str | Path, sysids: list[int]) -> dict[int, str]:
+    """{sysid: tcp URL} for `sysids` from a `swarm sim --ports-file` JSON file; ValueError names what is wrong."""
+    path = Path(path)
+    try:
+        report = json.loads(path.read_text())
+        listed = {int(v["sysid"]): (str(v["host"]), int(v["tcp"])) for v in report["vehicles"]}
+    except FileNotFoundError:
+        raise ValueError(f"{path}: ports file not found (is `swarm sim --ports-file {path}` running?)") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a swarm sim ports file: {exc!r}") from None
+    missing = [s for s in sysids if s not in listed]
+    if missing:
+        raise ValueError(f"{path}: no vehicle with sysid {missing[0]} (the sim has {sorted(listed)})")
+    return {s: f"tcp:{'127.0.0.1' if listed[s][0] == '0.0.0.0' else listed[s][0]}:{listed[s][1]}" for s in sysids}
+
+
 def run(args: argparse.Namespace) -> int:
     mission = load_mission_file(args.mission)            # refused here, before anything is sent
-    if args.udp_base is not None:
+    if args.ports_file is not None:
+        mission.urls = urls_from_ports_file(args.ports_file, list(mission.urls))
+    elif args.udp_base is not None:
         mission.urls = {sysid: f"udpin:127.0.0.1:{args.udp_base + 10 * i}" for i, sysid in enumerate(mission.urls)}
     log_path = Path(args.log or mission.log or default_log_path(mission.name))
     log_path.parent.mkdir(parents=True, exist_ok=True)

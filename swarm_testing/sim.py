@@ -21,6 +21,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from ground_station.state import VehicleState
@@ -173,6 +174,10 @@ class SwarmSim:
         self.vehicle(sysid)
         return self.tap.texts(sysid)
 
+    def write_ports_file(self, path: str | Path) -> Path:
+        """The port table as `swarm sim --ports-file` writes it (for `swarm fly --ports-file`, other tools)."""
+        return self.server.write_ports_file(path)
+
     # ---- pacing -------------------------------------------------------------------------------------
     def pause(self) -> float:
         """Freeze sim time (the sockets are still served); returns the sim time."""
@@ -200,6 +205,7 @@ class SwarmSim:
         A paused sim is advanced by the wait itself, in WAIT_STEP_SIM_S steps. Raises WaitTimeout (an
         AssertionError) with every vehicle's state, or SimError if the sim stopped or its clock stands still."""
         sysids = [self.vehicle(sysid).sysid] if sysid is not None else list(self.sysids)
+        self._raise_if_dead()
         deadline = self.server.time_s + timeout_sim_s
         last_t, last_change = self.server.time_s, time.monotonic()
         while True:

@@ -6,8 +6,11 @@ Three ways to reach a simulated vehicle:
   time. Deterministic: rates, timeouts and "exactly one ACK" are checked here.
 - `ThreadedSim`: a SwarmServer running in a thread on real sockets, at a speedup.
 - `SimProcess`: the `swarm sim` command as a user runs it, in a subprocess.
-Every server gets its own UDP/TCP port block (`free_ports`), so tests never collide with each other or with
-a real GCS on 14550.
+No test picks a port: every server binds its own sockets on free ports (`--tcp-base 0`, the vehicles' UDP
+sockets) and reports them (`SwarmServer.ports()`, the `swarm sim: ready {...}` line), with no push target
+unless a test binds a listener first (port 0) and passes it with `--out`. So tests never collide with each
+other, with pytest-xdist workers, or with a `swarm sim` or a GCS on the default ports.
+The `swarm_sim` fixture of the package's own pytest plugin (swarm_testing) is loaded here too.
 """
 
 from __future__ import annotations
@@ -16,9 +19,8 @@ import os
 
 os.environ["MAVLINK20"] = "1"     # pymavlink GCS links speak MAVLink 2 from the first packet (needed for signing)
 
-import random
+import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -37,33 +39,10 @@ from sitl_runner.server import SimConfig, SwarmServer
 
 mavutil.set_dialect("ardupilotmega")
 
+pytest_plugins = ["swarm_testing.pytest_plugin"]     # the entry point does this for installed copies
+
 REPO = Path(__file__).resolve().parents[1]
-PORT_LO, PORT_HI = 20000, 32000       # below Linux's ephemeral range (32768+), where vehicles' own sockets live
-_reserved: set[int] = set()
-_rng = random.Random(os.getpid() * 7919 + time.time_ns())
-
-
-# ---- ports --------------------------------------------------------------------------------------
-def _port_free(port: int, kind: int) -> bool:
-    with socket.socket(socket.AF_INET, kind) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_ports(vehicles: int = 1) -> tuple[int, int]:
-    """(udp_base, tcp_base) such that udp_base + 10 i and tcp_base + 10 i are free for every vehicle i."""
-    for _ in range(500):
-        base = _rng.randrange(PORT_LO, PORT_HI - 10 * vehicles, 10)
-        ports = [base + 10 * i for i in range(vehicles)]
-        if any(p in _reserved for p in ports):
-            continue
-        if all(_port_free(p, socket.SOCK_DGRAM) and _port_free(p, socket.SOCK_STREAM) for p in ports):
-            _reserved.update(ports)
-            return base, base
-    raise RuntimeError("no free port block found")
+READY_PREFIX = "swarm sim: ready "
 
 
 # ---- waiting ------------------------------------------------------------------------------------
@@ -98,9 +77,8 @@ class Loop:
     """SwarmServer stepped synchronously; `send` delivers a message at once, `run` advances sim time."""
 
     def __init__(self, vehicles: int = 1, gcs_sysid: int = 255, gcs_compid: int = 190, **cfg: Any) -> None:
-        udp, _ = free_ports(vehicles)
         cfg.setdefault("param_dir", None)
-        self.server = SwarmServer(SimConfig(vehicles=vehicles, speedup=0, udp_base=udp, tcp_base=0, **cfg))
+        self.server = SwarmServer(SimConfig(vehicles=vehicles, speedup=0, udp_base=0, tcp_base=0, **cfg))
         self.gcs = mav.MAVLink(None, srcSystem=gcs_sysid, srcComponent=gcs_compid)
         self.captures = [Capture(self.server) for _ in self.server.endpoints]
         for ep, cap in zip(self.server.endpoints, self.captures, strict=True):
@@ -225,21 +203,21 @@ def loop() -> Iterator[Loop]:
 
 # ---- servers on real sockets --------------------------------------------------------------------
 class ThreadedSim:
-    """A SwarmServer on real sockets, run in a background thread."""
+    """A SwarmServer on real sockets (bound by the server on free ports), run in a background thread."""
 
     def __init__(self, vehicles: int = 1, speedup: float = 10.0, **cfg: Any) -> None:
-        self.udp_base, self.tcp_base = free_ports(vehicles)
         cfg.setdefault("param_dir", None)
-        self.server = SwarmServer(SimConfig(vehicles=vehicles, speedup=speedup, udp_base=self.udp_base,
-                                            tcp_base=self.tcp_base, **cfg))
+        self.server = SwarmServer(SimConfig(vehicles=vehicles, speedup=speedup, udp_base=0, tcp_base=0, **cfg))
+        self.ports = self.server.ports()
         self.thread = threading.Thread(target=self.server.run, kwargs={"install_signals": False}, daemon=True)
         self.thread.start()
 
     def udp(self, i: int = 0) -> str:
-        return f"udpin:127.0.0.1:{self.udp_base + 10 * i}"
+        """The vehicle's own UDP socket (it answers whoever sends to it: send first)."""
+        return f"udpout:127.0.0.1:{self.ports[i].udp_port}"
 
     def tcp(self, i: int = 0) -> str:
-        return f"tcp:127.0.0.1:{self.tcp_base + 10 * i}"
+        return f"tcp:127.0.0.1:{self.ports[i].tcp_port}"
 
     def close(self) -> None:
         self.server.stop()
@@ -248,44 +226,55 @@ class ThreadedSim:
 
 
 class SimProcess:
-    """`swarm sim` in a subprocess, as a user starts it; output collected in the background."""
+    """`swarm sim` in a subprocess, as a user starts it; output collected in the background.
+
+    By default the sim binds every socket itself (`--udp-base 0 --tcp-base 0`: free TCP ports, no push target)
+    and the ports are read from its `swarm sim: ready {...}` line; `udp_base` sets a push layout instead."""
 
     def __init__(self, vehicles: int = 1, speedup: float = 10.0, extra: list[str] | None = None,
-                 param_dir: str | Path = "", ports: tuple[int, int] | None = None) -> None:
-        self.udp_base, self.tcp_base = ports or free_ports(vehicles)
+                 param_dir: str | Path = "", udp_base: int = 0) -> None:
         self.vehicles = vehicles
         cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--vehicles", str(vehicles), "--speedup", str(speedup),
-               "--udp-base", str(self.udp_base), "--tcp-base", str(self.tcp_base), "--param-dir", str(param_dir),
-               *(extra or [])]
+               "--udp-base", str(udp_base), "--tcp-base", "0", "--param-dir", str(param_dir), *(extra or [])]
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      bufsize=1)
         self.lines: list[str] = []
+        self.report: dict | None = None
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
-        if not wait_until(lambda: self.ready or self.proc.poll() is not None, 30.0) or not self.ready:
+        if not wait_until(lambda: self.report is not None or self.proc.poll() is not None, 60.0) or not self.ready:
             out = self.stop()
             raise RuntimeError(f"swarm sim did not start:\n{out}")
+        self.ports = self.report["vehicles"]
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
         for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
+            line = line.rstrip("\n")
+            if line.startswith(READY_PREFIX) and self.report is None:
+                self.report = json.loads(line[len(READY_PREFIX):])
+            self.lines.append(line)
 
     @property
     def ready(self) -> bool:
-        """The vehicle table has been printed (sockets are bound by then)."""
-        rows = [ln for ln in self.lines if ln[:1].isdigit() and "127.0.0.1:" in ln]
-        return len(rows) >= self.vehicles
+        """The ready line has been printed (every socket is bound by then)."""
+        return self.report is not None
 
     @property
     def output(self) -> str:
         return "\n".join(self.lines)
 
     def udp(self, i: int = 0) -> str:
-        return f"udpin:127.0.0.1:{self.udp_base + 10 * i}"
+        """The vehicle's own UDP socket (it answers whoever sends to it, so send first: `Gcs` does)."""
+        return f"udpout:127.0.0.1:{self.ports[i]['udp']}"
 
     def tcp(self, i: int = 0) -> str:
-        return f"tcp:127.0.0.1:{self.tcp_base + 10 * i}"
+        return f"tcp:127.0.0.1:{self.ports[i]['tcp']}"
+
+    def urls(self, kind: str = "tcp") -> dict[int, str]:
+        """{sysid: URL} of every vehicle, for a GroundStation or a mission file."""
+        url = self.tcp if kind == "tcp" else self.udp
+        return {p["sysid"]: url(i) for i, p in enumerate(self.ports)}
 
     def stop(self, sig: int = signal.SIGTERM) -> str:
         if self.proc.poll() is None:
@@ -325,19 +314,40 @@ def sim_process() -> Iterator[Callable[..., SimProcess]]:
 
 # ---- a pymavlink GCS ----------------------------------------------------------------------------
 class Gcs:
-    """A pymavlink ground station link with the waits the tests need."""
+    """A pymavlink ground station link with the waits the tests need.
 
-    def __init__(self, url: str, sysid: int = 255, compid: int = 190, target: int = 1) -> None:
-        self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
-                                               dialect="ardupilotmega", autoreconnect=False)
+    On a `udpout:` link to a vehicle's own socket it sends a GCS HEARTBEAT at once and then at 1 Hz while it
+    waits (as MAVProxy and QGC do), so the vehicle knows where to send; `heartbeat_hz=0` keeps it silent."""
+
+    def __init__(self, url: str | Any, sysid: int = 255, compid: int = 190, target: int = 1,
+                 heartbeat_hz: float = 1.0) -> None:
+        """`url` is a pymavlink URL, or a connection already open (e.g. swarm_testing.net.udp_listener's)."""
+        if isinstance(url, str):
+            self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
+                                                   dialect="ardupilotmega", autoreconnect=False)
+        else:
+            self.conn, url = url, url.address
         self.target = target
         self.seen: list[Any] = []
+        self._hb_every = 1.0 / heartbeat_hz if heartbeat_hz > 0 and url.startswith("udpout:") else 0.0
+        self._next_hb = 0.0
+        if self._hb_every:
+            self._next_hb = time.monotonic() + self._hb_every
+            self.heartbeat()
 
     @property
     def mav(self):
         return self.conn.mav
 
+    @property
+    def port(self) -> int:
+        """The local port of the link's socket (a `udpin:127.0.0.1:0` listener's port, to pass with --out)."""
+        return self.conn.port.getsockname()[1]
+
     def recv(self, timeout: float = 0.1):
+        if self._hb_every and time.monotonic() >= self._next_hb:
+            self._next_hb = time.monotonic() + self._hb_every
+            self.heartbeat()
         m = self.conn.recv_match(blocking=True, timeout=timeout)
         if m is not None and m.get_type() != "BAD_DATA":
             self.seen.append(m)
@@ -366,6 +376,8 @@ class Gcs:
 
     def vehicle_address(self) -> tuple[str, int]:
         """The UDP address the vehicle sends from (a udpin link learns it from the first packet)."""
+        if not getattr(self.conn, "udp_server", True):
+            return self.conn.destination_addr
         clients = getattr(self.conn, "clients", None)
         assert clients, "no packet received yet"
         return next(iter(clients))

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_ports
 from mcap.reader import make_reader
 from pymavlink import mavutil
 from udp_relay import UdpRelay
@@ -53,6 +52,11 @@ def _raw_types(log: Path, sysid: int) -> list:
     return msgs
 
 
+def _urls(urls: dict[int, str]) -> str:
+    """A mission file's `urls:` mapping (YAML flow style, integer sysids)."""
+    return "{" + ", ".join(f'{k}: "{v}"' for k, v in urls.items()) + "}"
+
+
 def _write_mission(tmp_path: Path, body: str) -> Path:
     path = tmp_path / "mission.yaml"
     path.write_text(body)
@@ -63,8 +67,7 @@ def test_three_vehicles_formation_hold_land(sim_process, tmp_path: Path) -> None
     sim = sim_process(3, speedup=5)
     mission = _write_mission(tmp_path, f"""
 name: formation-test
-vehicles: 3
-udp_base: {sim.udp_base}
+urls: {_urls(sim.urls("udp"))}
 steps:
   - wait_ready: {{timeout: 30}}
   - arm: {{}}
@@ -107,8 +110,7 @@ steps:
 def test_killed_fly_process_log_recovers(sim_process, tmp_path: Path) -> None:
     sim = sim_process(1, speedup=2)
     mission = _write_mission(tmp_path, f"""
-vehicles: 1
-udp_base: {sim.udp_base}
+urls: {_urls(sim.urls("tcp"))}
 steps:
   - wait_ready: {{}}
   - arm: {{}}
@@ -138,8 +140,7 @@ def test_wpl_mission_in_auto(sim_process, tmp_path: Path) -> None:
     sim = sim_process(1, speedup=5)
     mission = _write_mission(tmp_path, f"""
 name: auto-test
-vehicles: 1
-udp_base: {sim.udp_base}
+urls: {_urls(sim.urls("udp"))}
 steps:
   - wait_ready: {{}}
   - set_mode: {{mode: GUIDED}}
@@ -159,18 +160,16 @@ steps:
 
 def test_vehicle_that_stops_answering_is_landed_and_named(sim_process, tmp_path: Path) -> None:
     sim = sim_process(2, speedup=4)
-    gcs_port, _ = free_ports(1)
-    relay = UdpRelay(sim.udp_base + 10, gcs_port)       # vehicle 2 reaches us only through the relay
+    relay = UdpRelay(("127.0.0.1", sim.ports[1]["udp"]))     # vehicle 2 reaches us only through the relay
     try:
-        urls = {1: f"udpin:127.0.0.1:{sim.udp_base + 10}", 2: f"udpin:127.0.0.1:{gcs_port}"}
-        with GroundStation({1: sim.udp(0), 2: urls[2]}, tmp_path / "lost.mcap") as gs:
+        with GroundStation({1: sim.udp(0), 2: relay.url}, tmp_path / "lost.mcap") as gs:
             gs.wait_ready()
             for v in gs.vehicles:
                 v.set_mode("GUIDED")
                 v.arm()
                 v.takeoff(1.0)
             relay.cut.set()                              # vehicle 2's radio dies
-            with pytest.raises(LinkError, match=rf"vehicle 2 at udpin:127\.0\.0\.1:{gcs_port}"):
+            with pytest.raises(LinkError, match=rf"vehicle 2 at udpout:127\.0\.0\.1:{relay.port}"):
                 gs.vehicles[1].goto([0.5, 0.5, 1.0], timeout_sim_s=60)
             gs.vehicles[0].land()                       # the other one flies on and lands
             assert not gs.vehicles[0].state.armed
@@ -181,11 +180,10 @@ def test_vehicle_that_stops_answering_is_landed_and_named(sim_process, tmp_path:
 
 def test_mission_runner_lands_the_lost_vehicle_and_reports(sim_process, tmp_path: Path) -> None:
     sim = sim_process(2, speedup=4)
-    gcs_port, _ = free_ports(1)
-    relay = UdpRelay(sim.udp_base + 10, gcs_port)
+    relay = UdpRelay(("127.0.0.1", sim.ports[1]["udp"]))
     mission = _write_mission(tmp_path, f"""
 name: lost-link
-urls: {{1: "udpin:127.0.0.1:{sim.udp_base}", 2: "udpin:127.0.0.1:{gcs_port}"}}
+urls: {_urls({1: sim.udp(0), 2: relay.url})}
 on_failure: land_that_one
 steps:
   - wait_ready: {{}}
@@ -210,7 +208,7 @@ steps:
             result = runner.run()
             assert not result.success
             assert list(result.failed) == [2], result.failed
-            assert "vehicle 2 at udpin" in result.failed[2]
+            assert f"vehicle 2 at {relay.url}" in result.failed[2]
             assert result.steps_done == len(m.steps)      # vehicle 1 finished the mission
             assert not gs.vehicles[0].state.armed
     finally:
@@ -233,10 +231,9 @@ def test_refused_command_names_result_and_reason(sim_process) -> None:
 
 
 def test_unreachable_vehicle_names_sysid_and_url() -> None:
-    port, _ = free_ports(1)
-    with GroundStation({7: f"udpin:127.0.0.1:{port}"}) as gs:
+    with GroundStation({7: "udpin:127.0.0.1:0"}) as gs:          # a free port nobody sends to
         t0 = time.monotonic()
-        with pytest.raises(LinkError, match=rf"vehicle 7 at udpin:127\.0\.0\.1:{port}: no heartbeat"):
+        with pytest.raises(LinkError, match=r"vehicle 7 at udpin:127\.0\.0\.1:0: no heartbeat"):
             gs.wait_connected(timeout_wall_s=1.0)
         assert time.monotonic() - t0 < 3
 
@@ -276,15 +273,17 @@ def test_bad_wpl_lines_name_the_line(tmp_path: Path) -> None:
     assert math.isclose(items[2].x, 47.397751)
 
 
-def test_sitl_url_layout() -> None:
+def test_sitl_url_layout(tmp_path: Path) -> None:
     assert sitl_urls(3, 14550) == {1: "udpin:127.0.0.1:14550", 2: "udpin:127.0.0.1:14560",
                                    3: "udpin:127.0.0.1:14570"}
+    m = load_mission_file(_write_mission(tmp_path, "vehicles: 2\nudp_base: 24550\nsteps: [{land: {}}]\n"))
+    assert m.urls == {1: "udpin:127.0.0.1:24550", 2: "udpin:127.0.0.1:24560"}     # the swarm sim layout
 
 
 def test_collision_is_reported_over_mavlink_and_counted_in_the_log(sim_process, tmp_path: Path) -> None:
     sim = sim_process(1, speedup=4, extra=["--scenario", "room"])     # starts at (-8, -8), walls at +-10
     log = tmp_path / "crash.mcap"
-    with GroundStation(sitl_urls(1, sim.udp_base), log) as gs:
+    with GroundStation(sim.urls("udp"), log) as gs:
         gs.wait_ready()
         v = gs.vehicles[0]
         v.set_mode("GUIDED")

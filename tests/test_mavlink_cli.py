@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import Gcs, SimProcess, free_ports
+from conftest import Gcs, SimProcess
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.mavlink.telemetry import global_of_enu, quat_wxyz_of, rpy_ned_of
 from frames import euler_to_quat, local_enu_to_global, quat_enu_flu_to_ned_frd, quat_to_euler
@@ -30,15 +31,44 @@ def swarm(capsys: pytest.CaptureFixture, *args: str) -> tuple[int, str, str]:
     return code, out.out, out.err
 
 
+def udp_listeners(n: int, stride: int = 10) -> list[socket.socket]:
+    """UDP sockets bound (not probed) at base + stride i: the kernel picks base, a collision above it means
+    another base is tried, so the push layout is checked on ports this test holds."""
+    for _ in range(50):
+        held: list[socket.socket] = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                held.append(s)
+                s.bind(("127.0.0.1", held[0].getsockname()[1] + stride * i if i else 0))
+            return held
+        except OSError:
+            for s in held:
+                s.close()
+    raise RuntimeError(f"no {n} UDP ports {stride} apart could be bound")
+
+
 def test_table_sysid_base_params_file_and_sigint(sim_process, gcs_factory, tmp_path: Path) -> None:
     parm = tmp_path / "fleet.parm"
     parm.write_text("# every vehicle\nRTL_ALT,700\nWPNAV_SPEED 222\n")
     pdir = tmp_path / "state"
-    sim: SimProcess = sim_process(2, speedup=5, param_dir=pdir, extra=["--sysid-base", "11", "--params", str(parm)])
-    rows = [ln.split() for ln in sim.lines if ln[:1].isdigit()]
-    assert [r[0] for r in rows] == ["11", "12"]
-    assert rows[0][1] == f"127.0.0.1:{sim.udp_base}" and rows[1][1] == f"127.0.0.1:{sim.udp_base + 10}"
-    assert rows[1][3] == f"127.0.0.1:{sim.tcp_base + 10}"
+    listeners = udp_listeners(2)
+    base = listeners[0].getsockname()[1]
+    try:
+        sim: SimProcess = sim_process(2, speedup=5, param_dir=pdir, udp_base=base,
+                                      extra=["--sysid-base", "11", "--params", str(parm)])
+        rows = [ln.split() for ln in sim.lines if ln[:1].isdigit()]
+        assert [r[0] for r in rows] == ["11", "12"]
+        assert rows[0][1] == f"127.0.0.1:{base}" and rows[1][1] == f"127.0.0.1:{base + 10}"
+        assert rows[1][3] == f"127.0.0.1:{sim.ports[1]['tcp']}" and sim.ports[1]["sysid"] == 12
+        for sysid, sock in zip((11, 12), listeners, strict=True):      # vehicle i pushes to base + 10 i
+            sock.settimeout(10)
+            parser = mav.MAVLink(None)
+            got = parser.parse_buffer(sock.recv(65535)) or []
+            assert got and got[0].get_srcSystem() == sysid
+    finally:
+        for sock in listeners:
+            sock.close()
     g: Gcs = gcs_factory(sim.udp(1), target=12)
     hb = g.wait("HEARTBEAT", timeout=10)
     assert hb is not None and hb.get_srcSystem() == 12
@@ -51,9 +81,8 @@ def test_table_sysid_base_params_file_and_sigint(sim_process, gcs_factory, tmp_p
 
 
 def test_duration_stops_by_itself(capsys: pytest.CaptureFixture) -> None:
-    udp, tcp = free_ports(1)
-    code, out, err = swarm(capsys, "--vehicles", "1", "--speedup", "0", "--duration", "3", "--udp-base", str(udp),
-                           "--tcp-base", str(tcp), "--param-dir", "")
+    code, out, err = swarm(capsys, "--vehicles", "1", "--speedup", "0", "--duration", "3", "--udp-base", "0",
+                           "--tcp-base", "0", "--param-dir", "")
     assert code == 0, err
     assert "stopped after 3.0 sim s" in out
 
@@ -66,11 +95,12 @@ def test_duration_stops_by_itself(capsys: pytest.CaptureFixture) -> None:
     (["--signing-key", "/nonexistent/key"], "signing key file not found"),
     (["--params", "/nonexistent/x.parm"], "file not found"),
     (["--out", "tcp:1.2.3.4:5"], "--out must look like udp:HOST:PORT"),
+    (["--vehicles", "3", "--tcp-base", "65530"], "--tcp-base 65530 leaves no room for 3 vehicles"),
+    (["--pace", "lockstep"], "invalid choice: 'lockstep'"),
 ])
 def test_bad_options_are_one_line_errors(capsys: pytest.CaptureFixture, args: list[str], message: str) -> None:
-    udp, tcp = free_ports(3)
     try:
-        code, _out, err = swarm(capsys, *args, "--udp-base", str(udp), "--tcp-base", str(tcp), "--param-dir", "",
+        code, _out, err = swarm(capsys, "--udp-base", "0", "--tcp-base", "0", *args, "--param-dir", "",
                                 "--duration", "1")
     except SystemExit as exc:                                   # argparse's own errors exit 2 with usage
         code, err = exc.code, capsys.readouterr().err
@@ -79,12 +109,12 @@ def test_bad_options_are_one_line_errors(capsys: pytest.CaptureFixture, args: li
 
 
 def test_port_in_use_is_reported(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
-    udp, tcp = free_ports(2)
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
         busy.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        busy.bind(("127.0.0.1", tcp + 10))                       # vehicle 2's TCP port
+        busy.bind(("127.0.0.1", 0))
         busy.listen(1)
-        code, _out, err = swarm(capsys, "--vehicles", "2", "--udp-base", str(udp), "--tcp-base", str(tcp),
+        tcp = busy.getsockname()[1] - 10                          # so that vehicle 2's TCP port is `busy`
+        code, _out, err = swarm(capsys, "--vehicles", "2", "--udp-base", "0", "--tcp-base", str(tcp),
                                 "--param-dir", str(tmp_path / "p"), "--duration", "1")
     assert code == 2 and "Address already in use" in err
     assert not (tmp_path / "p").exists()                          # a failed start saves nothing

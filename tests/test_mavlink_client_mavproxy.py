@@ -1,6 +1,7 @@
 """MAVProxy 1.8.75, headless and scripted as a user would run it against `swarm sim`.
 
-How it runs headless here: `mavproxy.py --master=udpin:127.0.0.1:PORT --no-state` with its stdin a pipe reads
+How it runs headless here: `mavproxy.py --master=udpout:127.0.0.1:PORT --no-state` (PORT: the vehicle's own UDP
+socket; MAVProxy's heartbeat tells the vehicle where to send) with its stdin a pipe reads
 one command per line (no --daemon: daemon mode ignores stdin; --cmd only runs at start-up, before the
 parameters have arrived). It must connect, show the ArduCopter modes, load the parameters (after the MAVFTP
 NAK), `param set`, `wp load` a QGC WPL 110 file and fly it in AUTO. The vehicle's side is checked over a

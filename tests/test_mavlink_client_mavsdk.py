@@ -39,7 +39,8 @@ def test_mavsdk_connect_health_arm_takeoff_offboard_mission_land(sim_process) ->
     sim: SimProcess = sim_process(1, speedup=4)
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
-        assert m.add_any_connection(f"udpin://127.0.0.1:{sim.udp_base}") == mavsdk.ConnectionResult.SUCCESS
+        url = f"udpout://127.0.0.1:{sim.ports[0]['udp']}"       # the vehicle's own socket; MAVSDK heartbeats first
+        assert m.add_any_connection(url) == mavsdk.ConnectionResult.SUCCESS
         system = m.first_autopilot(15.0)
         assert system is not None and system.get_system_id() == 1
         assert system.autopilot_type() == Autopilot.ARDUPILOT          # takes MAVSDK's ArduPilot path

@@ -1,6 +1,8 @@
 """pymavlink scripts as users write them, against `swarm sim` in a subprocess: a full flight (connect, wait
 ready, GUIDED, arm, takeoff to 2 m, velocity setpoints, land, disarm) with mode names from mode_mapping(), and
-several vehicles at once, on their own ports and on one shared `--out` port (PX4 style, told apart by sysid)."""
+several vehicles at once, on their own ports and on one shared `--out` port (PX4 style, told apart by sysid).
+The listening (udpin) scripts bind their port first (port 0, a free one) and the sim is started with
+`--out udp:127.0.0.1:PORT`, so no port is guessed."""
 
 from __future__ import annotations
 
@@ -9,9 +11,11 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from conftest import SimProcess, free_ports
+from conftest import SimProcess
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from swarm_testing.net import udp_listener
 
 
 def recv_until(conn, mtype: str, cond: Callable = lambda m: True, timeout: float = 10.0, sysid: int | None = None):
@@ -75,10 +79,15 @@ def fly_velocity(conn, sysid: int, vel_ned: tuple[float, float, float], seconds:
     return np.array([last.vx, last.vy, last.vz])
 
 
+def listener() -> tuple[mavutil.mavudp, int]:
+    """A plain pymavlink script's `udpin` link, on a free port of its own: (connection, port)."""
+    return udp_listener(source_system=255)
+
+
 def test_pymavlink_full_flight(sim_process) -> None:
-    sim: SimProcess = sim_process(1, speedup=5)
-    conn = mavutil.mavlink_connection(sim.udp(), source_system=255)
+    conn, port = listener()              # the script listens first; the vehicle pushes to it (ArduPilot's 14550)
     try:
+        sim_process(1, speedup=5, extra=["--out", f"udp:127.0.0.1:{port}"])
         hb = conn.wait_heartbeat(timeout=10)
         assert hb is not None and conn.target_system == 1 and hb.get_srcComponent() == 1
         assert conn.flightmode == "STABILIZE"
@@ -106,10 +115,9 @@ def test_pymavlink_full_flight(sim_process) -> None:
 
 
 def test_several_vehicles_own_ports_and_shared_out_port(sim_process) -> None:
-    shared, _ = free_ports(1)
+    hub, shared = listener()
     sim: SimProcess = sim_process(3, speedup=5, extra=["--out", f"udp:127.0.0.1:{shared}"])
-    conns = [mavutil.mavlink_connection(sim.udp(i), source_system=255) for i in range(3)]
-    hub = mavutil.mavlink_connection(f"udpin:127.0.0.1:{shared}", source_system=255)
+    conns = [mavutil.mavlink_connection(sim.tcp(i), source_system=255) for i in range(3)]   # own TCP ports
     try:
         for i, c in enumerate(conns):
             assert c.wait_heartbeat(timeout=10) is not None and c.target_system == i + 1
@@ -160,7 +168,8 @@ def test_several_vehicles_own_ports_and_shared_out_port(sim_process) -> None:
 
 @pytest.mark.parametrize("transport", ["tcp"])
 def test_tcp_server_link(sim_process, transport: str) -> None:
-    """ArduPilot SITL's TCP habit: a GCS connects to 5760 + 10 i and gets the same vehicle."""
+    """ArduPilot SITL's TCP habit: a GCS connects to the vehicle's TCP port (5760 + 10 i by default) and gets
+    the same vehicle."""
     sim: SimProcess = sim_process(2, speedup=5)
     conn = mavutil.mavlink_connection(sim.tcp(1), source_system=255)
     try:

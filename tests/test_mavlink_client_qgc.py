@@ -12,8 +12,10 @@ import time
 from collections import Counter
 
 import pytest
-from conftest import Gcs, SimProcess
+from conftest import Gcs
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from swarm_testing.net import udp_listener
 
 # QGC's APM plugin (APMFirmwarePlugin::initializeStreamRates): Hz per REQUEST_DATA_STREAM group
 QGC_STREAM_RATES = {mav.MAV_DATA_STREAM_RAW_SENSORS: 2, mav.MAV_DATA_STREAM_EXTENDED_STATUS: 2,
@@ -25,8 +27,11 @@ AVAILABLE_MODES, COMPONENT_METADATA = 435, 397
 class Qgc(Gcs):
     """A pymavlink GCS that sends its heartbeat at 1 Hz while it waits, as QGC does."""
 
-    def __init__(self, url: str) -> None:
-        super().__init__(url, sysid=255, compid=190)
+    def __init__(self) -> None:
+        """Listening on a free UDP port of its own (`port`), as QGC listens on 14550."""
+        conn, _port = udp_listener(source_system=255, source_component=190, dialect="ardupilotmega",
+                                   autoreconnect=False)
+        super().__init__(conn, sysid=255, compid=190)
         self._next_hb = 0.0
 
     def recv(self, timeout: float = 0.1):
@@ -38,9 +43,9 @@ class Qgc(Gcs):
 
 
 def test_qgc_connect_sequence(sim_process) -> None:
-    sim: SimProcess = sim_process(1, speedup=3)
-    q = Qgc(sim.udp())
+    q = Qgc()                            # QGC listens (on 14550 at home; here a free port, bound first)
     try:
+        sim_process(1, speedup=3, extra=["--out", f"udp:127.0.0.1:{q.port}"])
         hb = q.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1 and m.get_srcSystem() != 0, timeout=10)
         assert hb and hb.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.type == mav.MAV_TYPE_QUADROTOR
         q.heartbeat()

@@ -151,7 +151,7 @@ def test_params_persist_across_restarts(sim_process, gcs_factory, tmp_path: Path
     g.close()
     assert "WPNAV_SPEED,321" in (pdir / "vehicle1.parm").read_text()
 
-    sim2: SimProcess = sim_process(1, speedup=5, param_dir=pdir, ports=(sim.udp_base, sim.tcp_base))
+    sim2: SimProcess = sim_process(1, speedup=5, param_dir=pdir)
     g2 = gcs_factory(sim2.udp())
     assert g2.wait("HEARTBEAT", timeout=10)
     assert read_param(g2, "WPNAV_SPEED") == 321.0 and read_param(g2, "FS_GCS_ENABLE") == 1.0

@@ -8,13 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_ports
 from mcap.reader import make_reader
 from udp_relay import UdpRelay
 
 from ground_station.cooperative import fly_swap
 from ground_station.flightlog import info
-from ground_station.station import GroundStation, sitl_urls
+from ground_station.station import GroundStation
 from rl_agents.policy import load_policy, scripted_baseline
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,7 +36,7 @@ def test_trained_swap_policy_flies_four_vehicles_over_mavlink(sim_process, tmp_p
     sim = sim_process(4, speedup=4)
     policy = load_policy(SWAP_4, task="swap")
     log = tmp_path / "swap.mcap"
-    with GroundStation(sitl_urls(4, sim.udp_base), log, {"task": "swap"}) as gs:
+    with GroundStation(sim.urls("udp"), log, {"task": "swap"}) as gs:
         result, landed = fly_swap(gs, policy, seed=3, timeout_sim_s=40)
     assert result.success, result
     assert landed
@@ -68,7 +67,7 @@ def test_vehicle_killed_mid_mission_others_continue(sim_process, tmp_path: Path)
                 planner.vehicles[2].command(400, [0, 21196])
             original()
         planner.tick = tick
-    with GroundStation(sitl_urls(3, sim.udp_base), log) as gs:
+    with GroundStation(sim.urls("udp"), log) as gs:
         result, landed = fly_swap(gs, policy, seed=1, timeout_sim_s=40, planner_hook=kill_vehicle_3_after_a_second)
         survivors_at_goal = [np.linalg.norm(v.state.pos_enu_m[:2]) for v in gs.vehicles[:2]]
     assert list(result.failed) == [3] and "left GUIDED/armed" in result.failed[3]
@@ -84,9 +83,8 @@ def test_lossy_link_ends_in_success_or_a_clean_logged_abort(sim_process, tmp_pat
     relays, urls = [], {}
     try:
         for i in range(2):
-            port, _ = free_ports(1)
-            relays.append(UdpRelay(sim.udp_base + 10 * i, port, loss=0.10, seed=i))
-            urls[i + 1] = f"udpin:127.0.0.1:{port}"
+            relays.append(UdpRelay(("127.0.0.1", sim.ports[i]["udp"]), loss=0.10, seed=i))
+            urls[i + 1] = relays[-1].url
         log = tmp_path / "lossy.mcap"
         with GroundStation(urls, log) as gs:
             result, landed = fly_swap(gs, scripted_baseline("swap", 2), seed=2, timeout_sim_s=40)
@@ -126,7 +124,7 @@ def test_safety_layer_never_puts_bad_actions_on_the_wire(sim_process, tmp_path: 
                 sent.append(np.asarray(vel, dtype=float))
                 _orig(vel)
             v.send_velocity = spy
-    with GroundStation(sitl_urls(2, sim.udp_base), tmp_path / "safety.mcap") as gs:
+    with GroundStation(sim.urls("udp"), tmp_path / "safety.mcap") as gs:
         result, landed = fly_swap(gs, policy, seed=0, timeout_sim_s=30, planner_hook=poison)
     assert result.overrides["bad_action"] > 0
     assert sent and all(np.all(np.isfinite(v)) and np.linalg.norm(v[:2]) <= 1.0 + 1e-6 for v in sent)
@@ -149,7 +147,7 @@ def test_source_seek_policy_flies_the_room_on_its_range_finders_over_mavlink(sim
     goal = np.array([[-1.0, -1.5, 1.0]])
     log = tmp_path / "seek.mcap"
     seen: list[np.ndarray] = []
-    with GroundStation(sitl_urls(1, sim.udp_base), log) as gs:
+    with GroundStation(sim.urls("udp"), log) as gs:
         v = gs.vehicles[0]
         gs.wait_ready(timeout_sim_s=60)
         v.set_mode("GUIDED")

@@ -96,7 +96,10 @@ class UdpLink:
     def __init__(self, bind_host: str, push_targets: list[Address], bind_port: int = 0,
                  peer_timeout_s: float = UDP_PEER_TIMEOUT_S) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if bind_port:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # a free port (0) without SO_REUSEADDR: on Linux a port-0 bind with it may be handed a port another
+        # SO_REUSEADDR socket holds, and two sockets on one UDP port split its datagrams
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((bind_host, bind_port))
         self.sock.setblocking(False)
