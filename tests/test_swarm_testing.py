@@ -306,3 +306,24 @@ def test_installed_wheel_registers_the_pytest_plugin(tmp_path: Path) -> None:
                              cwd=project, env=env, capture_output=True, text=True, timeout=600)
         assert run.returncode == 0, run.stdout + run.stderr
         assert "1 passed" in run.stdout
+
+
+def test_fly_ports_file_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from swarm_cli.fly_cmd import urls_from_ports_file
+    from swarm_cli.main import main as swarm_main
+    missing = tmp_path / "none.json"
+    assert swarm_main(["fly", str(REPO / "missions" / "formation.yaml"), "--ports-file", str(missing),
+                       "--log", str(tmp_path / "x.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert f"{missing}: ports file not found" in err and "Traceback" not in err
+    assert not (tmp_path / "x.mcap").exists()
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    with pytest.raises(ValueError, match=r"bad.json: not a swarm sim ports file"):
+        urls_from_ports_file(bad, [1])
+    two = tmp_path / "two.json"
+    two.write_text(json.dumps({"vehicles": [{"sysid": 1, "host": "127.0.0.1", "tcp": 4001},
+                                            {"sysid": 2, "host": "0.0.0.0", "tcp": 4002}]}))
+    with pytest.raises(ValueError, match=r"two.json: no vehicle with sysid 3 \(the sim has \[1, 2\]\)"):
+        urls_from_ports_file(two, [1, 2, 3])
+    assert urls_from_ports_file(two, [1, 2]) == {1: "tcp:127.0.0.1:4001", 2: "tcp:127.0.0.1:4002"}
