@@ -3,7 +3,9 @@
 One process, one lockstep loop: physics and autopilots step on the sim clock; between ticks the
 loop waits on all sockets (so commands are answered at once) until the tick's wall-clock deadline
 (`speedup` = sim seconds per wall second; 0 = as fast as possible), reading each within its receive
-budget per tick (sitl_runner.link_poller), so no peer can hold the loop up.
+budget per tick (sitl_runner.link_poller), so no peer can hold the loop up. A loop that falls behind runs
+ticks back to back, but makes up at most MAX_CATCH_UP_S of lag (ArduPilot SITL caps its sleep debt at
+100 ms the same way): after a stall, wall-clock clients do not see seconds of sim time pass in a burst.
 
 Every socket is bound by the server itself (port 0 picks a free one) and reported by `ports()`, so a
 caller never has to guess a free port. Another thread (a test, `swarm_testing.SwarmSim`, the control
@@ -47,6 +49,7 @@ PARAM_SAVE_INTERVAL_S = 1.0     # wall seconds between saves of a changed parame
 PACES = ("wall", "client")
 HEARTBEAT_ID = 0
 PAUSED_POLL_S = 0.1             # longest wait on the sockets while paused (the wake-up socket cuts it short)
+MAX_CATCH_UP_S = 0.1            # after a stall, at most this much wall-clock lag is made up by running fast
 
 
 class ParamDirError(OSError):
@@ -451,7 +454,13 @@ class SwarmServer:
                     self._wait_paused()
                     anchor_wall, anchor_tick = time.perf_counter(), self.stats.ticks
                     continue
-                self._tick(anchor_wall + (self.stats.ticks - anchor_tick + 1) * period, period)
+                deadline = anchor_wall + (self.stats.ticks - anchor_tick + 1) * period
+                if period > 0:
+                    behind = time.perf_counter() - deadline
+                    if behind > MAX_CATCH_UP_S:        # forget lag beyond that, as ArduPilot's sleep debt does
+                        anchor_wall += behind - MAX_CATCH_UP_S
+                        deadline += behind - MAX_CATCH_UP_S
+                self._tick(deadline, period)
         finally:
             with self._cond:
                 self.running = False

@@ -10,6 +10,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 import zipfile
 from pathlib import Path
@@ -327,3 +328,21 @@ def test_fly_ports_file_errors_are_one_line(tmp_path: Path, capsys: pytest.Captu
     with pytest.raises(ValueError, match=r"two.json: no vehicle with sysid 3 \(the sim has \[1, 2\]\)"):
         urls_from_ports_file(two, [1, 2, 3])
     assert urls_from_ports_file(two, [1, 2]) == {1: "tcp:127.0.0.1:4001", 2: "tcp:127.0.0.1:4002"}
+
+
+def test_a_stalled_loop_does_not_burst_to_catch_up() -> None:
+    """After a 1 s stall at 1x the loop makes up at most 0.1 s (ArduPilot's sleep-debt floor), so a client on
+    the wall clock never sees a second of sim time go by in a flash."""
+    with SwarmSim(1, speedup=1) as sim:
+        sim.run_for(0.2)
+        stalled = threading.Event()
+
+        def stall() -> None:
+            time.sleep(1.0)
+            stalled.set()
+        sim.server.call_soon(stall)
+        assert stalled.wait(10)
+        t0, w0 = sim.sim_time_s, time.monotonic()
+        time.sleep(0.5)
+        gained = sim.sim_time_s - t0
+        assert gained < (time.monotonic() - w0) + 0.1 + 0.15, gained      # not ~1.5 s
