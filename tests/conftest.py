@@ -36,6 +36,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.modes import LandedState, Mode, VehicleAutopilot
 from sitl_runner.server import SimConfig, SwarmServer
+from swarm_testing.net import udp_listener
 
 mavutil.set_dialect("ardupilotmega")
 
@@ -408,6 +409,14 @@ class Gcs:
 
     def close(self) -> None:
         self.conn.close()
+
+
+def listening_gcs(sysid: int = 255, compid: int = 190, target: int = 1) -> tuple[Gcs, int]:
+    """A Gcs that listens (udpin) on a free UDP port of its own, bound before a sim is told to push there
+    (`--out udp:127.0.0.1:PORT`): (gcs, port)."""
+    conn, port = udp_listener(source_system=sysid, source_component=compid, dialect="ardupilotmega",
+                              autoreconnect=False)
+    return Gcs(conn, sysid, compid, target), port
 
 
 @pytest.fixture

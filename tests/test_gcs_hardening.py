@@ -18,7 +18,7 @@ import threading
 import time
 from pathlib import Path
 
-from conftest import REPO, free_ports, wait_until
+from conftest import REPO, wait_until
 from mcap.reader import make_reader
 
 from ground_station.flightlog import info, recover
@@ -101,8 +101,8 @@ def _stop(server: SwarmServer, thread: threading.Thread) -> None:
 
 
 def test_tcp_link_reconnects_with_back_off_when_the_vehicle_comes_back(caplog, capfd) -> None:
-    udp, tcp = free_ports(1)
-    server, thread = _server(udp, tcp)
+    server, thread = _server(0, 0)                   # a free TCP port; the vehicle comes back on it below
+    tcp = server.ports()[0].tcp_port
     caplog.set_level(logging.INFO, logger="swarm.gcs")
     url = f"tcp:127.0.0.1:{tcp}"
     with GroundStation({1: url}, request_streams=False) as gs:
@@ -115,7 +115,7 @@ def test_tcp_link_reconnects_with_back_off_when_the_vehicle_comes_back(caplog, c
         assert wait_until(lambda: link.reconnect_attempts >= 3, 6.0)
         assert time.monotonic() - lost_at >= 7 * RECONNECT_FIRST_S - 0.1
         assert link.reconnect_attempts == 3
-        server, thread = _server(udp, tcp)           # the vehicle comes back on the same port
+        server, thread = _server(0, tcp)             # the vehicle comes back on the same port
         try:
             heard = link.state.heartbeat_wall_s
             assert wait_until(lambda: not link.lost and link.state.heartbeat_wall_s > heard, 15.0)
@@ -184,8 +184,7 @@ def test_full_disk_during_a_flight_keeps_the_flight_and_its_summary(threaded_sim
     mission = tmp_path / "fulldisk.yaml"
     mission.write_text(textwrap.dedent(f"""
         name: fulldisk
-        vehicles: 1
-        udp_base: {sim.udp_base}
+        urls: {{1: "{sim.tcp(0)}"}}
         steps:
           - wait_ready: {{}}
           - arm: {{}}

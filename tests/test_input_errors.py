@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from conftest import REPO, free_ports
+from conftest import REPO
 from udp_relay import UdpRelay
 
 from ground_station.mission_file import load_mission_file
@@ -112,8 +112,7 @@ def test_sim_data_file_not_utf8_names_the_file(capsys, tmp_path: Path, option: s
     """Scenario and vehicle-model YAML and the .parm file: used to print only "'utf-8' codec can't decode..."."""
     path = tmp_path / ("bad.parm" if option == "--params" else "bad.yaml")
     path.write_bytes(b"# a comment\n" + NOT_UTF8)
-    udp, tcp = free_ports(1)
-    code, out, err = run_swarm(capsys, "sim", option, str(path), "--udp-base", str(udp), "--tcp-base", str(tcp),
+    code, out, err = run_swarm(capsys, "sim", option, str(path), "--udp-base", "0", "--tcp-base", "0",
                                "--param-dir", "", "--duration", "0.1")
     assert code == 2
     where = f"{path}:2: not UTF-8 text" if option == "--params" else f"{path}: <file>: not UTF-8 text (line 2,"
@@ -133,9 +132,8 @@ def test_bad_yaml_error_is_one_line_with_its_position(capsys, tmp_path: Path, bo
     assert_one_line_error(err, str(mission), "not valid YAML", where)
     scenario = tmp_path / "scenario.yaml"
     scenario.write_text(body)
-    udp, tcp = free_ports(1)
-    code, _out, err = run_swarm(capsys, "sim", "--scenario", str(scenario), "--udp-base", str(udp), "--tcp-base",
-                                str(tcp), "--param-dir", "", "--duration", "0.1")
+    code, _out, err = run_swarm(capsys, "sim", "--scenario", str(scenario), "--udp-base", "0", "--tcp-base",
+                                "0", "--param-dir", "", "--duration", "0.1")
     assert code == 2
     assert_one_line_error(err, str(scenario), "not valid YAML", where)
 
@@ -145,9 +143,8 @@ def test_param_dir_under_a_regular_file_is_refused_at_start(capsys, tmp_path: Pa
     """Used to start, then end with `[Errno 20] Not a directory` at the first save (or at shutdown)."""
     (tmp_path / "state").write_text("a file, not a directory\n")
     pdir = tmp_path / "state" / "params"
-    udp, tcp = free_ports(1)
-    code, out, err = run_swarm(capsys, "sim", "--param-dir", str(pdir), "--udp-base", str(udp), "--tcp-base",
-                               str(tcp), "--duration", "0.1")
+    code, out, err = run_swarm(capsys, "sim", "--param-dir", str(pdir), "--udp-base", "0", "--tcp-base",
+                               "0", "--duration", "0.1")
     assert code == 2
     assert_one_line_error(err, f"parameter directory {pdir}: cannot write there: Not a directory")
     assert "sysid" not in out                       # the sim never started
@@ -156,9 +153,8 @@ def test_param_dir_under_a_regular_file_is_refused_at_start(capsys, tmp_path: Pa
 def test_param_dir_on_a_full_disk_is_refused_at_start(tmp_path: Path) -> None:
     """RLIMIT_FSIZE 0 (no file may grow: EFBIG, as a full disk refuses writes) in a `swarm sim` subprocess."""
     pdir = tmp_path / "params"
-    udp, tcp = free_ports(1)
-    cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--param-dir", str(pdir), "--udp-base", str(udp),
-           "--tcp-base", str(tcp), "--duration", "0.5"]
+    cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--param-dir", str(pdir), "--udp-base", "0",
+           "--tcp-base", "0", "--duration", "0.5"]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120,
                           preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0)),
                           env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"})
@@ -199,12 +195,11 @@ def test_failed_hold_blames_only_the_vehicle_that_failed(sim_process, tmp_path: 
     from ground_station.station import GroundStation
 
     sim = sim_process(2, speedup=4)
-    gcs_port, _ = free_ports(1)
-    relay = UdpRelay(sim.udp_base + 10, gcs_port)
+    relay = UdpRelay(("127.0.0.1", sim.ports[1]["udp"]))      # vehicle 2 reaches us only through the relay
     mission = tmp_path / "mission.yaml"
     mission.write_text(f"""
 name: hold-loss
-urls: {{1: "udpin:127.0.0.1:{sim.udp_base}", 2: "udpin:127.0.0.1:{gcs_port}"}}
+urls: {{1: "{sim.udp(0)}", 2: "{relay.url}"}}
 on_failure: land_that_one
 steps:
   - wait_ready: {{}}

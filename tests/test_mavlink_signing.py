@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import Gcs, Loop, ThreadedSim, free_ports, wait_until
+from conftest import Gcs, Loop, ThreadedSim, wait_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from test_mavlink_client_mavproxy import MAVPROXY, MavProxy
 
@@ -163,13 +163,12 @@ def test_bad_key_files_are_refused_naming_the_file(tmp_path: Path, content: str 
 def test_all_zero_key_is_a_start_up_error(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
     keyfile = tmp_path / "zero.key"
     keyfile.write_text("0" * 64 + "\n")
-    udp, tcp = free_ports(1)
-    code = main(["sim", "--signing-key", str(keyfile), "--udp-base", str(udp), "--tcp-base", str(tcp),
+    code = main(["sim", "--signing-key", str(keyfile), "--udp-base", "0", "--tcp-base", "0",
                  "--param-dir", "", "--duration", "1"])
     err = capsys.readouterr().err
     assert code == 2 and f"{keyfile}: the key is all zero" in err and "Traceback" not in err
     with pytest.raises(SigningKeyError):                       # and the same for a key given in code
-        SwarmServer(SimConfig(vehicles=1, speedup=0, udp_base=udp, tcp_base=0, param_dir=None,
+        SwarmServer(SimConfig(vehicles=1, speedup=0, udp_base=0, tcp_base=0, param_dir=None,
                               signing_key=bytes(32)))
 
 
@@ -273,7 +272,7 @@ def test_replay_on_another_link_refused(threaded_sim, senders) -> None:
     assert param_becomes(sim, "RTL_ALT", 900)
     gcs.param_set("RTL_ALT", 1500)
     assert param_becomes(sim, "RTL_ALT", 1500)
-    with socket.create_connection(("127.0.0.1", sim.tcp_base), timeout=5) as tcp:
+    with socket.create_connection(("127.0.0.1", sim.ports[0].tcp_port), timeout=5) as tcp:
         tcp.sendall(captured)
         assert dropped(sim, "replay")
     assert sim.server.endpoints[0].ap.params["RTL_ALT"] == 1500
@@ -370,9 +369,8 @@ def test_bad_signing_state_file_is_a_start_up_error(tmp_path: Path) -> None:
     pdir = tmp_path / "params"
     pdir.mkdir()
     (pdir / "vehicle1.signing.json").write_text("{not json")
-    udp, _ = free_ports(1)
     with pytest.raises(SigningKeyError, match="vehicle1.signing.json: unreadable signing state"):
-        SwarmServer(SimConfig(vehicles=1, speedup=0, udp_base=udp, tcp_base=0, param_dir=str(pdir),
+        SwarmServer(SimConfig(vehicles=1, speedup=0, udp_base=0, tcp_base=0, param_dir=str(pdir),
                               signing_key=KEY))
 
 

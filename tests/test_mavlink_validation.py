@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import REPO, Gcs, ThreadedSim, free_ports, wait_until
+from conftest import REPO, Gcs, ThreadedSim, listening_gcs, wait_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 MISSION, FENCE = mav.MAV_MISSION_TYPE_MISSION, mav.MAV_MISSION_TYPE_FENCE
@@ -195,9 +195,9 @@ def test_param_save_file_too_large_keeps_the_vehicle_flying(tmp_path: Path) -> N
     """RLIMIT_FSIZE of 512 bytes: the start-up check writes a few bytes, the .parm file (~1.5 kB) then fails
     with EFBIG ([Errno 27] File too large), which used to end `swarm sim`."""
     pdir = tmp_path / "params"
-    udp, tcp = free_ports(1)
-    cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--speedup", "5", "--udp-base", str(udp),
-           "--tcp-base", str(tcp), "--param-dir", str(pdir)]
+    g, port = listening_gcs()                      # listening first, on a port of its own; the sim pushes there
+    cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--speedup", "5", "--udp-base", "0", "--tcp-base", "0",
+           "--out", f"udp:127.0.0.1:{port}", "--param-dir", str(pdir)]
 
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_FSIZE, (512, 512))
@@ -207,7 +207,6 @@ def test_param_save_file_too_large_keeps_the_vehicle_flying(tmp_path: Path) -> N
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(ln.rstrip("\n") for ln in proc.stdout), daemon=True)
     reader.start()
-    g = Gcs(f"udpin:127.0.0.1:{udp}")
     try:
         assert g.wait("HEARTBEAT", timeout=30) is not None, "\n".join(lines)
         _take_off(g)
