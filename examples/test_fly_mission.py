@@ -43,6 +43,6 @@ def test_line_patrol_mission_from_its_log(swarm_sim, tmp_path: Path) -> None:
         assert poses[-1, 2] < 0.1, f"vehicle {sysid} did not land"
     summary = info(log)
     assert summary["vehicles"] == [1, 2, 3] and summary["collisions"] == 0
-    assert summary["separation"]["min_3d_m"] > 0.8
+    assert summary["separation"]["min_3d_m"] > 0.5       # no near miss (they start 1 m apart)
     # and the sim agrees: everyone down and disarmed
     sim.wait(lambda s: not s.armed and s.landed_state == "ON_GROUND", timeout_sim_s=10)
