@@ -10,6 +10,7 @@ from pathlib import Path
 from ground_station.mission_file import load_mission_file
 from ground_station.mission_runner import MissionRunner
 from ground_station.station import GroundStation
+from swarm_cli.errors import UserError
 from swarm_cli.live_view import add_foxglove_argument, live_view
 
 EXIT_SUCCESS, EXIT_MISSION_FAILED = 0, 1
@@ -43,18 +44,18 @@ def default_log_path(name: str) -> Path:
 
 
 def urls_from_ports_file(path: str | Path, sysids: list[int]) -> dict[int, str]:
-    """{sysid: tcp URL} for `sysids` from a `swarm sim --ports-file` JSON file; ValueError names what is wrong."""
+    """{sysid: tcp URL} for `sysids` from a `swarm sim --ports-file` JSON file; UserError names what is wrong."""
     path = Path(path)
     try:
         report = json.loads(path.read_text())
         listed = {int(v["sysid"]): (str(v["host"]), int(v["tcp"])) for v in report["vehicles"]}
     except FileNotFoundError:
-        raise ValueError(f"{path}: ports file not found (is `swarm sim --ports-file {path}` running?)") from None
+        raise UserError(f"{path}: ports file not found (is `swarm sim --ports-file {path}` running?)") from None
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: not a swarm sim ports file: {exc!r}") from None
+        raise UserError(f"{path}: not a swarm sim ports file: {exc!r}") from None
     missing = [s for s in sysids if s not in listed]
     if missing:
-        raise ValueError(f"{path}: no vehicle with sysid {missing[0]} (the sim has {sorted(listed)})")
+        raise UserError(f"{path}: no vehicle with sysid {missing[0]} (the sim has {sorted(listed)})")
     return {s: f"tcp:{'127.0.0.1' if listed[s][0] == '0.0.0.0' else listed[s][0]}:{listed[s][1]}" for s in sysids}
 
 

@@ -10,10 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import free_ports
-
 ROOT = Path(__file__).resolve().parents[1]
-OURS = ("frames", "sitl", "autopilot", "sitl_runner", "rl_agents", "ground_station", "swarm_cli")
+OURS = ("frames", "sitl", "autopilot", "sitl_runner", "rl_agents", "ground_station", "swarm_cli", "swarm_testing")
 HEAVY = ("pybullet", "torch")
 
 # module -> packages (ours or heavy) it may load; anything else of OURS + HEAVY is a layer violation
@@ -27,6 +25,9 @@ ALLOWED = {
     "ground_station.flightlog.foxglove_live": {"ground_station"},
     "ground_station.station": {"ground_station", "frames"},
     "ground_station.mission_runner": {"ground_station", "frames"},
+    # loaded by every pytest run once the package is installed (its pytest11 entry point): nothing heavy
+    "swarm_testing.pytest_plugin": {"swarm_testing"},
+    "swarm_testing": {"swarm_testing", "sitl_runner", "sitl", "autopilot", "ground_station", "frames", "pybullet"},
 }
 
 
@@ -44,10 +45,9 @@ def test_layer_imports(module: str) -> None:
 
 
 def test_swarm_sim_never_imports_torch(tmp_path: Path) -> None:
-    udp, tcp = free_ports(1)
-    code = (f"from swarm_cli.main import main\n"
-            f"assert main(['sim', '--vehicles', '1', '--duration', '1', '--speedup', '0', '--param-dir', '',"
-            f" '--udp-base', '{udp}', '--tcp-base', '{tcp}']) == 0")
+    code = ("from swarm_cli.main import main\n"
+            "assert main(['sim', '--vehicles', '1', '--duration', '1', '--speedup', '0', '--param-dir', '',"
+            " '--udp-base', '0', '--tcp-base', '0']) == 0")
     loaded = _loaded(code)
     assert "torch" not in loaded and "rl_agents" not in loaded and "ground_station" not in loaded, loaded
 

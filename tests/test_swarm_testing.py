@@ -310,6 +310,7 @@ def test_installed_wheel_registers_the_pytest_plugin(tmp_path: Path) -> None:
 
 
 def test_fly_ports_file_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from swarm_cli.errors import UserError
     from swarm_cli.fly_cmd import urls_from_ports_file
     from swarm_cli.main import main as swarm_main
     missing = tmp_path / "none.json"
@@ -320,12 +321,12 @@ def test_fly_ports_file_errors_are_one_line(tmp_path: Path, capsys: pytest.Captu
     assert not (tmp_path / "x.mcap").exists()
     bad = tmp_path / "bad.json"
     bad.write_text("{")
-    with pytest.raises(ValueError, match=r"bad.json: not a swarm sim ports file"):
+    with pytest.raises(UserError, match=r"bad.json: not a swarm sim ports file"):
         urls_from_ports_file(bad, [1])
     two = tmp_path / "two.json"
     two.write_text(json.dumps({"vehicles": [{"sysid": 1, "host": "127.0.0.1", "tcp": 4001},
                                             {"sysid": 2, "host": "0.0.0.0", "tcp": 4002}]}))
-    with pytest.raises(ValueError, match=r"two.json: no vehicle with sysid 3 \(the sim has \[1, 2\]\)"):
+    with pytest.raises(UserError, match=r"two.json: no vehicle with sysid 3 \(the sim has \[1, 2\]\)"):
         urls_from_ports_file(two, [1, 2, 3])
     assert urls_from_ports_file(two, [1, 2]) == {1: "tcp:127.0.0.1:4001", 2: "tcp:127.0.0.1:4002"}
 
