@@ -29,7 +29,7 @@ from sitl_runner.server import SimConfig, SwarmServer
 from swarm_testing.tap import StateTap, StatusText
 
 WAIT_STEP_SIM_S = 0.02          # a paused sim is advanced this much between checks of a wait() predicate
-STALL_WALL_S = 30.0             # a running sim whose clock stands still this long (wall) has failed
+STALL_WALL_S = 60.0             # a running sim whose clock stands still this long (wall) has failed
 
 
 class SimError(RuntimeError):
@@ -99,7 +99,7 @@ class SwarmSim:
                  params: Mapping | None = None, speedup: float = 1.0, pace: str = "wall", *,
                  sysid_base: int = 1, udp_out: Iterable[tuple[str, int] | int] = (), sensors: str | None = None,
                  signing_key: bytes | None = None, physics_hz: float = 240.0,
-                 ready_timeout_wall_s: float = 30.0) -> None:
+                 ready_timeout_wall_s: float = 120.0) -> None:
         if not 1 <= vehicles <= 64:
             raise ValueError(f"vehicles must be 1..64, got {vehicles}")
         if speedup < 0:
@@ -136,14 +136,17 @@ class SwarmSim:
                 self.tap.cond.notify_all()
 
     def _wait_ready(self, timeout_wall_s: float) -> None:
-        """The loop runs and every vehicle has sent its first HEARTBEAT."""
+        """The loop runs and every vehicle has sent its first HEARTBEAT; unless paused, the first tick has run
+        too (numba compiles there on a cold cache, which can take a minute on a loaded machine: it belongs to
+        start-up, not to the test's first wait)."""
         deadline = time.monotonic() + timeout_wall_s
         with self.tap.cond:
-            while not all(self.tap.heartbeats(s) for s in self.sysids):
+            while not (all(self.tap.heartbeats(s) for s in self.sysids)
+                       and (self.server.paused or self.server.stats.ticks > 0)):
                 self._raise_if_dead()
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    raise SimError(f"the sim sent no HEARTBEAT within {timeout_wall_s} wall s")
+                    raise SimError(f"the sim was not ready (first HEARTBEAT and tick) within {timeout_wall_s} wall s")
                 self.tap.cond.wait(min(remaining, 0.1))
 
     # ---- what a test reads ------------------------------------------------------------------------

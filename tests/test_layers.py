@@ -27,7 +27,8 @@ ALLOWED = {
     "ground_station.mission_runner": {"ground_station", "frames"},
     # loaded by every pytest run once the package is installed (its pytest11 entry point): nothing heavy
     "swarm_testing.pytest_plugin": {"swarm_testing"},
-    "swarm_testing": {"swarm_testing", "sitl_runner", "sitl", "autopilot", "ground_station", "frames", "pybullet"},
+    "swarm_testing.sim": {"swarm_testing", "sitl_runner", "sitl", "autopilot", "ground_station", "frames",
+                          "pybullet"},
 }
 
 
