@@ -97,7 +97,14 @@ def test_mavproxy_headless_params_modes_and_auto_mission(sim_process, gcs_factor
         mp.send("param set WPNAV_SPEED 150")
         echo = observer.wait("PARAM_VALUE", lambda m: m.param_id == "WPNAV_SPEED" and m.param_index == 65535, 5)
         assert echo is not None and echo.param_value == 150.0             # the vehicle stored and echoed it
-        mp.expect(r"WPNAV_SPEED\s+150", 5, mp.send("param show WPNAV_SPEED"))
+        show_deadline = time.monotonic() + 10         # MAVProxy takes the echo into its cache on its own thread:
+        while True:                                    # ask until it shows it (a single ask raced under load)
+            try:
+                mp.expect(r"WPNAV_SPEED\s+150", 1, mp.send("param show WPNAV_SPEED"))
+                break
+            except AssertionError:
+                if time.monotonic() > show_deadline:
+                    raise
 
         mark = mp.send(f"wp load {WPL}")
         mp.expect(r"Loaded 5 waypoints", 10, mark)

@@ -176,7 +176,9 @@ def _flood_and_check(g: Gcs, reason: str) -> None:
     echo = _param_set(g, "WPNAV_SPEED", 300.0)
     assert echo is not None and echo.param_value == 300.0
     first = [m for m in g.seen if m.get_type() == "STATUSTEXT" and m.text.startswith("Params not saved")]
-    warnings = first + _save_warnings(g, 1.0)
+    # saves run at most once a wall second (PARAM_SAVE_INTERVAL_S), so the warning can come up to 1 s after
+    # the echo; a 1.0 s window raced with it on a loaded machine
+    warnings = first + _save_warnings(g, 2.5)
     assert [(m.severity, m.text) for m in warnings] == [(mav.MAV_SEVERITY_WARNING, f"Params not saved: {reason}")]
     for k in range(30):                                # at least two more save attempts (one per wall second)
         g.mav.param_set_send(1, 1, b"WPNAV_SPEED", 310.0 + k, REAL32)
