@@ -272,6 +272,11 @@ class SimProcess:
     def tcp(self, i: int = 0) -> str:
         return f"tcp:127.0.0.1:{self.ports[i]['tcp']}"
 
+    def write_ports_file(self, path: Path) -> Path:
+        """The ports as `swarm sim --ports-file` writes them (for `swarm fly --ports-file`)."""
+        path.write_text(json.dumps(self.report))
+        return path
+
     def urls(self, kind: str = "tcp") -> dict[int, str]:
         """{sysid: URL} of every vehicle, for a GroundStation or a mission file."""
         url = self.tcp if kind == "tcp" else self.udp

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import REPO, SimProcess, free_ports, wait_until
+from conftest import REPO, SimProcess, wait_until
 from foxglove_client import FoxgloveClient
 from mcap.reader import make_reader
 from pymavlink import mavutil
@@ -94,8 +94,8 @@ def test_fly_serves_the_ground_stations_view_on_the_logs_topics(sim_process, tmp
     schemas byte for byte, including the mission's setpoints and the vehicle's texts."""
     sim: SimProcess = sim_process(1, speedup=5)
     log = tmp_path / "hop.mcap"
-    fly = subprocess.Popen([sys.executable, "-m", "swarm_cli.main", "fly", str(_mission(tmp_path)), "--udp-base",
-                            str(sim.udp_base), "--log", str(log), "--foxglove", "0"],
+    fly = subprocess.Popen([sys.executable, "-m", "swarm_cli.main", "fly", str(_mission(tmp_path)), "--ports-file",
+                            str(sim.write_ports_file(tmp_path / "ports.json")), "--log", str(log), "--foxglove", "0"],
                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(ln.rstrip() for ln in fly.stdout), daemon=True)
@@ -180,7 +180,7 @@ def test_sim_publishes_at_30_hz_of_sim_time_to_a_client_that_does_not_read() -> 
     """The sim's side: 5 s of sim time as fast as it goes, with no wall-clock limit, is 151 publishes (one
     at attach, then every 8th 240 Hz tick: 30 Hz) of 4 transforms and poses, with the 4 fixes in every 6th
     (5 Hz), and the loop finishes."""
-    server = SwarmServer(SimConfig(vehicles=4, speedup=0, tcp_base=0, udp_base=free_ports(4)[0], param_dir=None))
+    server = SwarmServer(SimConfig(vehicles=4, speedup=0, tcp_base=0, udp_base=0, param_dir=None))
     try:
         with FoxgloveLiveView(0, max_rate_hz=None) as view:
             server.live_feed = LiveFeed(server, view, max_wall_hz=None)
@@ -207,7 +207,7 @@ def test_port_in_use_and_missing_sdk_are_one_line_errors(monkeypatch, capsys) ->
         held.listen()
         port = held.getsockname()[1]
         assert main(["sim", "--foxglove", str(port), "--duration", "0.1", "--param-dir", "", "--udp-base",
-                     str(free_ports(1)[0]), "--tcp-base", "0"]) == 2
+                     "0", "--tcp-base", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("swarm sim: error: Foxglove live view: cannot listen on 127.0.0.1:") and "\n" not in err
     monkeypatch.setitem(sys.modules, "foxglove", None)                # as if foxglove-sdk were not installed
@@ -242,7 +242,7 @@ def test_log_and_live_view_build_the_same_records(tmp_path: Path) -> None:
 def test_a_sink_that_fails_is_dropped_and_the_sim_flies_on(tmp_path: Path, caplog) -> None:
     """Any RecordSink can take the sim's feed, the MCAP writer too; once it raises (here: closed under the
     feed) it is logged once and dropped, and the loop runs on."""
-    server = SwarmServer(SimConfig(vehicles=2, speedup=0, tcp_base=0, udp_base=free_ports(2)[0], param_dir=None))
+    server = SwarmServer(SimConfig(vehicles=2, speedup=0, tcp_base=0, udp_base=0, param_dir=None))
     try:
         writer = FlightLogWriter(tmp_path / "truth.mcap", {"source": "swarm sim live feed"})
         feed = server.attach_live_view(writer)

@@ -11,7 +11,7 @@ import threading
 import time
 
 import pytest
-from conftest import Gcs, SimProcess, ThreadedSim, wait_until
+from conftest import Gcs, SimProcess, ThreadedSim, listening_gcs, wait_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.mavlink.links import RX_CHUNK_BYTES, TCP_MAX_CLIENTS, UDP_MAX_DATAGRAM, RxBudget, TcpServerLink, UdpLink
@@ -81,7 +81,7 @@ def test_flood_on_one_vehicle_slows_only_that_link(sim_process, gcs_factory, kin
     v1: Gcs = gcs_factory(sim.udp(0) if kind == "tcp" else sim.tcp(0), target=1)
     assert v1.wait("HEARTBEAT", timeout=15) and v2.wait("HEARTBEAT", timeout=15)
     if kind == "tcp":
-        flood = Flood("tcp", ("127.0.0.1", sim.tcp_base))
+        flood = Flood("tcp", ("127.0.0.1", sim.ports[0]["tcp"]))
     else:
         udp_push: Gcs = gcs_factory(sim.udp(0), target=1)
         assert udp_push.wait("HEARTBEAT", timeout=5)
@@ -231,14 +231,15 @@ def _served(sock: socket.socket, timeout_s: float) -> bool | None:
 
 def test_tcp_clients_over_the_cap_are_closed_and_the_sim_serves_on(sim_process) -> None:
     sim: SimProcess = sim_process(1, speedup=5)
-    socks = [socket.create_connection(("127.0.0.1", sim.tcp_base), timeout=5) for _ in range(TCP_MAX_CLIENTS + 4)]
+    tcp = ("127.0.0.1", sim.ports[0]["tcp"])
+    socks = [socket.create_connection(tcp, timeout=5) for _ in range(TCP_MAX_CLIENTS + 4)]
     try:
         results = [_served(s, 5.0) for s in socks]
         assert results[:TCP_MAX_CLIENTS] == [True] * TCP_MAX_CLIENTS        # served in the order they came
         assert results[TCP_MAX_CLIENTS:] == [False] * 4                     # closed at once, not left hanging
         for s in socks[:TCP_MAX_CLIENTS]:
             s.close()
-        late = socket.create_connection(("127.0.0.1", sim.tcp_base), timeout=5)
+        late = socket.create_connection(("127.0.0.1", sim.ports[0]["tcp"]), timeout=5)
         socks.append(late)
         assert wait_until(lambda: _served(late, 2.0), 6.0), "a client after the others left is served"
     finally:
@@ -268,7 +269,7 @@ def test_out_of_file_descriptors_the_sim_serves_on(sim_process, gcs_factory) -> 
     assert gcs.wait("HEARTBEAT", timeout=10)
     hard = resource.prlimit(sim.proc.pid, resource.RLIMIT_NOFILE)[1]
     resource.prlimit(sim.proc.pid, resource.RLIMIT_NOFILE, (limit_with_room(sim.proc.pid, 8), hard))
-    socks = [socket.create_connection(("127.0.0.1", sim.tcp_base), timeout=5) for _ in range(14)]
+    socks = [socket.create_connection(("127.0.0.1", sim.ports[0]["tcp"]), timeout=5) for _ in range(14)]
     try:
         time.sleep(1.0)
         assert sim.proc.poll() is None, sim.output
@@ -277,7 +278,7 @@ def test_out_of_file_descriptors_the_sim_serves_on(sim_process, gcs_factory) -> 
         assert sum(m.get_type() == "GLOBAL_POSITION_INT" for m in got) >= 3
         for s in socks:
             s.close()
-        late = socket.create_connection(("127.0.0.1", sim.tcp_base), timeout=5)
+        late = socket.create_connection(("127.0.0.1", sim.ports[0]["tcp"]), timeout=5)
         socks.append(late)
         assert wait_until(lambda: _served(late, 1.0), 6.0), "TCP accepts again once descriptors are free"
     finally:
@@ -293,8 +294,8 @@ def test_out_of_file_descriptors_the_sim_serves_on(sim_process, gcs_factory) -> 
 def test_udp_sender_that_falls_silent_stops_getting_telemetry(gcs_factory) -> None:
     """Before the fix one HEARTBEAT bought telemetry for ever (78 kB in 30 s). The push target is unaffected, and a
     sender that keeps sending keeps getting it."""
-    sim = ThreadedSim(1, speedup=1, udp_peer_timeout_s=1.0)
-    push: Gcs = gcs_factory(sim.udp())
+    push, port = listening_gcs()                  # a push target (bound first, on a port of its own) that never sends
+    sim = ThreadedSim(1, speedup=1, udp_peer_timeout_s=1.0, outs=[("127.0.0.1", port)])
     g = mav.MAVLink(None, srcSystem=255, srcComponent=190)
     hb = g.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(g)
     vehicle = ("127.0.0.1", sim.server.udp[0].port)
@@ -326,3 +327,4 @@ def test_udp_sender_that_falls_silent_stops_getting_telemetry(gcs_factory) -> No
         once.close()
         steady.close()
         sim.close()
+        push.close()
