@@ -48,7 +48,7 @@ def test_sim_serves_moving_transforms_scene_fixes_and_texts(sim_process) -> None
     sim: SimProcess = sim_process(2, speedup=4, extra=["--foxglove", "0", "--scenario", "room"])
     port = wait_until(lambda: _port_from(sim.lines), 10.0)
     assert port, f"no Foxglove URL printed:\n{sim.output}"
-    conn = mavutil.mavlink_connection(sim.udp(0), source_system=255)
+    conn = mavutil.mavlink_connection(sim.tcp(0), source_system=255)
     with FoxgloveClient(f"ws://127.0.0.1:{port}", auto_subscribe=True) as client:
         client.wait_topics({"/vehicle1/tf", "/vehicle2/tf", "/vehicle1/pose", "/vehicle1/fix", "/scene"})
         assert client.server_info["name"] == "swarm-sitl"
