@@ -1,6 +1,7 @@
 """MAVProxy 1.8.75, headless and scripted as a user would run it against `swarm sim`.
 
-How it runs headless here: `mavproxy.py --master=udpin:127.0.0.1:PORT --no-state` with its stdin a pipe reads
+How it runs headless here: `mavproxy.py --master=udpout:127.0.0.1:PORT --no-state` (PORT: the vehicle's own UDP
+socket; MAVProxy's heartbeat tells the vehicle where to send) with its stdin a pipe reads
 one command per line (no --daemon: daemon mode ignores stdin; --cmd only runs at start-up, before the
 parameters have arrived). It must connect, show the ArduCopter modes, load the parameters (after the MAVFTP
 NAK), `param set`, `wp load` a QGC WPL 110 file and fly it in AUTO. The vehicle's side is checked over a
@@ -96,7 +97,14 @@ def test_mavproxy_headless_params_modes_and_auto_mission(sim_process, gcs_factor
         mp.send("param set WPNAV_SPEED 150")
         echo = observer.wait("PARAM_VALUE", lambda m: m.param_id == "WPNAV_SPEED" and m.param_index == 65535, 5)
         assert echo is not None and echo.param_value == 150.0             # the vehicle stored and echoed it
-        mp.expect(r"WPNAV_SPEED\s+150", 5, mp.send("param show WPNAV_SPEED"))
+        show_deadline = time.monotonic() + 10         # MAVProxy takes the echo into its cache on its own thread:
+        while True:                                    # ask until it shows it (a single ask raced under load)
+            try:
+                mp.expect(r"WPNAV_SPEED\s+150", 1, mp.send("param show WPNAV_SPEED"))
+                break
+            except AssertionError:
+                if time.monotonic() > show_deadline:
+                    raise
 
         mark = mp.send(f"wp load {WPL}")
         mp.expect(r"Loaded 5 waypoints", 10, mark)
