@@ -1,0 +1,240 @@
+"""Stable-Baselines3 on the packed world: ``make_vec_env(task, n_envs=64, seed=0, **options)`` -> an SB3 VecEnv.
+
+All ``n_envs`` environments are slots of one PyBullet world (`rl_agents.envs.sim.PackedSim`, through
+`rl_agents.registry.make_vec_env`), stepped together in this process as ``swarm train`` steps them, instead of
+one world per env behind a ``DummyVecEnv`` / ``SubprocVecEnv``::
+
+    from stable_baselines3 import PPO
+    from rl_agents.sb3 import make_vec_env
+    env = make_vec_env("goto", n_envs=64, seed=0, physics_hz=120.0)
+    PPO("MlpPolicy", env, n_steps=64, batch_size=1024).learn(300_000)
+
+SB3's VecEnv contract, as ``DummyVecEnv`` over ``gymnasium.make("swarm/Goto-v0")`` implements it:
+
+* ``step`` returns (obs (n_envs, obs_dim) float32, rewards (n_envs,) float32, dones (n_envs,) bool, infos).
+  A finished env resets at once: its row of obs is the new episode's first observation, and its info holds
+  ``terminal_observation`` (the last observation of the finished episode) and ``TimeLimit.truncated`` (True when
+  the episode ran out of time rather than ended: SB3 then bootstraps its value). Every info has
+  ``TimeLimit.truncated`` and ``is_success`` (False until an episode ends successfully).
+* Episode statistics as SB3's ``Monitor`` writes them: ``info["episode"] = {"r": return, "l": length, "t": wall
+  seconds since the env was made}`` on the last step, so ``rollout/ep_rew_mean`` and ``rollout/success_rate``
+  are logged without a wrapper (``env_is_wrapped(Monitor)`` is True); the task's own figures (success,
+  collisions, time_to_goal_s, ...) are in ``info["metrics"]``.
+* Seeding: ``seed(s)`` (SB3 calls it with the model's seed) takes effect at the next ``reset()``, once, and
+  returns ``[s, s + 1, ...]``. The slots share one world and one random stream, so the world is reseeded with
+  the first of those seeds and every slot's episodes follow from it: the same seed gives the same episodes. The
+  first ``reset()`` without a ``seed()`` call uses ``make_vec_env``'s seed; later unseeded resets go on with the
+  streams. Reset options (``set_options``) are refused: task options are fixed when the world is built.
+* ``render``/``get_images``, ``env_method`` and ``set_attr`` raise ``NotImplementedError`` saying why (headless;
+  no per-env Env objects: slots are episodes of one world). ``get_attr`` reads attributes of this VecEnv
+  (``render_mode``, ``task_name``, ``obs_spec``, ...), the same for every index.
+
+Multi-agent tasks (swap, formation, ...) are flattened: each agent is one SB3 env (a row), agents share the
+policy, and ``n_envs`` must be a multiple of ``n_agents`` (``n_envs / n_agents`` episodes). All agents of an
+episode are done together; an agent that dies earlier observes zeros and earns 0 until its episode ends (the
+"black death" convention of SuperSuit's PettingZoo-to-VecEnv conversion). The centralised critic's global state
+is not passed to SB3 (its algorithms have no CTDE); use ``swarm train`` (MAPPO) for that.
+
+Task names are those of `rl_agents.registry` plus ``goto_motor`` (``goto`` with ``action_level="motor"``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+try:
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn, VecEnvWrapper
+except ImportError as exc:  # the optional extra
+    raise ImportError("rl_agents.sb3 needs Stable-Baselines3: pip install 'swarm-sitl[sb3]' "
+                      "(or pip install stable-baselines3 sb3-contrib)") from exc
+
+from rl_agents.observations import OBS_BOUND
+
+# SB3-side task names that are a registry task with option defaults (user options override them)
+TASK_ALIASES: dict[str, tuple[str, dict[str, Any]]] = {"goto_motor": ("goto", {"action_level": "motor"})}
+
+
+def resolve(task: str, options: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """(registry task, options) for an SB3-side task name; aliases add their option defaults."""
+    key = str(task).strip().lower().replace("-", "_")
+    if key in TASK_ALIASES:
+        base, defaults = TASK_ALIASES[key]
+        return base, {**defaults, **options}
+    return str(task), dict(options)
+
+
+class SwarmSB3VecEnv(VecEnv):
+    """``n_envs`` SB3 envs backed by one packed world; see the module docstring for the contract."""
+
+    render_mode: str | None = None
+
+    def __init__(self, task: str = "goto", n_envs: int = 64, seed: int = 0, **options: Any) -> None:
+        from rl_agents.registry import make_options, make_vec_env, resolve_task
+        name, options = resolve(task, options)
+        cls = resolve_task(name)
+        n_agents = make_options(cls, **options).n_agents
+        if int(n_envs) < 1 or int(n_envs) % n_agents:
+            raise ValueError(f"n_envs must be a positive multiple of n_agents ({n_agents}) for task {cls.name!r}: "
+                             f"each agent is one SB3 env; got n_envs={n_envs}")
+        self.swarm = make_vec_env(cls, num_envs=int(n_envs) // n_agents, seed=seed, **options)
+        self.task_name = cls.name
+        self.task_options = self.swarm.options
+        self.n_agents = n_agents
+        self.n_slots = self.swarm.num_envs
+        self.obs_spec = self.swarm.obs_spec
+        self.action_spec = self.swarm.action_spec
+        self.act_dim = self.swarm.act_dim
+        obs_space = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (self.swarm.obs_dim,), np.float32)
+        act_space = gym.spaces.Box(-1.0, 1.0, (self.act_dim,), np.float32)
+        super().__init__(int(n_envs), obs_space, act_space)
+        self._make_seed: int | None = int(seed)
+        self._actions: np.ndarray | None = None
+        self._ep_return = np.zeros(self.num_envs)
+        self._ep_length = np.zeros(self.num_envs, dtype=np.int64)
+        self._t_start = time.time()
+        self._closed = False
+
+    @property
+    def core(self):
+        """The episode engine (`rl_agents.envs.core.SwarmCore`), e.g. for `rl_agents.baselines.scripted_policy`."""
+        return self.swarm.core
+
+    # ---- the VecEnv protocol -----------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        if any(self._options):
+            raise ValueError("reset options are not supported: the task options are fixed when the packed world "
+                             "is built; pass them to rl_agents.sb3.make_vec_env(task, **options)")
+        seed = self._seeds[0] if self._seeds and self._seeds[0] is not None else self._make_seed
+        self._make_seed = None
+        obs, _, _ = self.swarm.reset(seed)
+        self._ep_return[:] = 0.0
+        self._ep_length[:] = 0
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = [{"is_success": False} for _ in range(self.num_envs)]
+        return self._rows(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions, dtype=np.float64)
+        if a.size != self.num_envs * self.act_dim:
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.act_dim}) for {self.num_envs} envs "
+                             f"of task {self.task_name!r}, got {a.shape}")
+        self._actions = a.reshape(self.n_slots, self.n_agents, self.act_dim)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async(actions)")
+        actions, self._actions = self._actions, None
+        obs, _, rewards, slot_done, slot_trunc, _, slot_infos = self.swarm.step(actions)
+        rew = rewards.reshape(self.num_envs).astype(np.float32)
+        dones = np.repeat(slot_done, self.n_agents)
+        trunc = np.repeat(slot_trunc, self.n_agents)
+        self._ep_return += rew
+        self._ep_length += 1
+        infos: list[dict[str, Any]] = [{"TimeLimit.truncated": bool(t), "is_success": False} for t in trunc]
+        for e in np.flatnonzero(slot_done):
+            final, metrics = slot_infos[e]["final_obs"], slot_infos[e]["episode"]
+            for a in range(self.n_agents):
+                row = e * self.n_agents + a
+                info = infos[row]
+                info["terminal_observation"] = np.asarray(final[a], dtype=np.float32).copy()
+                info["is_success"] = bool(metrics["success"])
+                info["episode"] = {"r": float(self._ep_return[row]), "l": int(self._ep_length[row]),
+                                   "t": round(time.time() - self._t_start, 6)}
+                info["metrics"] = dict(metrics)
+                if self.n_agents > 1:
+                    info["agent"] = a
+            rows = slice(e * self.n_agents, (e + 1) * self.n_agents)
+            self._ep_return[rows] = 0.0
+            self._ep_length[rows] = 0
+        return self._rows(obs), rew, dones, infos
+
+    def _rows(self, obs: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(obs.reshape(self.num_envs, -1), dtype=np.float32)
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.swarm.close()
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """``[seed, seed + 1, ...]`` for the next reset; the world is reseeded with ``seed`` (module docstring)."""
+        return super().seed(seed)
+
+    # ---- attributes and methods of "sub-envs" ----------------------------------------------------------------
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """The attribute of this VecEnv (every slot has the same task, spaces and options), once per index."""
+        value = getattr(self, attr_name)   # AttributeError for unknown names, as has_attr expects
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise NotImplementedError(f"set_attr({attr_name!r}): the {self.num_envs} envs are slots of one packed "
+                                  "world with no per-env objects; task options are fixed at make_vec_env(...)")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
+        raise NotImplementedError(f"env_method({method_name!r}): the {self.num_envs} envs are slots of one packed "
+                                  "world, not gymnasium Env objects; use gymnasium.make('swarm/...') for a "
+                                  "single Env")
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        """True only for Monitor (and its bases): every env reports Monitor's episode statistics itself."""
+        wrapped = isinstance(wrapper_class, type) and issubclass(Monitor, wrapper_class)
+        return [wrapped for _ in self._get_indices(indices)]
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        raise NotImplementedError("the packed world is headless and has no renderer; to watch a policy fly, run "
+                                  "it in `swarm sim` and follow it with a ground station")
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        raise NotImplementedError("the packed world is headless: no images (see render)")
+
+
+def make_vec_env(task: str = "goto", n_envs: int = 64, seed: int = 0, **options: Any) -> SwarmSB3VecEnv:
+    """An SB3 VecEnv of ``n_envs`` envs of ``task`` in one packed world; options are the task's (registry)."""
+    return SwarmSB3VecEnv(task, n_envs=n_envs, seed=seed, **options)
+
+
+class DiscreteHeadingActions(VecEnvWrapper):
+    """Three discrete actions for fixed-altitude velocity tasks: 0 forward, 1 turn left, 2 turn right.
+
+    The wrapper keeps a commanded heading per env (0 at each episode start, the task's start yaw): forward flies
+    ``speed_frac`` x max speed along it, a turn rotates it by ``turn_deg`` and creeps ``creep_frac`` x max speed
+    along the new heading (a velocity setpoint needs some speed for the task's ``yaw_to_travel`` to turn the
+    vehicle, whose front range finder then looks the new way). The velocity is in the world frame, as the task
+    expects, so this wrapper needs a 2-D velocity task (``source_seek``).
+    """
+
+    def __init__(self, venv: VecEnv, turn_deg: float = 30.0, speed_frac: float = 1.0,
+                 creep_frac: float = 0.2) -> None:
+        if venv.action_space.shape != (2,):
+            raise ValueError(f"DiscreteHeadingActions needs a 2-D velocity action space, got {venv.action_space}")
+        super().__init__(venv, action_space=gym.spaces.Discrete(3))
+        self.turn_rad = math.radians(turn_deg)
+        self.speed_frac, self.creep_frac = float(speed_frac), float(creep_frac)
+        self.heading = np.zeros(self.num_envs)
+
+    def reset(self) -> np.ndarray:
+        self.heading[:] = 0.0
+        return self.venv.reset()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions).reshape(self.num_envs).astype(np.int64)
+        if np.any((a < 0) | (a > 2)):
+            raise ValueError(f"discrete actions must be 0 (forward), 1 (left) or 2 (right), got {a[(a < 0) | (a > 2)]}")
+        self.heading = (self.heading + self.turn_rad * ((a == 1).astype(float) - (a == 2)) + math.pi) % (
+            2 * math.pi) - math.pi
+        speed = np.where(a == 0, self.speed_frac, self.creep_frac)
+        self.venv.step_async(np.stack([speed * np.cos(self.heading), speed * np.sin(self.heading)], axis=1))
+
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, rew, dones, infos = self.venv.step_wait()
+        self.heading[dones] = 0.0
+        return obs, rew, dones, infos
