@@ -238,3 +238,22 @@ class DiscreteHeadingActions(VecEnvWrapper):
         obs, rew, dones, infos = self.venv.step_wait()
         self.heading[dones] = 0.0
         return obs, rew, dones, infos
+
+
+def policy_fn(model: Any, deterministic: bool = True):
+    """An SB3 model as a `rl_agents.baselines.evaluate` policy: obs (E, A, obs_dim) -> actions (E, A, act_dim)."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        flat = np.asarray(obs, dtype=np.float32).reshape(-1, obs.shape[-1])
+        action, _ = model.predict(flat, deterministic=deterministic)
+        return np.asarray(action, dtype=np.float64).reshape(obs.shape[:-1] + (-1,))
+
+    return act
+
+
+def evaluate(model: Any, task: str, episodes: int = 500, seed: int = 1000, deterministic: bool = True,
+             **options: Any) -> dict[str, Any]:
+    """`rl_agents.baselines.evaluate` of an SB3 model on ``episodes`` fresh episodes from ``seed`` (64 slots)."""
+    from rl_agents.baselines import evaluate as run
+    name, options = resolve(task, options)
+    return run(name, policy_fn(model, deterministic), episodes=episodes, seed=seed, num_envs=64, **options)
