@@ -4,7 +4,7 @@
 
 Cases, each a fresh PPO("MlpPolicy") learning for a fixed number of env steps (same PPO work per sample:
 rollouts of 4,096 env steps, 4 minibatches of 1,024, 5 epochs, one torch thread), goto at physics 120 Hz
-(the `swarm train` setting):
+(the `swarm train` setting; ``--task goto_motor``: motor level, actions at 60 Hz as `goto_motor.pt`):
 
 * ``env only``: the packed VecEnv stepped with random actions, no learner (the ceiling);
 * ``sb3 packed 64``: PPO through ``rl_agents.sb3.make_vec_env(task, n_envs=64)``;
@@ -12,7 +12,7 @@ rollouts of 4,096 env steps, 4 minibatches of 1,024, 5 epochs, one torch thread)
 * ``sb3 gym x8``: PPO through ``DummyVecEnv`` of 8 gymnasium envs (8 PyBullet worlds in one process).
 
 Reports env steps per wall second and per CPU second of this process (the fair figure on a shared machine) and
-the ratios to ``sb3 gym x1``. JSON to bench/out/sb3_throughput.json.
+the ratios to ``sb3 gym x1``. JSON to bench/out/sb3_throughput_<task>.json.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 
 OPTIONS: dict[str, Any] = {"physics_hz": 120.0}
+# per task on top of OPTIONS: goto_motor runs at the rate `goto_motor.pt` was trained at
+TASK_OPTIONS: dict[str, dict[str, Any]] = {"goto_motor": {"policy_hz": 60.0}}
 ROLLOUT = 4096
 
 
@@ -98,10 +100,11 @@ def main() -> None:
     ap.add_argument("--task", default="goto")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps-scale", type=float, default=1.0, help="multiply every case's env steps")
-    ap.add_argument("--out", default="bench/out/sb3_throughput.json")
+    ap.add_argument("--out", default=None, help="default bench/out/sb3_throughput_<task>.json")
     args = ap.parse_args()
     import torch
     torch.set_num_threads(1)
+    OPTIONS.update(TASK_OPTIONS.get(args.task, {}))
     s = args.steps_scale
     results = [
         case_env_only(args.task, int(40_960 * s), args.seed),
@@ -120,7 +123,7 @@ def main() -> None:
         r["ratio_vs_gym_x1"] = r["steps_per_s"] / base_rate
         print(f"{r['case']:<44} {r['env_steps']:>9} {r['wall_s']:>7.1f} {r['steps_per_s']:>9,.0f} "
               f"{r['steps_per_cpu_s']:>11,.0f} {r['ratio_vs_gym_x1']:>8.1f}x")
-    out = Path(args.out)
+    out = Path(args.out or f"bench/out/sb3_throughput_{args.task}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"task": args.task, "options": OPTIONS, "load_avg": os.getloadavg(),
                                "results": results}, indent=2))
