@@ -35,9 +35,9 @@ def main() -> None:
     model = PPO("MlpPolicy", env, n_steps=32, batch_size=512, n_epochs=5, learning_rate=lambda f: 1e-3 * f,
                 gamma=0.98, gae_lambda=0.95, ent_coef=0.0, seed=args.seed, device="cpu",
                 policy_kwargs={"net_arch": [64, 64], "activation_fn": torch.nn.Tanh, "log_std_init": -0.7})
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model.learn(args.steps)
-    train_s = time.perf_counter() - t0
+    train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     env.close()
     train_success = float(sum(model.ep_success_buffer) / max(len(model.ep_success_buffer), 1))
     t1 = time.perf_counter()
@@ -45,6 +45,7 @@ def main() -> None:
     eval_s = time.perf_counter() - t1
     report.pop("episode_list")
     out = {"seed": args.seed, "env_steps": int(model.num_timesteps), "train_wall_s": train_s,
+           "train_cpu_s": train_cpu_s,
            "env_steps_per_s": model.num_timesteps / train_s, "train_success_last_100": train_success,
            "eval_wall_s": eval_s, "eval": report}
     print(json.dumps(out, indent=2))
