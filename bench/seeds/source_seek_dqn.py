@@ -2,7 +2,7 @@
 20 x 20 m room with five cylinders (`sitl/scenarios/room.yaml`), range sensors; success over 500 held-out
 episodes (the report: 92 % in simulation, over 50 episodes).
 
-    .venv/bin/python bench/seeds/source_seek_dqn.py --seed 1      # 200 CPU s of training (--max-cpu-s), <= 720 s wall
+    .venv/bin/python bench/seeds/source_seek_dqn.py --seed 1      # 250 CPU s of training (--max-cpu-s), <= 720 s wall
 
 The `source_seek` task (Crazyflie at 1 m, the autopilot holds the altitude; physics 120 Hz, actions at 10 Hz)
 with ``yaw_to_travel`` so the vehicle faces where it flies and its front range finder looks ahead.
@@ -14,7 +14,8 @@ report's (1000 on success, -100 on a crash, -20 per m moved away, -1 per step) i
 1 m of the source without contact within 60 s. Starts and sources are drawn anew each episode (the report
 started every episode at the room's centre).
 DQN (SB3): the report's replay memory (100 k), discount 0.99, Adam; 128-128 ReLU MLP, lr 5e-4, batch 128,
-4 gradient steps per 64 transitions, target net every 10 k steps, epsilon 1 -> 0.02 over the first 25 %.
+2 gradient steps per 64 transitions, target net every 10 k steps, epsilon 1 -> 0.02 over the first 25 % of
+``--steps`` (800 k, sized so the 250 CPU s budget reaches it: epsilon must be low before the budget ends).
 """
 
 from __future__ import annotations
@@ -36,10 +37,11 @@ def make_env(seed: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--steps", type=int, default=2_000_000)
-    ap.add_argument("--max-cpu-s", type=float, default=200.0, help="training budget, CPU s of this process")
+    ap.add_argument("--steps", type=int, default=800_000, help="also the horizon of the epsilon schedule")
+    ap.add_argument("--max-cpu-s", type=float, default=250.0, help="training budget, CPU s of this process")
     ap.add_argument("--max-wall-s", type=float, default=720.0, help="training cap, wall s")
-    ap.add_argument("--eval-every", type=int, default=400_000)
+    ap.add_argument("--eval-every", type=int, default=200_000)
+    ap.add_argument("--gradient-steps", type=int, default=2, help="per 64 transitions")
     ap.add_argument("--episodes", type=int, default=500)
     args = ap.parse_args()
     import torch
@@ -47,7 +49,7 @@ def main() -> None:
     torch.set_num_threads(1)
     env = make_env(args.seed)
     model = DQN("MlpPolicy", env, learning_rate=5e-4, buffer_size=100_000, learning_starts=5_000, batch_size=128,
-                gamma=0.99, train_freq=1, gradient_steps=4, target_update_interval=10_000,
+                gamma=0.99, train_freq=1, gradient_steps=args.gradient_steps, target_update_interval=10_000,
                 exploration_fraction=0.25, exploration_initial_eps=1.0, exploration_final_eps=0.02,
                 policy_kwargs={"net_arch": [128, 128]}, seed=args.seed, device="cpu")
     cb = PeriodicEval(lambda: make_env(1000), args.eval_every, 64, 1000, None, args.max_wall_s,
