@@ -203,40 +203,47 @@ def make_vec_env(task: str = "goto", n_envs: int = 64, seed: int = 0, **options:
 
 
 class DiscreteHeadingActions(VecEnvWrapper):
-    """Three discrete actions for fixed-altitude velocity tasks: 0 forward, 1 turn left, 2 turn right.
+    """Three discrete actions for `source_seek` with ``yaw_to_travel``: 0 forward, 1 turn left, 2 turn right.
 
-    The wrapper keeps a commanded heading per env (0 at each episode start, the task's start yaw): forward flies
-    ``speed_frac`` x max speed along it, a turn rotates it by ``turn_deg`` and creeps ``creep_frac`` x max speed
-    along the new heading (a velocity setpoint needs some speed for the task's ``yaw_to_travel`` to turn the
-    vehicle, whose front range finder then looks the new way). The velocity is in the world frame, as the task
-    expects, so this wrapper needs a 2-D velocity task (``source_seek``).
+    Relative to the vehicle's current heading (the ``heading_sin``/``heading_cos`` of its observation): forward
+    flies ``speed_frac`` x max speed along it; a turn asks for a heading ``turn_deg`` to the left or right and
+    creeps ``creep_frac`` x max speed that way (a velocity setpoint needs some speed for ``yaw_to_travel`` to
+    turn the vehicle), so holding a turn yaws at the autopilot's rate limit, like a yaw-rate command. Velocities
+    are world-frame 2-D setpoints, as the task expects.
     """
 
     def __init__(self, venv: VecEnv, turn_deg: float = 30.0, speed_frac: float = 1.0,
                  creep_frac: float = 0.2) -> None:
-        if venv.action_space.shape != (2,):
-            raise ValueError(f"DiscreteHeadingActions needs a 2-D velocity action space, got {venv.action_space}")
+        base = venv.unwrapped
+        names = getattr(base, "obs_spec", None) and base.obs_spec.config.extra_names
+        if venv.action_space.shape != (2,) or not names or "heading_sin" not in names:
+            raise ValueError("DiscreteHeadingActions needs source_seek with yaw_to_travel=True (2-D velocity "
+                             f"actions and the heading in the observation), got actions {venv.action_space}")
         super().__init__(venv, action_space=gym.spaces.Discrete(3))
+        self._i_sin = base.obs_spec.slices()["extra"].start + names.index("heading_sin")
         self.turn_rad = math.radians(turn_deg)
         self.speed_frac, self.creep_frac = float(speed_frac), float(creep_frac)
         self.heading = np.zeros(self.num_envs)
 
+    def _read_heading(self, obs: np.ndarray) -> None:
+        self.heading = np.arctan2(obs[:, self._i_sin], obs[:, self._i_sin + 1])
+
     def reset(self) -> np.ndarray:
-        self.heading[:] = 0.0
-        return self.venv.reset()
+        obs = self.venv.reset()
+        self._read_heading(obs)
+        return obs
 
     def step_async(self, actions: np.ndarray) -> None:
         a = np.asarray(actions).reshape(self.num_envs).astype(np.int64)
         if np.any((a < 0) | (a > 2)):
             raise ValueError(f"discrete actions must be 0 (forward), 1 (left) or 2 (right), got {a[(a < 0) | (a > 2)]}")
-        self.heading = (self.heading + self.turn_rad * ((a == 1).astype(float) - (a == 2)) + math.pi) % (
-            2 * math.pi) - math.pi
+        target = self.heading + self.turn_rad * ((a == 1).astype(float) - (a == 2))
         speed = np.where(a == 0, self.speed_frac, self.creep_frac)
-        self.venv.step_async(np.stack([speed * np.cos(self.heading), speed * np.sin(self.heading)], axis=1))
+        self.venv.step_async(np.stack([speed * np.cos(target), speed * np.sin(target)], axis=1))
 
     def step_wait(self) -> VecEnvStepReturn:
         obs, rew, dones, infos = self.venv.step_wait()
-        self.heading[dones] = 0.0
+        self._read_heading(obs)
         return obs, rew, dones, infos
 
 

@@ -212,16 +212,23 @@ def test_discrete_heading_actions_turn_the_vehicle_and_dqn_runs():
         sim = env.venv.core.sim
         p0 = sim.true_pos()[:, 0, :2].copy()
         for _ in range(15):
-            env.step(np.zeros(2, dtype=np.int64))             # forward along heading 0 (east)
+            env.step(np.zeros(2, dtype=np.int64))             # forward along the start heading (east)
         d_east = sim.true_pos()[:, 0, :2] - p0
-        for _ in range(3):
-            env.step(np.ones(2, dtype=np.int64))              # three 30-degree left turns: north
+        for _ in range(40):                                    # hold "left" until the vehicle faces north
+            if np.all(env.heading > math.radians(85)):
+                break
+            env.step(np.ones(2, dtype=np.int64))
+        assert np.all(np.abs(env.heading - math.pi / 2) < math.radians(25)), np.degrees(env.heading)
         p1 = sim.true_pos()[:, 0, :2].copy()
         for _ in range(15):
             env.step(np.zeros(2, dtype=np.int64))
         d_north = sim.true_pos()[:, 0, :2] - p1
         assert np.all(d_east[:, 0] > 0.5) and np.all(np.abs(d_east[:, 1]) < 0.2), d_east
         assert np.all(d_north[:, 1] > 0.5) and np.all(np.abs(d_north[:, 0]) < 0.3), d_north
+        plain = make_vec_env("goto", n_envs=1, **FAST)
+        with pytest.raises(ValueError, match="yaw_to_travel"):
+            DiscreteHeadingActions(plain)
+        plain.close()
         with pytest.raises(ValueError, match="discrete actions"):
             env.step(np.array([0, 3]))
         model = DQN("MlpPolicy", env, learning_starts=32, buffer_size=1000, batch_size=32, seed=0, device="cpu")
