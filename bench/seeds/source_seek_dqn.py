@@ -3,6 +3,7 @@
 episodes (the report: 92 % in simulation, over 50 episodes).
 
     .venv/bin/python bench/seeds/source_seek_dqn.py --seed 1      # 250 CPU s of training (--max-cpu-s), <= 720 s wall
+    .venv/bin/python bench/seeds/source_seek_dqn.py --scripted    # reference: turn to face the source, fly
 
 The `source_seek` task (Crazyflie at 1 m, the autopilot holds the altitude; physics 120 Hz, actions at 10 Hz)
 with ``yaw_to_travel`` so the vehicle faces where it flies and its front range finder looks ahead.
@@ -24,6 +25,7 @@ import argparse
 import time
 from typing import Any
 
+import numpy as np
 from seeds_common import PeriodicEval, RelativeBearingObs, run_episodes, save, sb3_act
 
 OPTIONS: dict[str, Any] = {"physics_hz": 120.0, "yaw_to_travel": True}
@@ -32,6 +34,13 @@ OPTIONS: dict[str, Any] = {"physics_hz": 120.0, "yaw_to_travel": True}
 def make_env(seed: int):
     from rl_agents.sb3 import DiscreteHeadingActions, make_vec_env
     return RelativeBearingObs(DiscreteHeadingActions(make_vec_env("source_seek", n_envs=64, seed=seed, **OPTIONS)))
+
+
+def face_and_fly(obs: np.ndarray) -> np.ndarray:
+    """The scripted reference on the same actions and observation: turn until the source is within 15 degrees
+    ahead, then fly forward; no obstacle avoidance."""
+    rel = np.arctan2(obs[:, 5], obs[:, 6])
+    return np.where(rel > np.radians(15), 1, np.where(rel < -np.radians(15), 2, 0)).astype(np.int64)
 
 
 def main() -> None:
@@ -43,7 +52,18 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=200_000)
     ap.add_argument("--gradient-steps", type=int, default=2, help="per 64 transitions")
     ap.add_argument("--episodes", type=int, default=500)
+    ap.add_argument("--scripted", action="store_true", help="evaluate face_and_fly instead of training DQN")
     args = ap.parse_args()
+    if args.scripted:
+        ev = make_env(1000)
+        try:
+            final = run_episodes(ev, face_and_fly, args.episodes, 1000)
+        finally:
+            ev.close()
+        print("final", final, flush=True)
+        save("source_seek_scripted", {"experiment": "source_seek_dqn", "algo": "face_and_fly", "options": OPTIONS,
+                                      "final_eval": final, "command": "bench/seeds/source_seek_dqn.py --scripted"})
+        return
     import torch
     from stable_baselines3 import DQN
     torch.set_num_threads(1)
