@@ -132,7 +132,7 @@ def main() -> None:
         final = run_episodes(env, act, args.final_episodes, 1000)
     finally:
         env.close()
-    best = max(res["history"], key=lambda r: r["success_rate"]) if res["history"] else None
+    best = max(res["history"], key=lambda r: (r["success_rate"], r["mean_return"])) if res["history"] else None
     out = {"experiment": "hover", "algo": args.algo, "seed": args.seed, "options": OPTIONS, "target": args.target,
            **res, "best_eval": best, "final_eval": final, "command": f"bench/seeds/hover.py --algo {args.algo} "
            f"--seed {args.seed}"}
