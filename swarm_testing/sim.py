@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ground_station.state import VehicleState
+from sitl.world import MAX_VEHICLES
 from sitl_runner.server import SimConfig, SwarmServer
 from swarm_testing.tap import StateTap, StatusText
 
@@ -100,8 +101,8 @@ class SwarmSim:
                  sysid_base: int = 1, udp_out: Iterable[tuple[str, int] | int] = (), sensors: str | None = None,
                  signing_key: bytes | None = None, physics_hz: float = 240.0,
                  ready_timeout_wall_s: float = 120.0) -> None:
-        if not 1 <= vehicles <= 64:
-            raise ValueError(f"vehicles must be 1..64, got {vehicles}")
+        if not 1 <= vehicles <= MAX_VEHICLES:
+            raise ValueError(f"vehicles must be 1..{MAX_VEHICLES}, got {vehicles}")
         if speedup < 0:
             raise ValueError(f"speedup must be >= 0, got {speedup}")
         sysids = list(range(sysid_base, sysid_base + vehicles))
