@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 
 from rl_agents.mappo import MAPPOConfig, MAPPOTrainer
-from rl_agents.mappo.backends import require_ray
 from rl_agents.mappo.bench import SlowPointNavVecEnv
 from rl_agents.mappo.ray_backend import batch_nbytes, state_dict_nbytes
+from rl_agents.mappo.ray_support import require_ray
 
 
 def env_factory(task: str | None, num_envs: int, agents: int, seed: int, cost_us: float) -> Callable[[], Any]:

@@ -15,6 +15,10 @@ from numba import njit
 _SWAP = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 # FLU <-> FRD: (x, y, z) -> (x, -y, -z).
 _FLIP = np.diag([1.0, -1.0, -1.0])
+# The six range finders' directions in the body frame (FLU), in the order every layer uses (the simulator's rays,
+# DISTANCE_SENSOR orientations, observations): front, back, left, right, up, down (the Crazyflie Multi-ranger).
+RANGE_DIRECTIONS_FLU = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float)
+RANGE_NAMES = ("front", "back", "left", "right", "up", "down")
 
 
 def enu_to_ned(v: np.ndarray) -> np.ndarray:

@@ -3,26 +3,20 @@ land. Used by `swarm demo`, the parity benchmark and the end-to-end tests."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ground_station.mission_file import assign_targets
 from ground_station.planner import Planner, PlannerResult, SafetyConfig
 from ground_station.station import GroundStation
-from rl_agents.policy import Policy
+from rl_agents.runtime.policy import Policy
+from rl_agents.runtime.tasks import start_layout
 
 
 def swap_layout(policy: Policy, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Start ring and goals (the opposite points) of the swap task, laid out as the training env does."""
-    opts = policy.meta["task_options"]
-    radius = opts.get("radius_m") or max(1.2, 0.3 * n)
-    alt = opts.get("altitude_m", 1.5)
-    ang = np.random.default_rng(seed).uniform(-math.pi, math.pi) + 2 * math.pi * np.arange(n) / n
-    ring = np.stack([radius * np.cos(ang), radius * np.sin(ang), np.full(n, alt)], axis=1)
-    opposite = ring.copy()
-    opposite[:, :2] *= -1
-    return ring, opposite
+    """Starts and goals of the policy's task for n vehicles (swap: the start ring and the opposite points), laid
+    out by the task itself (`Task.start_layout`), as the training env lays out an episode."""
+    layout = start_layout(policy.meta, n, seed)
+    return layout.starts, layout.goals
 
 
 def fly_swap(gs: GroundStation, policy: Policy, seed: int = 0, timeout_sim_s: float = 60.0,

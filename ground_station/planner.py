@@ -8,7 +8,9 @@ geofence clamp override actions (counted and logged), and NaN or out-of-range ac
 
 Policies that see range finders get them from DISTANCE_SENSOR (asked for at 20 Hz; a vehicle without fresh
 readings holds), and task-specific features and setpoint headings (source_seek's ``yaw_to_travel``) come from
-the training task itself, fed a `StepContext` built from telemetry (attitude from ATTITUDE).
+the task's own `TaskFeatures` (the code the env runs), fed a `StepContext` built from telemetry (attitude from
+ATTITUDE). Everything about the policy comes from the policy runtime (`rl_agents.runtime`): this process loads
+no simulator.
 """
 
 from __future__ import annotations
@@ -25,9 +27,11 @@ from frames import euler_to_quat, quat_to_matrix
 from ground_station.link import LinkError
 from ground_station.station import GroundStation
 from ground_station.vehicle import Vehicle
-from rl_agents.observations import build_observations, obstacle_array
-from rl_agents.policy import Policy
-from rl_agents.tasks.base import StepContext, Task
+from rl_agents.runtime.features import StepContext, TaskFeatures
+from rl_agents.runtime.meta import PolicyError
+from rl_agents.runtime.observations import build_observations, obstacle_array
+from rl_agents.runtime.policy import Policy
+from rl_agents.runtime.tasks import task_features
 
 RANGE_RATE_HZ = 20.0     # DISTANCE_SENSOR rate asked for when the policy sees range finders (the sim's rate)
 
@@ -81,10 +85,14 @@ class Planner:
         self.min_sep = np.inf
         fields = {name for name, _ in policy.spec.fields}
         self.uses_ranges = "ranges" in fields
-        # the training task computes task-specific observation features and setpoint headings from telemetry
-        # exactly as it does in the env (source_seek's yaw_to_travel); tasks without either need no instance
-        self.task = _task_for(policy, len(vehicles)) if fields & {"ranges", "extra"} else None
         self.uses_extra = "extra" in fields
+        # the task's features compute its observation extras and setpoint headings from telemetry exactly as the
+        # env does from the simulator (source_seek's yaw_to_travel)
+        self.features: TaskFeatures = task_features(policy.meta, len(vehicles))
+        if self.uses_extra and self.features.names() != policy.spec.config.extra_names:
+            raise PolicyError(f"{policy.path}: the policy observes task extras {policy.spec.config.extra_names} "
+                              f"that task {policy.task!r} does not compute from telemetry "
+                              f"({self.features.names() or 'none'}): the planner cannot fly it")
         self._ctx: StepContext | None = None
 
     # ---- one tick -------------------------------------------------------------------------------
@@ -111,9 +119,8 @@ class Planner:
             fresh &= np.array([np.all(np.isfinite(v.state.ranges_m))
                                and now - v.state.ranges_sim_s <= self.safety.stale_after_s for v in self.vehicles])
             ranges = np.where(np.isfinite(raw), raw, self.policy.spec.config.range_max_m)
-        if self.task is not None:
-            self._ctx = self._context(pos_clean, vel_clean, alive, ranges)
-            extra = self.task.extra_obs(self._ctx) if self.uses_extra else None
+        self._ctx = self._context(pos_clean, vel_clean, alive, ranges)
+        extra = self.features.extra_obs(self._ctx) if self.uses_extra else None
         obs = build_observations(self.policy.spec, pos_clean[None], vel_clean[None], goal=self.goals[None],
                                  alive=alive[None], ranges=None if ranges is None else ranges[None], extra=extra,
                                  obstacles=None if self.obstacle_rows is None else self.obstacle_rows[None])[0]
@@ -159,7 +166,7 @@ class Planner:
                 if closing > 0:
                     out = out - closing * u - 0.3 * u         # stop closing, and ease apart
                     self._count("separation", sysid, {"other": self.vehicles[j].sysid, "distance_m": d})
-        vmax, vz_max = self.meta["max_speed_m_s"], self.meta["max_climb_m_s"]
+        vmax, vz_max = self.meta.max_speed_m_s, self.meta.max_climb_m_s
         h = float(np.linalg.norm(out[:2]))
         if h > vmax:                                        # the same limits the autopilot applies in training
             out[:2] *= vmax / h
@@ -179,7 +186,7 @@ class Planner:
             raise ValueError(f"policy returned actions of shape {actions.shape}")
         bad = ~np.all(np.isfinite(actions), axis=1) | np.any(np.abs(actions) > 1.0 + 1e-6, axis=1)
         cmd = self.policy.velocity_enu(np.where(bad[:, None], 0.0, np.nan_to_num(actions)))
-        alt = self.meta.get("fixed_altitude_m")
+        alt = self.meta.fixed_altitude_m
         if alt is not None:
             cmd[:, 2] = self.safety.altitude_gain * (alt - pos[:, 2])
         active = [v for v in self.vehicles if v.sysid not in self.failed]
@@ -201,7 +208,7 @@ class Planner:
                 continue
             safe[i] = self.safe_velocity(i, cmd[i], pos, vel)
             flying.append(i)
-        yaw = None if self.task is None else self.task.velocity_yaw(self._ctx, safe[None])
+        yaw = self.features.velocity_yaw(self._ctx, safe[None])
         for i in flying:
             v = self.vehicles[i]
             heading = None if yaw is None else float(yaw[0, i])
@@ -215,8 +222,8 @@ class Planner:
 
     # ---- the loop -------------------------------------------------------------------------------
     def at_goal(self) -> bool:
-        dims = self.meta["dims"]
-        radius = self.meta["goal_radius_m"]
+        dims = self.meta.dims
+        radius = self.meta.goal_radius_m
         for i, v in enumerate(self.vehicles):
             if v.sysid in self.failed:
                 continue
@@ -248,7 +255,7 @@ class Planner:
         start = self.sim_now()
         next_tick, ticks = start, 0
         goal_since: float | None = None
-        hold = self.meta.get("hold_s", 0.0)
+        hold = self.meta.hold_s
         self.gs.event("planner/start", {"task": self.policy.task, "checkpoint": str(self.policy.path),
                                         "goals": self.goals.tolist(), "policy_hz": self.policy.policy_hz},
                       level="info")
@@ -283,7 +290,7 @@ class Planner:
         for v in self.vehicles:
             if v.sysid not in self.failed and v.state.has_position:
                 v.send_position(v.state.pos_enu_m)          # hold where it is
-        success = reason == "success" and not self.failed and self.min_sep >= self.meta.get("min_separation_m", 0)
+        success = reason == "success" and not self.failed and self.min_sep >= self.meta.min_separation_m
         ttg = (goal_since - start) if reason == "success" and goal_since is not None else None
         result = PlannerResult(success, reason, self.sim_now() - start, ttg, float(self.min_sep), ticks,
                                dict(self.overrides), dict(self.failed))
@@ -294,10 +301,3 @@ class Planner:
                       level="info" if success else "error")
         return result
 
-
-def _task_for(policy: Policy, n_vehicles: int) -> Task:
-    """The policy's training task, with its training options, sized for `n_vehicles` agents."""
-    from rl_agents.registry import make_options, resolve_task
-    cls = resolve_task(policy.task)
-    options = make_options(cls, **{**policy.meta["task_options"], "n_agents": n_vehicles})
-    return cls(options, 1)

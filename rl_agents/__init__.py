@@ -2,22 +2,14 @@
 
 Importing the package registers the single-agent tasks with gymnasium (``gymnasium.make("swarm/Goto-v0")``);
 the multi-agent ones are PettingZoo ParallelEnvs made by `rl_agents.registry.make_parallel_env`. Nothing heavy
-is imported here: the simulator loads when an env is made.
+is imported here (the task catalog imports no simulator): the simulator loads when an env is made.
 """
 
 from __future__ import annotations
 
-SINGLE_AGENT_TASKS = ("hover", "goto", "source_seek")
-MULTI_AGENT_TASKS = ("waypoints", "follow_leader", "swap", "obstacle_pair", "moving_target", "formation")
-ENV_VERSION = 0
+from rl_agents.tasks.catalog import ENV_IDS, ENV_VERSION, MULTI_AGENT_TASKS, SINGLE_AGENT_TASKS, env_id
 
-
-def env_id(task: str) -> str:
-    """'source_seek' -> 'swarm/SourceSeek-v0'."""
-    return f"swarm/{''.join(part.capitalize() for part in task.split('_'))}-v{ENV_VERSION}"
-
-
-ENV_IDS = {env_id(t): t for t in SINGLE_AGENT_TASKS + MULTI_AGENT_TASKS}
+__all__ = ["ENV_IDS", "ENV_VERSION", "MULTI_AGENT_TASKS", "SINGLE_AGENT_TASKS", "env_id"]
 
 
 def _register_gymnasium() -> None:

@@ -22,33 +22,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from frames import rotate_xy, yaw_from_matrix
+from frames import RANGE_DIRECTIONS_FLU, rotate_xy, yaw_from_matrix
 from rl_agents.envs.core import SwarmCore
-from rl_agents.observations import ObservationSpec
-from sitl.sensors import RANGE_DIRECTIONS
+from rl_agents.runtime.observations import ObservationSpec
+from rl_agents.tasks.base import FieldGains
 from sitl.vehicle_model import GRAVITY_M_S2
 from sitl.world import MAX_VEHICLES
 
+__all__ = ["FieldGains", "PolicyFn", "PositionPID", "actor_policy", "attitude_pid_policy", "evaluate",
+           "motor_pid_policy", "potential_field_policy", "scripted_policy", "summarize"]
+
 PolicyFn = Callable[[np.ndarray], np.ndarray]
-RANGE_DIRS = RANGE_DIRECTIONS[:4, :2]   # front, back, left, right (body FLU, horizontal)
-
-
-@dataclass(frozen=True)
-class FieldGains:
-    k_goal: float = 1.5          # 1/s
-    r_agent: float = 1.3         # m, neighbours closer than this push
-    k_agent: float = 1.5         # m/s at contact
-    r_obstacle: float = 0.6      # m
-    k_obstacle: float = 1.2      # m/s at contact
-    swirl: float = 0.8           # tangential share of the push
-    min_d: float = 0.15          # m, where the push saturates
-    brake_m_s2: float = 0.4      # obstacles: the speed toward one is capped at sqrt(2 a (d - stop_m))
-    stop_m: float = 0.15
+RANGE_DIRS = RANGE_DIRECTIONS_FLU[:4, :2]   # front, back, left, right (body FLU, horizontal)
 
 
 def _parse(spec: ObservationSpec, obs: np.ndarray) -> dict[str, np.ndarray]:
@@ -229,19 +218,14 @@ def motor_pid_policy(core: SwarmCore, k_att: float = 120.0, k_rate: float = 14.0
     return _Stateful(policy, pid)
 
 
-# tasks whose goals sit close together push only at short range
-TASK_GAINS = {"formation": FieldGains(r_agent=0.45, k_agent=1.0),
-              "follow_leader": FieldGains(r_agent=0.45, k_agent=1.0)}
-
-
 def scripted_policy(core: SwarmCore) -> PolicyFn:
-    """The task's scripted baseline at the env's action level."""
+    """The task's scripted baseline at the env's action level (velocity: with the task's `baseline_gains`)."""
     level = core.o.action_level
     if level == "attitude":
         return attitude_pid_policy(core)
     if level == "motor":
         return motor_pid_policy(core)
-    return potential_field_policy(core, TASK_GAINS.get(core.task.name))
+    return potential_field_policy(core, core.task.baseline_gains)
 
 
 def actor_policy(actor: Any, deterministic: bool = True) -> PolicyFn:

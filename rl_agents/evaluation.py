@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from rl_agents.policy import PolicyError, load_policy
+from rl_agents.runtime.meta import PolicyError, PolicyMeta
+from rl_agents.runtime.policy import load_policy
 
 METRICS = (("success_rate", "success rate", "{:.3f}"), ("collision_episodes", "episodes with collisions", "{}"),
            ("collisions", "collisions", "{}"), ("out_of_bounds", "out of bounds", "{}"),
@@ -27,7 +28,7 @@ METRICS = (("success_rate", "success rate", "{:.3f}"), ("collision_episodes", "e
 
 def checkpoint_options(path: str | Path) -> dict[str, Any]:
     """The task options a checkpoint was trained with (empty for checkpoints without them)."""
-    from rl_agents.mappo.trainer import CheckpointError, load_checkpoint
+    from rl_agents.runtime.checkpoint import CheckpointError, load_checkpoint
     try:
         extra = load_checkpoint(path).get("extra", {})
     except CheckpointError as exc:
@@ -41,19 +42,21 @@ def evaluate_checkpoint(task: str, checkpoint: str | Path, *, episodes: int = 10
                         out: str | Path | None = None) -> dict[str, Any]:
     """Evaluate ``checkpoint`` on ``task`` (and the scripted baseline); returns the report, written to ``out``."""
     from rl_agents.baselines import evaluate
-    from rl_agents.registry import make_options, make_vec_env, resolve_task
+    from rl_agents.registry import make_options, make_vec_env, option_names, option_values, resolve_task
 
     cls = resolve_task(task)
-    opts = {k: v for k, v in checkpoint_options(checkpoint).items() if k in _names(cls)}
+    names = set(option_names(cls))
+    opts = {k: v for k, v in checkpoint_options(checkpoint).items() if k in names}
     opts.update(options or {})
     if agents is not None:
         opts["n_agents"] = int(agents)
-    o = make_options(cls, **opts)  # unknown options: ValueError listing the valid ones
+    opts = option_values(cls, opts)  # unknown options or bad values: OptionError naming them
+    o = make_options(cls, **opts)
     probe = make_vec_env(cls.name, num_envs=1, seed=seed, **opts)
     try:
         spec, act_dim = probe.obs_spec, probe.act_dim
         policy = load_policy(checkpoint, task=cls.name, obs_spec=spec, act_dim=act_dim)
-        theirs = policy.meta.get("action_spec")
+        theirs = policy.meta.action_spec
         if theirs is not None:
             try:
                 probe.core.check_action_spec(theirs, what=str(checkpoint))
@@ -99,13 +102,9 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _names(cls: Any) -> set[str]:
-    from rl_agents.registry import option_names
-    return set(option_names(cls))
-
-
-def _trained(meta: dict[str, Any]) -> dict[str, Any]:
-    return {k: meta.get(k) for k in ("train_command", "seed", "wall_time_s", "agent_steps")}
+def _trained(meta: PolicyMeta) -> dict[str, Any]:
+    return {"train_command": meta.train_command, "seed": meta.seed, "wall_time_s": meta.wall_time_s,
+            "agent_steps": meta.agent_steps}
 
 
 def _jsonable(x: Any) -> Any:

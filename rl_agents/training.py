@@ -1,14 +1,15 @@
 """`swarm train` logic: envs, MAPPO config, progress, metrics CSV / TensorBoard / PNG, checkpoints, resume.
 
-``train_task("swap", agents=4, steps=2_000_000, seed=0, workers=1)`` builds ``workers`` env processes (a
-`SubprocVecMAEnv` over `rl_agents.registry.vec_env_factory`; in-process when ``workers`` is 1, the default:
-on the shared 2-core machine in-process was faster, 6.6k vs 5.4k agent-steps/s for swap-4), a
-`MAPPOConfig` from the task preset (`TASK_PRESETS`) plus ``--option`` overrides, and trains. Every iteration
-prints one progress line to stderr and appends a row to ``<out>/metrics.csv``; TensorBoard event files go to
-``<out>/tb`` when ``torch.utils.tensorboard`` works (else ``<out>/tensorboard_unavailable.txt`` says why);
+``train(TrainConfig("swap", agents=4, steps=2_000_000, seed=0))`` (or ``train_task("swap", agents=4, ...)``)
+builds the vec envs (`rl_agents.registry.vec_env_factory`) on the run's rollout backend (`RolloutBackend`:
+in-process for one worker, the default: on the shared 2-core machine in-process was faster, 6.6k vs 5.4k
+agent-steps/s for swap-4; ``workers`` > 1 subprocesses; or Ray), a `MAPPOConfig` from the task's preset
+(`Task.preset`) plus ``--option`` overrides, and trains. Every iteration prints one progress line to stderr and
+appends a row to ``<out>/metrics.csv``; TensorBoard event files go to ``<out>/tb`` when
+``torch.utils.tensorboard`` works (else ``<out>/tensorboard_unavailable.txt`` says why);
 ``<out>/learning_curve.png`` is redrawn at every checkpoint. Checkpoints (``<out>/checkpoint.pt``, then
-``<out>/final.pt``) carry the MAPPO config, the observation and action spec (`rl_agents.policy.policy_metadata`)
-and the metrics, plus ``train_command``, ``seed``, ``wall_time_s`` and ``agent_steps``. ``resume`` continues a
+``<out>/final.pt``) carry the MAPPO config, the metrics and the policy's `PolicyMeta` (observation and action
+spec, task options, ``train_command``, ``seed``, ``wall_time_s``, ``agent_steps``). ``resume`` continues a
 checkpoint towards the same ``steps`` target with its own config and task options.
 
 With ``imitation_steps`` > 0 a fresh run first warm-starts the actor by DAgger from the task's scripted baseline
@@ -16,51 +17,27 @@ With ``imitation_steps`` > 0 a fresh run first warm-starts the actor by DAgger f
 ``wall_time_s``, its steps not into ``agent_steps``); ``critic_warmup_iterations`` then lets the critic catch up
 before PPO moves the actor. ``--steps 0`` keeps the imitated actor as it is.
 
-Options (``key=value``) are task options (`rl_agents.registry.option_names`) or `MAPPOConfig` fields; an
-unknown key raises ValueError listing both.
+Options (``key=value``) are task options (`rl_agents.tasks.catalog.option_names`) or `MAPPOConfig` fields,
+each parsed as its field's type; an unknown key or a bad value raises `OptionError` (a ValueError) naming it.
 """
 
 from __future__ import annotations
 
-import ast
 import collections
 import csv
-import dataclasses
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from rl_agents.errors import OptionError
+from rl_agents.mappo.backends import RolloutBackend
 from rl_agents.mappo.config import MAPPOConfig
-from rl_agents.policy import policy_metadata
+from rl_agents.runtime.meta import PolicyMeta
+from rl_agents.runtime.options import OptionError, coerce_all, field_types, parse_pairs
 
-# Per-task defaults (task options, MAPPO config) that `swarm train` starts from; `--option` overrides either.
-# physics_hz 120 halves the simulation cost (stable for the Crazyflie, see TaskOptions); the velocity-level
-# policies are evaluated at the default 240 Hz too (rl_agents/policies/README.md).
-TASK_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "goto": {"task": {"physics_hz": 120.0},
-             "config": {"rollout_steps": 32, "num_minibatches": 4, "epochs": 5, "lr_actor": 1e-3,
-                        "lr_critic": 1e-3, "ent_coef_start": 0.0, "gamma": 0.98, "log_std_init": -0.7}},
-    # swap: a stronger safety-distance penalty (reward only; success still needs 0.25 m) and a narrower initial
-    # policy; without them the agents learn to pass within 0.1 m and success stays near 0 (runs/swap_4_try1)
-    "swap": {"task": {"physics_hz": 120.0, "proximity_penalty": 1.0, "safe_distance_m": 0.5},
-             "config": {"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
-                        "lr_critic": 5e-4, "ent_coef_start": 0.001, "gamma": 0.99, "hidden_sizes": (128, 128),
-                        "log_std_init": -1.0}},
-    "source_seek": {"task": {"physics_hz": 120.0},
-                    "config": {"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
-                               "lr_critic": 5e-4, "ent_coef_start": 0.003, "gamma": 0.99,
-                               "hidden_sizes": (128, 128)}},
-    "formation": {"task": {"physics_hz": 120.0},
-                  "config": {"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
-                             "lr_critic": 5e-4, "ent_coef_start": 0.003, "hidden_sizes": (128, 128)}},
-    "waypoints": {"task": {"physics_hz": 120.0},
-                  "config": {"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
-                             "lr_critic": 5e-4, "ent_coef_start": 0.003, "hidden_sizes": (128, 128)}},
-}
 VEHICLES_PER_WORLD = 64  # sitl.world.MAX_VEHICLES
 TARGET_WINDOW_EPISODES = 100  # --target-success judges at least this many recent training episodes
 CSV_FIELDS = ("iteration", "agent_steps", "wall_time_s", "episodes", "success_rate", "mean_return", "mean_length",
@@ -69,53 +46,35 @@ CSV_FIELDS = ("iteration", "agent_steps", "wall_time_s", "episodes", "success_ra
 
 
 # ---- options ------------------------------------------------------------------------------------------------
-def parse_value(text: str) -> Any:
-    """'3' -> 3, '1e-3' -> 0.001, 'true' -> True, 'none' -> None, '(64,64)' -> (64, 64), else the string."""
-    low = text.strip().lower()
-    if low in ("true", "yes", "on"):
-        return True
-    if low in ("false", "no", "off"):
-        return False
-    if low in ("none", "null"):
-        return None
-    try:
-        return ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        return text
-
-
-def parse_options(pairs: Sequence[str] | None) -> dict[str, Any]:
-    """``["k=v", ...]`` -> ``{k: parsed v}``; a pair without '=' is a ValueError."""
-    out: dict[str, Any] = {}
-    for pair in pairs or ():
-        key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            raise OptionError(f"option {pair!r} is not key=value")
-        out[key.strip().replace("-", "_")] = parse_value(value)
-    return out
+def parse_options(pairs: Sequence[str] | None) -> dict[str, str]:
+    """``["k=v", ...]`` -> ``{k: "v"}``; a pair without '=' is an `OptionError`. Values are typed later, by the
+    field they set (`split_options`, `rl_agents.tasks.catalog.make_options`)."""
+    return parse_pairs(pairs)
 
 
 def config_names() -> list[str]:
-    return [f.name for f in dataclasses.fields(MAPPOConfig) if f.name not in ("seed", "extra")]
+    return [name for name in field_types(MAPPOConfig) if name not in ("seed", "extra")]
 
 
-def split_options(task: str, options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(task options, MAPPO config overrides); an unknown key raises ValueError listing the valid ones."""
-    from rl_agents.registry import option_names, resolve_task
+def split_options(task: str, options: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(task options, MAPPO config overrides), each value as its field's type; an unknown key raises
+    `OptionError` listing the valid ones, a bad value one naming the option."""
+    from rl_agents.tasks.catalog import option_names, option_values, resolve_task
     cls = resolve_task(task)
     task_keys, cfg_keys = set(option_names(cls)), set(config_names())
     unknown = sorted(k for k in options if k not in task_keys and k not in cfg_keys)
     if unknown:
-        raise OptionError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for task "
-                         f"{cls.name!r}; valid task options: {', '.join(option_names(cls))}; "
-                         f"valid MAPPO options: {', '.join(config_names())}")
-    return ({k: v for k, v in options.items() if k in task_keys},
-            {k: v for k, v in options.items() if k not in task_keys})
+        raise OptionError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for "
+                          f"task {cls.name!r}; valid task options: {', '.join(option_names(cls))}; "
+                          f"valid MAPPO options: {', '.join(config_names())}")
+    task_opts = option_values(cls, {k: v for k, v in options.items() if k in task_keys})
+    cfg = coerce_all(MAPPOConfig, {k: v for k, v in options.items() if k not in task_keys}, "MAPPO")
+    return task_opts, cfg
 
 
 def default_envs_per_worker(task: str, n_agents: int) -> int:
     """As many slots as one world holds (64 vehicles), at most 64."""
-    from rl_agents.registry import resolve_task
+    from rl_agents.tasks.catalog import resolve_task
     cls = resolve_task(task)
     return max(1, min(64, VEHICLES_PER_WORLD // (n_agents + cls.n_npcs)))
 
@@ -177,7 +136,27 @@ def _fmt(v: Any) -> str:
 
 
 # ---- training -----------------------------------------------------------------------------------------------
-@dataclasses.dataclass
+@dataclass
+class TrainConfig:
+    """One `swarm train` run. ``envs`` is the number of env slots in all (split over the backend's workers;
+    None: a full 64-vehicle world each); ``target_success`` stops once the success rate of the latest
+    ``TARGET_WINDOW_EPISODES`` training episodes (stochastic actions) reaches it."""
+
+    task: str
+    steps: int = 1_000_000                 # agent steps (env steps x agents) to train to
+    seed: int = 0
+    agents: int | None = None              # n_agents (None: the task's, or the resumed checkpoint's)
+    envs: int | None = None
+    out: Path | None = None                # None: runs/<task>_<agents>_s<seed>
+    resume: Path | None = None             # a checkpoint to continue
+    options: Mapping[str, Any] = field(default_factory=dict)   # task options and MAPPOConfig fields
+    backend: RolloutBackend = field(default_factory=RolloutBackend)
+    command: str = ""                      # the command line, stored in the checkpoint
+    checkpoint_every: int = 20             # iterations; 0: only at the end
+    target_success: float | None = None
+
+
+@dataclass
 class TrainResult:
     out_dir: Path
     checkpoint: Path
@@ -189,129 +168,176 @@ class TrainResult:
     imitation: dict[str, Any] | None = None  # the DAgger warm start's figures, when one ran
 
 
-def train_task(task: str, *, agents: int | None = None, steps: int = 1_000_000, seed: int = 0, workers: int = 1,
-               envs: int | None = None, out: str | Path | None = None, resume: str | Path | None = None,
-               options: dict[str, Any] | None = None, command: str = "", checkpoint_every: int = 20,
-               target_success: float | None = None, log: TextIO | None = sys.stderr,
-               backend_args: Any = None) -> TrainResult:
-    """Train MAPPO on ``task`` to ``steps`` agent steps; see the module docstring for files written.
+@dataclass
+class RunPlan:
+    """What a `TrainConfig` resolves to: the task, its options, the MAPPO config, where the envs come from."""
 
-    ``envs`` is the total number of env slots (split over ``workers`` processes); ``target_success`` stops once
-    the success rate of the latest ``TARGET_WINDOW_EPISODES`` training episodes (stochastic actions) reaches it.
-    """
-    from rl_agents.mappo.trainer import MAPPOTrainer, load_checkpoint
-    from rl_agents.registry import resolve_task, vec_env_factory
+    task: str
+    task_options: dict[str, Any]           # as given (preset or checkpoint, then --option, then --agents)
+    config: MAPPOConfig
+    n_agents: int
+    envs_per_worker: int
+    out_dir: Path
+    factory: Callable[[], Any]
+    prior: PolicyMeta | None               # the resumed checkpoint's metadata
 
-    cls = resolve_task(task)
-    task = cls.name
-    user_task, user_cfg = split_options(task, dict(options or {}))
-    preset = TASK_PRESETS.get(task, {"task": {}, "config": {}})
-    prior: dict[str, Any] = {}
-    if resume is not None:
-        ckpt = load_checkpoint(resume)
-        prior = dict(ckpt.get("extra", {}))
-        if prior.get("task") != task:
-            raise OptionError(f"{resume}: checkpoint was trained for task {prior.get('task')!r}, not {task!r}")
-        cfg_dict = dict(ckpt["config"])
-        cfg_dict.update(user_cfg)
-        task_opts = dict(prior.get("task_options_given", {}))
-        task_opts.update(user_task)
+
+def plan_run(cfg: TrainConfig) -> RunPlan:
+    """Resolve the task, its options and the MAPPO config (task preset, or the resumed checkpoint's, then the
+    overrides), and the env factory; nothing is built yet."""
+    from rl_agents.registry import vec_env_factory
+    from rl_agents.runtime.checkpoint import load_checkpoint
+    from rl_agents.runtime.policy import read_meta
+    from rl_agents.tasks.catalog import resolve_task
+
+    cls = resolve_task(cfg.task)
+    user_task, user_cfg = split_options(cls.name, cfg.options)
+    prior: PolicyMeta | None = None
+    if cfg.resume is not None:
+        ckpt = load_checkpoint(cfg.resume)
+        prior = read_meta(ckpt, cfg.resume)
+        if prior.task != cls.name:
+            raise OptionError(f"{cfg.resume}: checkpoint was trained for task {prior.task!r}, not {cls.name!r}")
+        cfg_dict = {**ckpt["config"], **user_cfg}
+        task_opts = {**prior.task_options_given, **user_task}
     else:
-        cfg_dict = {**preset["config"], **user_cfg}
-        task_opts = {**preset["task"], **user_task}
-    if agents is not None:
-        task_opts["n_agents"] = int(agents)
-    cfg_dict["seed"] = int(seed)
+        cfg_dict = {**cls.preset.config, **user_cfg}
+        task_opts = {**cls.preset.task, **user_task}
+    if cfg.agents is not None:
+        task_opts["n_agents"] = int(cfg.agents)
+    cfg_dict["seed"] = int(cfg.seed)
     config = MAPPOConfig.from_dict({**MAPPOConfig().to_dict(), **cfg_dict})
     n_agents = int(task_opts.get("n_agents", cls.Options().n_agents))
-    workers = max(1, int(workers))
-    per_worker = default_envs_per_worker(task, n_agents) if envs is None else max(1, math.ceil(envs / workers))
-    factory = vec_env_factory(task, per_worker, seed, **task_opts)
-    out_dir = Path(out) if out is not None else Path("runs") / f"{task}_{n_agents}_s{seed}"
-    out_dir.mkdir(parents=True, exist_ok=True)
+    per_worker = (default_envs_per_worker(cls.name, n_agents) if cfg.envs is None
+                  else max(1, math.ceil(cfg.envs / cfg.backend.workers)))
+    out_dir = Path(cfg.out) if cfg.out is not None else Path("runs") / f"{cls.name}_{n_agents}_s{cfg.seed}"
+    return RunPlan(cls.name, task_opts, config, n_agents, per_worker, out_dir,
+                   vec_env_factory(cls.name, per_worker, cfg.seed, **task_opts), prior)
 
-    probe = factory()  # the spec the checkpoint carries (and a check that the options build)
+
+def probe_meta(plan: RunPlan) -> PolicyMeta:
+    """The policy metadata the checkpoints carry, from one env built with the run's options (which checks that
+    they build)."""
+    from rl_agents.policy import policy_meta
+    probe = plan.factory()
     try:
-        meta = policy_metadata(probe.core)
-        meta["action_spec"] = dict(probe.action_spec)
+        return policy_meta(probe.core).replace(task_options_given=dict(plan.task_options))
     finally:
         probe.close()
-    meta["task_options_given"] = task_opts
 
-    if backend_args is not None and getattr(backend_args, "backend", "local") != "local":
-        from rl_agents.mappo.backends import make_collector
-        source: Any = make_collector(backend_args, factory, config)
-    else:
-        from rl_agents.mappo.parallel import SubprocVecMAEnv
-        source = SubprocVecMAEnv(factory, workers) if workers > 1 else factory()
-    trainer = MAPPOTrainer(source, config)
+
+class MetricsLog:
+    """The run's metrics: ``metrics.csv`` (appended to on resume), TensorBoard, and the rows for the curve."""
+
+    def __init__(self, out_dir: Path, resumed: bool, rows: list[dict[str, Any]]) -> None:
+        path = out_dir / "metrics.csv"
+        new = not resumed or not path.exists()
+        self.file = path.open("w" if new else "a", newline="")
+        self.writer = csv.DictWriter(self.file, fieldnames=list(CSV_FIELDS), extrasaction="ignore")
+        if new:
+            self.writer.writeheader()
+        self.tb = _TensorBoard(out_dir)
+        self.rows = rows
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+        self.writer.writerow({k: _fmt(row.get(k, math.nan)) for k in CSV_FIELDS})
+        self.file.flush()
+        self.tb.log(row)
+
+    def close(self) -> None:
+        self.file.close()
+        self.tb.close()
+
+
+class SuccessWindow:
+    """``--target-success``: the success rate over the latest iterations holding at least
+    ``TARGET_WINDOW_EPISODES`` training episodes."""
+
+    def __init__(self, target: float | None) -> None:
+        self.target = target
+        self.window: collections.deque[tuple[int, float]] = collections.deque()   # (episodes, successes)
+
+    def reached(self, m: dict[str, Any]) -> bool:
+        if self.target is None or m["episodes"] <= 0:
+            return False
+        self.window.append((int(m["episodes"]), float(m["success_rate"]) * int(m["episodes"])))
+        while sum(n for n, _ in self.window) - self.window[0][0] >= TARGET_WINDOW_EPISODES:
+            self.window.popleft()
+        n_eps = sum(n for n, _ in self.window)
+        return n_eps >= TARGET_WINDOW_EPISODES and sum(s for _, s in self.window) / n_eps >= self.target
+
+
+def progress_line(trainer: Any, m: dict[str, Any], steps: int, steps_start: int, t_start: float,
+                  wall: float) -> str:
+    done = trainer.agent_steps - steps_start
+    rate = done / max(time.perf_counter() - t_start, 1e-9)
+    eta = (steps - trainer.agent_steps) / max(rate, 1e-9)
+    frac = min(trainer.agent_steps / max(steps, 1), 1.0)
+    bar = "#" * int(frac * 20)
+    return (f"[{bar:<20}] {trainer.agent_steps:>9}/{steps} it {m['iteration']:>4} "
+            f"succ {m['success_rate']:.3f} ret {m['mean_return']:+.2f} ep {m['episodes']:>4} "
+            f"{rate:,.0f} ag-st/s {wall:6.0f}s eta {eta:5.0f}s")
+
+
+def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> TrainResult:
+    """Train MAPPO as `cfg` says; see the module docstring for the files written."""
+    from rl_agents.mappo.backends import make_collector
+    from rl_agents.mappo.trainer import MAPPOTrainer
+
+    plan = plan_run(cfg)
+    plan.out_dir.mkdir(parents=True, exist_ok=True)
+    meta = probe_meta(plan)
+    trainer = MAPPOTrainer(make_collector(cfg.backend, plan.factory, plan.config), plan.config)
     wall_before = 0.0
-    if resume is not None:
-        trainer.load(resume)
-        wall_before = float(prior.get("wall_time_s", 0.0))
-    csv_path = out_dir / "metrics.csv"
-    new_csv = resume is None or not csv_path.exists()
-    csv_file = csv_path.open("w" if new_csv else "a", newline="")
-    writer = csv.DictWriter(csv_file, fieldnames=list(CSV_FIELDS), extrasaction="ignore")
-    if new_csv:
-        writer.writeheader()
-    tb = _TensorBoard(out_dir)
-    rows: list[dict[str, Any]] = _rows_from_metrics(trainer.metrics)
-    t_start = time.perf_counter()
-    steps_start = trainer.agent_steps
-    window: collections.deque[tuple[int, float]] = collections.deque()  # (episodes, successes) per iteration
-    title = f"{task} ({n_agents} agent{'s' if n_agents > 1 else ''}), seed {seed}"
+    if cfg.resume is not None:
+        trainer.load(cfg.resume)
+        wall_before = float((plan.prior.wall_time_s if plan.prior else None) or 0.0)
+    metrics = MetricsLog(plan.out_dir, cfg.resume is not None, [dict(m) for m in trainer.metrics])
+    window = SuccessWindow(cfg.target_success)
+    t_start, steps_start = time.perf_counter(), trainer.agent_steps
+    title = f"{plan.task} ({plan.n_agents} agent{'s' if plan.n_agents > 1 else ''}), seed {cfg.seed}"
 
-    def extra_now() -> dict[str, Any]:
-        return {**meta, "train_command": command, "seed": int(seed), "agent_steps": int(trainer.agent_steps),
-                "wall_time_s": wall_before + time.perf_counter() - t_start, "workers": workers,
-                "envs": per_worker * workers}
+    def meta_now() -> dict[str, Any]:
+        return meta.replace(train_command=cfg.command, seed=int(cfg.seed), agent_steps=int(trainer.agent_steps),
+                            wall_time_s=wall_before + time.perf_counter() - t_start,
+                            workers=cfg.backend.workers, envs=plan.envs_per_worker * cfg.backend.workers).to_dict()
 
     def on_iteration(m: dict[str, Any]) -> bool:
         wall = wall_before + time.perf_counter() - t_start
-        row = {**m, "wall_time_s": wall}
-        rows.append(row)
-        writer.writerow({k: _fmt(row.get(k, math.nan)) for k in CSV_FIELDS})
-        csv_file.flush()
-        tb.log(row)
+        metrics.add({**m, "wall_time_s": wall})
         if log is not None:
-            done = trainer.agent_steps - steps_start
-            rate = done / max(time.perf_counter() - t_start, 1e-9)
-            eta = (steps - trainer.agent_steps) / max(rate, 1e-9)
-            frac = min(trainer.agent_steps / max(steps, 1), 1.0)
-            bar = "#" * int(frac * 20)
-            print(f"[{bar:<20}] {trainer.agent_steps:>9}/{steps} it {m['iteration']:>4} "
-                  f"succ {m['success_rate']:.3f} ret {m['mean_return']:+.2f} ep {m['episodes']:>4} "
-                  f"{rate:,.0f} ag-st/s {wall:6.0f}s eta {eta:5.0f}s", file=log, flush=True)
-        if checkpoint_every and m["iteration"] % checkpoint_every == 0:
-            trainer.save(out_dir / "checkpoint.pt", extra=extra_now())
-            plot_learning_curve(rows, out_dir / "learning_curve.png", title)
-        if target_success is not None and m["episodes"] > 0:
-            window.append((int(m["episodes"]), float(m["success_rate"]) * int(m["episodes"])))
-            while sum(n for n, _ in window) - window[0][0] >= TARGET_WINDOW_EPISODES:
-                window.popleft()
-            n_eps = sum(n for n, _ in window)
-            if n_eps >= TARGET_WINDOW_EPISODES and sum(s for _, s in window) / n_eps >= target_success:
-                return True
-        return False
+            print(progress_line(trainer, m, cfg.steps, steps_start, t_start, wall), file=log, flush=True)
+        if cfg.checkpoint_every and m["iteration"] % cfg.checkpoint_every == 0:
+            trainer.save(plan.out_dir / "checkpoint.pt", extra=meta_now())
+            plot_learning_curve(metrics.rows, plan.out_dir / "learning_curve.png", title)
+        return window.reached(m)
 
-    if config.imitation_steps > 0 and resume is None:
-        meta["imitation"] = _imitate(trainer, factory, config, seed, log)
+    if plan.config.imitation_steps > 0 and cfg.resume is None:
+        meta = meta.replace(imitation=_imitate(trainer, plan.factory, plan.config, cfg.seed, log))
     try:
-        trainer.train(int(steps), callback=on_iteration)
+        trainer.train(int(cfg.steps), callback=on_iteration)
     finally:
-        csv_file.close()
-        tb.close()
+        metrics.close()
         trainer.close()
     wall = wall_before + time.perf_counter() - t_start
-    final = out_dir / "final.pt"
-    trainer.save(final, extra=extra_now())
-    trainer.save(out_dir / "checkpoint.pt", extra=extra_now())
-    plot_learning_curve(rows, out_dir / "learning_curve.png", title)
+    final = plan.out_dir / "final.pt"
+    trainer.save(final, extra=meta_now())
+    trainer.save(plan.out_dir / "checkpoint.pt", extra=meta_now())
+    plot_learning_curve(metrics.rows, plan.out_dir / "learning_curve.png", title)
     done = trainer.agent_steps - steps_start
-    last = [r["success_rate"] for r in rows[-5:] if r.get("episodes")]
-    return TrainResult(out_dir, final, trainer.agent_steps, wall, done / max(time.perf_counter() - t_start, 1e-9),
-                       float(sum(last) / len(last)) if last else math.nan, rows, meta.get("imitation"))
+    last = [r["success_rate"] for r in metrics.rows[-5:] if r.get("episodes")]
+    return TrainResult(plan.out_dir, final, trainer.agent_steps, wall, done / max(time.perf_counter() - t_start, 1e-9),
+                       float(sum(last) / len(last)) if last else math.nan, metrics.rows, meta.imitation)
+
+
+def train_task(task: str, *, log: TextIO | None = sys.stderr, workers: int = 1, **fields: Any) -> TrainResult:
+    """`train` with the `TrainConfig` fields as keywords (``workers``: local processes)."""
+    fields.setdefault("backend", RolloutBackend(workers=workers))
+    for name in ("out", "resume"):
+        if fields.get(name) is not None:
+            fields[name] = Path(fields[name])
+    return train(TrainConfig(task, **fields), log)
 
 
 def _imitate(trainer: Any, factory: Callable[[], Any], config: MAPPOConfig, seed: int,
@@ -325,8 +351,3 @@ def _imitate(trainer: Any, factory: Callable[[], Any], config: MAPPOConfig, seed
         env.close()
 
 
-def _rows_from_metrics(metrics: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    return [dict(m) for m in metrics]
-
-
-TrainFn = Callable[..., TrainResult]

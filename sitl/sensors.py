@@ -8,12 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from frames import euler_to_quat, quat_to_euler
+from frames import RANGE_DIRECTIONS_FLU as RANGE_DIRECTIONS  # noqa: F401  (re-exported: the rays the world casts)
+from frames import RANGE_NAMES, euler_to_quat, quat_to_euler  # noqa: F401
 from sitl.vehicle_model import GRAVITY_M_S2
-
-# Range-finder directions in the body frame (FLU): front, back, left, right, up, down.
-RANGE_DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float)
-RANGE_NAMES = ("front", "back", "left", "right", "up", "down")
 
 
 @dataclass(frozen=True)

@@ -1,12 +1,20 @@
-"""`swarm train TASK`: MAPPO on a task, with progress, metrics CSV, PNG curve and checkpoints (rl_agents.training)."""
+"""`swarm train TASK`: MAPPO on a task, with progress, metrics CSV, PNG curve and checkpoints (rl_agents.training).
+
+Parsing the arguments imports neither torch nor the simulator; `run` does.
+"""
 
 from __future__ import annotations
 
 import argparse
 import shlex
 import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
 
-from rl_agents.mappo import backends
+from rl_agents.mappo.backends import RolloutBackend, add_backend_arguments
+
+if TYPE_CHECKING:
+    from rl_agents.training import TrainConfig
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,20 +32,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target-success", type=float, default=None,
                    help="stop once the success rate of the latest 100 or more training episodes reaches this")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    if hasattr(backends, "add_backend_arguments"):
-        backends.add_backend_arguments(p)  # --workers defaults to 1: in-process measured faster here (benchmarks.md)
-    else:  # pragma: no cover
-        p.add_argument("--workers", type=int, default=1, help="env processes (1: in-process)")
+    add_backend_arguments(p)  # --workers defaults to 1: in-process measured faster here (benchmarks.md)
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The run the arguments ask for (options checked when the run is planned)."""
+    from rl_agents.training import TrainConfig, parse_options
+    return TrainConfig(task=args.task, steps=args.steps, seed=args.seed, agents=args.agents, envs=args.envs,
+                       out=Path(args.out) if args.out else None, resume=Path(args.resume) if args.resume else None,
+                       options=parse_options(args.option), backend=RolloutBackend.from_args(args),
+                       command=_command(args), checkpoint_every=args.checkpoint_every,
+                       target_success=args.target_success)
 
 
 def run(args: argparse.Namespace) -> int:
-    from rl_agents.training import parse_options, train_task
+    from rl_agents.training import train
 
-    command = _command(args)
-    res = train_task(args.task, agents=args.agents, steps=args.steps, seed=args.seed, workers=args.workers,
-                     envs=args.envs, out=args.out, resume=args.resume, options=parse_options(args.option),
-                     command=command, checkpoint_every=args.checkpoint_every, target_success=args.target_success,
-                     log=None if args.quiet else sys.stderr, backend_args=args)
+    res = train(config_from_args(args), log=None if args.quiet else sys.stderr)
     if res.imitation is not None:
         im, last = res.imitation, res.imitation["rounds"][-1]
         print(f"imitation: {im['agent_steps']:,} agent steps of DAgger in {im['wall_time_s']:.1f} s; "
@@ -60,6 +71,6 @@ def _command(args: argparse.Namespace) -> str:
             parts += [flag, str(value)]
     for opt in args.option:
         parts += ["--option", opt]
-    if getattr(args, "backend", "local") != "local":
+    if args.backend != "local":
         parts += ["--backend", args.backend] + (["--address", args.address] if args.address else [])
     return " ".join(shlex.quote(p) for p in parts)

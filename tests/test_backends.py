@@ -1,4 +1,5 @@
-"""Rollout backend selection (--backend/--address/--workers) and the collector hook of MAPPOTrainer; no Ray needed."""
+"""Rollout backend selection (--backend/--address/--workers -> RolloutBackend -> make_collector) and the collector
+hook of MAPPOTrainer; no Ray needed."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 import torch
 
 from rl_agents.mappo import MAPPOConfig, MAPPOTrainer, PointNavVecEnv, SubprocVecMAEnv
-from rl_agents.mappo.backends import RayUnavailableError, add_backend_arguments, make_collector
+from rl_agents.mappo.backends import RayUnavailableError, RolloutBackend, add_backend_arguments, make_collector
 from rl_agents.mappo.ray_backend import LocalRolloutPool, batch_nbytes, state_dict_nbytes, worker_seed
 
 FACTORY = functools.partial(PointNavVecEnv, 2, 2)
@@ -22,6 +23,10 @@ def _parse(*argv: str) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def _backend(*argv: str) -> RolloutBackend:
+    return RolloutBackend.from_args(_parse(*argv))
+
+
 def test_backend_arguments_and_local_collectors() -> None:
     args = _parse()
     assert (args.backend, args.address, args.workers) == ("local", None, 1)
@@ -30,13 +35,18 @@ def test_backend_arguments_and_local_collectors() -> None:
     with pytest.raises(SystemExit):
         _parse("--backend", "mpi")
     cfg = MAPPOConfig(rollout_steps=4)
-    env = make_collector(_parse(), FACTORY, cfg)
+    env = make_collector(_backend(), FACTORY, cfg)
     assert isinstance(env, PointNavVecEnv)
+    assert make_collector(RolloutBackend(), env, cfg) is env          # one local worker: an env is used as it is
     with pytest.raises(ValueError, match="--address only applies"):
-        make_collector(_parse("--address", "auto"), FACTORY, cfg)
+        _backend("--address", "auto")
     with pytest.raises(ValueError, match="--workers"):
-        make_collector(_parse("--workers", "0"), FACTORY, cfg)
-    sub = make_collector(_parse("--workers", "2"), FACTORY, cfg)
+        _backend("--workers", "0")
+    with pytest.raises(ValueError, match="backend must be one of local, ray"):
+        RolloutBackend("mpi")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="needs a picklable env factory"):
+        make_collector(RolloutBackend(workers=2), env, cfg)
+    sub = make_collector(_backend("--workers", "2"), FACTORY, cfg)
     assert isinstance(sub, SubprocVecMAEnv) and sub.num_envs == 4
     trainer = MAPPOTrainer(sub, cfg)
     assert trainer.train(1)[-1]["agent_steps"] == 4 * 4 * 2
@@ -47,7 +57,7 @@ def test_backend_arguments_and_local_collectors() -> None:
 def test_ray_backend_without_ray_says_how_to_install(monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now fails as if it were not installed
     with pytest.raises(RayUnavailableError, match=r"pip install '\.\[ray\]'"):
-        make_collector(_parse("--backend", "ray"), FACTORY, MAPPOConfig())
+        make_collector(_backend("--backend", "ray"), FACTORY, MAPPOConfig())
     with pytest.raises(RayUnavailableError, match="install the extra"):
         MAPPOTrainer(FACTORY, MAPPOConfig(), backend="ray")
     with pytest.raises(ValueError, match="backend must be"):

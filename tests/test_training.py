@@ -109,7 +109,7 @@ def test_shipped_policy_flies(name: str) -> None:
     report = evaluate_checkpoint(task, path, episodes=episodes, seed=424_242, options=options, baseline=False)
     assert report["policy"]["success_rate"] >= minimum, report["policy"]
     assert report["policy"]["collisions"] == 0 or task == "source_seek"
-    assert policy.meta["train_command"].startswith(f"swarm train {task}")
+    assert policy.meta.train_command.startswith(f"swarm train {task}")
 
 
 def test_target_success_waits_for_a_window_of_episodes(tmp_path: Path) -> None:

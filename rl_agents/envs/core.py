@@ -30,7 +30,7 @@ import numpy as np
 
 from rl_agents.envs.sim import PackedSim, SimConfig
 from rl_agents.errors import OptionError
-from rl_agents.observations import ObservationSpec, build_observations
+from rl_agents.runtime.observations import ObservationSpec, build_observations
 from rl_agents.tasks.base import LEVEL_POLICY_HZ, REFERENCE_DT, SENSOR_NOISE, StepContext, Task, TaskOptions
 from sitl.world import MAX_VEHICLES
 
@@ -41,7 +41,7 @@ STATE_PER_AGENT = 10
 class SwarmCore:
     """E independent episodes of one task, stepped together."""
 
-    def __init__(self, task_cls: type[Task], options: TaskOptions, n_slots: int = 1, seed: int = 0) -> None:
+    def __init__(self, task_cls: type[Task[Any]], options: TaskOptions, n_slots: int = 1, seed: int = 0) -> None:
         if options.action_level not in LEVEL_POLICY_HZ:
             raise OptionError(f"action_level must be one of {', '.join(LEVEL_POLICY_HZ)}, got {options.action_level!r}")
         policy_hz = float(options.policy_hz or min(LEVEL_POLICY_HZ[options.action_level], options.physics_hz))
@@ -294,7 +294,7 @@ class SwarmCore:
         self.sim.close()
 
 
-def _validate(task: type[Task], o: TaskOptions, n_slots: int) -> None:
+def _validate(task: type[Task[Any]], o: TaskOptions, n_slots: int) -> None:
     if o.action_level not in task.levels:
         raise OptionError(f"task {task.name!r}: action_level must be one of {', '.join(task.levels)}, "
                          f"got {o.action_level!r}")

@@ -14,17 +14,15 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from rl_agents.envs.core import SwarmCore
-from rl_agents.observations import OBS_BOUND
-from rl_agents.tasks.base import Task
+from rl_agents.runtime.observations import OBS_BOUND
+from rl_agents.tasks.catalog import TaskClass, env_id, make_options, resolve_task
 
 
 class SwarmParallelEnv(ParallelEnv):
     metadata = {"render_modes": [], "name": "swarm", "is_parallelizable": True}
 
-    def __init__(self, task: str | type[Task] = "swap", seed: int = 0, render_mode: str | None = None,
+    def __init__(self, task: str | TaskClass = "swap", seed: int = 0, render_mode: str | None = None,
                  **options: Any) -> None:
-        from rl_agents import env_id
-        from rl_agents.registry import make_options, resolve_task
         cls = resolve_task(task)
         if render_mode is not None:
             raise ValueError(f"render_mode must be None (headless), got {render_mode!r}")

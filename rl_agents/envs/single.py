@@ -12,16 +12,15 @@ import gymnasium as gym
 import numpy as np
 
 from rl_agents.envs.core import SwarmCore
-from rl_agents.observations import OBS_BOUND
-from rl_agents.tasks.base import Task
+from rl_agents.runtime.observations import OBS_BOUND
+from rl_agents.tasks.catalog import TaskClass, make_options, resolve_task
 
 
 class SwarmGymEnv(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self, task: str | type[Task] = "goto", seed: int = 0, render_mode: str | None = None,
+    def __init__(self, task: str | TaskClass = "goto", seed: int = 0, render_mode: str | None = None,
                  **options: Any) -> None:
-        from rl_agents.registry import make_options, resolve_task
         cls = resolve_task(task)
         if cls.multi_agent:
             raise ValueError(f"task {cls.name!r} is multi-agent: use rl_agents.registry.make_parallel_env")

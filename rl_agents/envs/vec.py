@@ -12,13 +12,14 @@ from typing import Any
 import numpy as np
 
 from rl_agents.envs.core import SwarmCore
-from rl_agents.tasks.base import Task, TaskOptions
+from rl_agents.tasks.base import TaskOptions
+from rl_agents.tasks.catalog import TaskClass
 
 
 class SwarmVecEnv:
     """num_envs episodes of num_agents agents; obs (E, A, obs_dim), state (E, state_dim), actions (E, A, act_dim)."""
 
-    def __init__(self, task_cls: type[Task], options: TaskOptions, num_envs: int = 8, seed: int = 0) -> None:
+    def __init__(self, task_cls: TaskClass, options: TaskOptions, num_envs: int = 8, seed: int = 0) -> None:
         self.core = SwarmCore(task_cls, options, n_slots=num_envs, seed=seed)
         self.task_name = task_cls.name
         self.options = options

@@ -22,7 +22,7 @@ _EXPORTS = {
     "actor_loss": "losses",
     "value_loss": "losses",
     "MAPPOTrainer": "trainer",
-    "load_checkpoint": "trainer",
+    "load_checkpoint": "trainer",       # rl_agents.runtime.checkpoint, re-exported
     "load_actor": "trainer",
     "SubprocVecMAEnv": "parallel",
     "PointNavVecEnv": "toy_env",
@@ -30,6 +30,7 @@ _EXPORTS = {
     "LocalRolloutPool": "ray_backend",
     "add_backend_arguments": "backends",
     "make_collector": "backends",
+    "RolloutBackend": "backends",
 }
 
 __all__ = sorted(_EXPORTS)

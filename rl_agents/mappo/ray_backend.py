@@ -35,16 +35,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from .backends import add_backend_arguments, make_collector, require_ray
 from .buffer import RolloutBatch
 from .config import MAPPOConfig
 from .networks import Actor
+from .ray_support import require_ray
 from .rollout import RolloutWorker
 from .vec_env import VecMAEnv
 
 __all__ = [
-    "GENERATION_STRIDE", "LocalRolloutPool", "RayRolloutPool", "ShardWorker", "add_backend_arguments",
-    "batch_nbytes", "make_collector", "merge_batches", "state_dict_nbytes", "worker_seed",
+    "GENERATION_STRIDE", "LocalRolloutPool", "RayRolloutPool", "ShardWorker", "batch_nbytes", "merge_batches",
+    "state_dict_nbytes", "worker_seed",
 ]
 
 log = logging.getLogger(__name__)

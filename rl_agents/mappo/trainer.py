@@ -6,28 +6,25 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
 
+from rl_agents.runtime.checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_actor, load_checkpoint
+
+from .backends import BackendKind, RolloutBackend, make_collector
 from .buffer import RolloutBatch, compute_gae
 from .config import MAPPOConfig
 from .losses import actor_loss, value_loss
 from .networks import Actor, Critic
-from .parallel import SubprocVecMAEnv
 from .rollout import Collector, RolloutWorker
 from .value_norm import ValueNorm
 from .vec_env import VecMAEnv
 
-CHECKPOINT_FORMAT = "mappo/1"
+__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "IterationCallback", "MAPPOTrainer", "load_actor", "load_checkpoint"]
+
 IterationCallback = Callable[[dict[str, Any]], Any]
-
-
-class CheckpointError(ValueError):
-    """A file is not a readable checkpoint; the one-line message names the file and the reason."""
-
-    user_error = True      # swarm_cli prints it as one line, exit 2
 
 
 class MAPPOTrainer:
@@ -43,7 +40,7 @@ class MAPPOTrainer:
         env: VecMAEnv | Callable[[], VecMAEnv] | Collector | None = None,
         config: MAPPOConfig | None = None,
         *,
-        backend: str = "local",
+        backend: BackendKind = "local",
         num_workers: int = 1,
         address: str | None = None,
         collector: Collector | None = None,
@@ -57,30 +54,22 @@ class MAPPOTrainer:
         self.config = cfg = config if config is not None else MAPPOConfig()
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
-        if collector is None and _is_collector(env):
-            env, collector = None, env  # type: ignore[assignment]
-        if collector is not None and env is not None:
-            raise ValueError("pass either env or collector, not both")
-        if collector is None:
-            if env is None:
-                raise ValueError("MAPPOTrainer needs an env, an env factory or a collector")
-            if backend == "ray":
-                collector = _ray_pool(env, cfg, num_workers, address)  # type: ignore[arg-type]
-            else:
-                env = _local_env(env, backend, num_workers, address)  # type: ignore[arg-type]
-        self.env: VecMAEnv | None = env if env is not None else getattr(collector, "env", None)  # type: ignore[assignment]
-        e = collector if hasattr(collector, "obs_dim") else self.env  # None when the envs live elsewhere
-        self.num_agents, self.obs_dim = int(e.num_agents), int(e.obs_dim)
-        self.state_dim, self.act_dim = int(e.state_dim), int(e.act_dim)
+        source = _rollout_source(env, collector, RolloutBackend(backend, num_workers, address), cfg)
+        if _is_collector(source):
+            self.env: VecMAEnv | None = getattr(source, "env", None)
+            dims: Any = source if hasattr(source, "obs_dim") else self.env   # None when the envs live elsewhere
+        else:
+            self.env = dims = source
+        self.num_agents, self.obs_dim = int(dims.num_agents), int(dims.obs_dim)
+        self.state_dim, self.act_dim = int(dims.state_dim), int(dims.act_dim)
         self.actor = Actor(self.obs_dim, self.act_dim, cfg.hidden_sizes, cfg.layer_norm, cfg.log_std_init)
         self.critic = Critic(self.state_dim, self.num_agents, cfg.critic_hidden, cfg.layer_norm)
         self.actor_opt = _adam(self.actor, cfg.lr_actor, cfg.adam_eps)
         self.critic_opt = _adam(self.critic, cfg.lr_critic, cfg.adam_eps)
         self.value_norm = ValueNorm(cfg.value_norm_beta)
         # the rollout source: a local RolloutWorker on self.env, or an injected / Ray collector
-        self.worker: Collector = collector if collector is not None else RolloutWorker(
-            self.env, self.actor, seed=cfg.seed  # type: ignore[arg-type]
-        )
+        self.worker: Collector = (cast(Collector, source) if self.env is not source
+                                  else RolloutWorker(cast(VecMAEnv, source), self.actor, seed=cfg.seed))
         self.iteration = 0
         self.agent_steps = 0
         self.metrics: list[dict[str, Any]] = []
@@ -279,41 +268,6 @@ class MAPPOTrainer:
         self.worker.close()
 
 
-def _first_sentence(exc: BaseException, limit: int = 100) -> str:
-    """`Class: first sentence of the message`, on one line (torch's unpickling errors run to paragraphs)."""
-    lines = str(exc).strip().splitlines()
-    text = lines[0] if lines else ""
-    if len(text) > limit and ". " in text:
-        text = text[:text.index(". ") + 1]
-    text = text if len(text) <= limit else text[:limit - 3] + "..."
-    return f"{exc.__class__.__name__}: {text}" if text else exc.__class__.__name__
-
-
-def load_checkpoint(path: str | Path, weights_only: bool = True) -> dict[str, Any]:
-    """Read a checkpoint written by ``MAPPOTrainer.save`` (safe unpickling by default); CheckpointError if the
-    file is missing, unreadable or not a checkpoint of this format."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint file not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=weights_only)
-    except Exception as exc:       # torch raises UnpicklingError, RuntimeError, KeyError, EOFError, ... on bad files
-        raise CheckpointError(f"{path}: not a readable checkpoint ({_first_sentence(exc)})") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
-    return ckpt
-
-
-def load_actor(path: str | Path) -> Actor:
-    """Build the deployed policy from a checkpoint, without an env (eval mode)."""
-    ckpt = load_checkpoint(path)
-    cfg = MAPPOConfig.from_dict(ckpt["config"])
-    d = ckpt["dims"]
-    actor = Actor(d["obs_dim"], d["act_dim"], cfg.hidden_sizes, cfg.layer_norm, cfg.log_std_init)
-    actor.load_state_dict(ckpt["actor"])
-    return actor.eval()
-
-
 def _adam(module: torch.nn.Module, lr: float, eps: float) -> torch.optim.Adam:
     try:  # the fused CPU kernel (torch >= 2.4) is ~2x faster for these small networks
         return torch.optim.Adam(module.parameters(), lr=lr, eps=eps, fused=True)
@@ -321,34 +275,22 @@ def _adam(module: torch.nn.Module, lr: float, eps: float) -> torch.optim.Adam:
         return torch.optim.Adam(module.parameters(), lr=lr, eps=eps)
 
 
-def _is_factory(obj: Any) -> bool:
-    return isinstance(obj, type) or not hasattr(obj, "step")
-
-
 def _is_collector(obj: Any) -> bool:
     return not isinstance(obj, type) and hasattr(obj, "collect") and not hasattr(obj, "step")
 
 
-def _ray_pool(env: Callable[[], VecMAEnv], cfg: MAPPOConfig, num_workers: int, address: str | None) -> Collector:
-    if not _is_factory(env):
-        raise ValueError("backend='ray' needs a picklable env factory, not an env instance")
-    from .ray_backend import RayRolloutPool
-
-    return RayRolloutPool(env, num_workers, address=address, seed=cfg.seed, config=cfg)
-
-
-def _local_env(
-    env: VecMAEnv | Callable[[], VecMAEnv], backend: str, num_workers: int, address: str | None
-) -> VecMAEnv:
-    if backend != "local":
-        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
-    if address is not None:
-        raise ValueError("address only applies to backend='ray'")
-    if num_workers > 1:
-        if not _is_factory(env):
-            raise ValueError("num_workers > 1 needs a picklable env factory, not an env instance")
-        return SubprocVecMAEnv(env, num_workers)  # type: ignore[arg-type]
-    return env() if _is_factory(env) else env  # type: ignore[operator,return-value]
+def _rollout_source(env: Any, collector: Collector | None, backend: RolloutBackend,
+                    cfg: MAPPOConfig) -> VecMAEnv | Collector:
+    """What the trainer collects from: an injected collector, or `make_collector` on the env (factory)."""
+    if collector is None and _is_collector(env):
+        env, collector = None, env
+    if collector is not None and env is not None:
+        raise ValueError("pass either env or collector, not both")
+    if collector is not None:
+        return collector
+    if env is None:
+        raise ValueError("MAPPOTrainer needs an env, an env factory or a collector")
+    return make_collector(backend, env, cfg)
 
 
 def _episode_stats(episodes: list[dict[str, Any]]) -> dict[str, float]:

@@ -22,17 +22,29 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
 
-from rl_agents.observations import OBSTACLE_COLS, ObservationConfig, obstacle_array
-from sitl.scenario import Obstacle
+from rl_agents.runtime.features import StartLayout, StepContext, TaskFeatures
+from rl_agents.runtime.observations import OBSTACLE_COLS, ObservationConfig, obstacle_array
 
-LEVEL_POLICY_HZ = {"velocity": 10.0, "attitude": 40.0, "motor": 120.0}
+if TYPE_CHECKING:
+    from sitl.scenario import Obstacle
+
+__all__ = ["ACTION_LEVELS", "FieldGains", "LEVEL_POLICY_HZ", "REFERENCE_DT", "SENSOR_NOISE", "PlannedTrackingTask",
+           "ReachTask", "SlotInit", "StartLayout", "StepContext", "Task", "TaskFeatures", "TaskOptions",
+           "TrackingOptions", "TrackingTask", "TrainingPreset", "cylinders", "resolved_policy_hz",
+           "sample_separated", "unit", "wrap_pi"]
+
+ActionLevel = Literal["velocity", "attitude", "motor"]
+SensorNoise = Literal["ideal", "realistic"]
+LEVEL_POLICY_HZ: dict[str, float] = {"velocity": 10.0, "attitude": 40.0, "motor": 120.0}
+ACTION_LEVELS: tuple[str, ...] = tuple(LEVEL_POLICY_HZ)
 REFERENCE_DT = 0.1   # per-step reward terms are quoted at 10 Hz and scaled by dt / REFERENCE_DT
-SENSOR_NOISE = ("ideal", "realistic")
+SENSOR_NOISE: tuple[str, ...] = ("ideal", "realistic")
 
 
 @dataclass
@@ -40,13 +52,13 @@ class TaskOptions:
     """Options every task accepts. Tasks subclass this to add their own and to change defaults."""
 
     n_agents: int = 1
-    action_level: str = "velocity"        # velocity | attitude | motor (single-agent 3-D tasks only)
+    action_level: ActionLevel = "velocity"  # velocity | attitude | motor (single-agent 3-D tasks only)
     physics_hz: float = 240.0             # 120 is stable for the Crazyflie and twice as fast
     policy_hz: float | None = None        # None: velocity 10, attitude 40, motor 120 (capped at physics_hz)
     episode_s: float = 10.0
     max_speed_m_s: float = 1.0            # velocity action +-1 = this, per horizontal axis (norm clipped)
     max_climb_m_s: float = 1.0            # velocity action +-1 on z = this
-    sensor_noise: str = "ideal"           # ideal | realistic (sitl.sensors presets)
+    sensor_noise: SensorNoise = "ideal"   # ideal | realistic (sitl.sensors presets)
     motor_noise: float = 0.0              # 1-sigma multiplicative noise on every motor command, every tick
     wind_m_s: float = 0.0                 # steady horizontal wind, random direction per world seed
     gust_m_s: float = 0.0                 # Ornstein-Uhlenbeck gust strength (1-sigma)
@@ -69,6 +81,56 @@ class TaskOptions:
 
 
 @dataclass
+class TrackingOptions(TaskOptions):
+    """Options of the tracking tasks (`TrackingTask`): success is judged on the error after ``warmup_s``."""
+
+    warmup_s: float = 2.0
+    error_threshold_m: float = 0.4
+
+
+OptionsT = TypeVar("OptionsT", bound=TaskOptions)
+TrackingOptionsT = TypeVar("TrackingOptionsT", bound=TrackingOptions)
+
+
+def resolved_policy_hz(options: TaskOptions) -> float:
+    """The policy rate of options the core has resolved (``policy_hz`` None means "the level's default")."""
+    if options.policy_hz is None:
+        raise ValueError("policy_hz is not resolved yet: build tasks through rl_agents.envs.core.SwarmCore")
+    return float(options.policy_hz)
+
+
+@dataclass(frozen=True)
+class TrainingPreset:
+    """What `swarm train` starts a task from: task option and `MAPPOConfig` overrides; ``--option`` overrides
+    either (tests/test_training.py checks every preset's names)."""
+
+    task: Mapping[str, Any] = field(default_factory=dict)
+    config: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FieldGains:
+    """Gains of the task's scripted velocity-level baseline (`rl_agents.baselines.potential_field_policy`)."""
+
+    k_goal: float = 1.5          # 1/s
+    r_agent: float = 1.3         # m, neighbours closer than this push
+    k_agent: float = 1.5         # m/s at contact
+    r_obstacle: float = 0.6      # m
+    k_obstacle: float = 1.2      # m/s at contact
+    swirl: float = 0.8           # tangential share of the push
+    min_d: float = 0.15          # m, where the push saturates
+    brake_m_s2: float = 0.4      # obstacles: the speed toward one is capped at sqrt(2 a (d - stop_m))
+    stop_m: float = 0.15
+
+
+def cylinders(n: int, radius_m: float, height_m: float = 3.0) -> tuple[Obstacle, ...]:
+    """n vertical cylinders standing on the ground at the origin (tasks move their centres per episode)."""
+    from sitl.scenario import Obstacle  # training side only: task modules import no simulator at module level
+    return tuple(Obstacle("cylinder", (0.0, 0.0, height_m / 2), radius_m=radius_m, height_m=height_m)
+                 for _ in range(n))
+
+
+@dataclass
 class SlotInit:
     """A new episode of one slot: vehicle starts (V, 3) local ENU, yaw (V,), optional velocity and attitude."""
 
@@ -79,36 +141,34 @@ class SlotInit:
     obstacle_centres: np.ndarray | None = None
 
 
-@dataclass
-class StepContext:
-    """What a task sees after a policy step: true states (E, V, ...) local, live agents (E, A), time (E,)."""
+class Task(Generic[OptionsT]):
+    """Base class: everything about one task. Subclasses set the class attributes and implement `reset_slot` and
+    `reward`; the registry line in `rl_agents.tasks.catalog` makes the task known.
 
-    pos: np.ndarray
-    vel: np.ndarray
-    rot: np.ndarray
-    rates: np.ndarray
-    alive: np.ndarray
-    t: np.ndarray
-    dt: float
-    actions: np.ndarray
-    ranges: np.ndarray
-
-
-class Task:
-    """Base class. Subclasses set the class attributes and implement `reset_slot`, `goals`, `reward`."""
+    Besides the episode interface the core drives, a task carries what other layers need of it: ``Options`` (its
+    typed options), ``preset`` (what `swarm train` starts from), ``baseline_gains`` (its scripted baseline),
+    ``Features`` (observation extras and setpoint headings from a `StepContext`, computed the same way by the
+    env and by the planner over MAVLink) and `start_layout` (where a cooperative flight starts and goes).
+    """
 
     name: ClassVar[str] = ""
     Options: ClassVar[type[TaskOptions]] = TaskOptions
+    Features: ClassVar[type[TaskFeatures]] = TaskFeatures
+    preset: ClassVar[TrainingPreset] = TrainingPreset()
+    baseline_gains: ClassVar[FieldGains] = FieldGains()
     multi_agent: ClassVar[bool] = False
     levels: ClassVar[tuple[str, ...]] = ("velocity",)
     fixed_altitude_m: float | None = None                  # 2-D actions and observations when set (the altitude)
     terminate_on_success: ClassVar[bool] = True
     hold_s: ClassVar[float] = 0.0                          # at-goal time before an agent counts as done
+    goal_radius_m: float = 0.1                             # "at its goal" within this (goal tasks)
     n_npcs: ClassVar[int] = 0
 
-    def __init__(self, options: TaskOptions, n_slots: int) -> None:
-        self.o, self.E, self.A = options, n_slots, options.n_agents
+    def __init__(self, options: OptionsT, n_slots: int) -> None:
+        self.o: OptionsT = options
+        self.E, self.A = n_slots, options.n_agents
         self.V = self.A + self.n_npcs
+        self.features = self.Features(options, self.A)
         self.goal = np.zeros((self.E, self.A, 3))
         self.goal_vel = np.zeros((self.E, self.A, 3))
         self.obstacle_rows = np.repeat(obstacle_array(self.obstacles())[None], self.E, axis=0).reshape(
@@ -148,15 +208,16 @@ class Task:
         return np.zeros((self.E, self.n_npcs, 3))
 
     def velocity_yaw(self, ctx: StepContext | None, vel: np.ndarray) -> np.ndarray | None:
-        """Heading (E, V) rad to fly velocity setpoints `vel` (E, V, 3) with; None holds yaw 0."""
-        return None
+        """Heading (E, V) rad to fly velocity setpoints `vel` (E, V, 3) with; None holds yaw 0 (`Features`)."""
+        return self.features.velocity_yaw(ctx, vel)
 
     def reward(self, ctx: StepContext) -> tuple[np.ndarray, np.ndarray]:
         """(task reward (E, A), at-goal flags (E, A)) after a step."""
         raise NotImplementedError
 
     def extra_obs(self, ctx: StepContext) -> np.ndarray | None:
-        return None
+        """Extra observation features (E, A, X) (`Features`; tasks with episode-state extras override this)."""
+        return self.features.extra_obs(ctx)
 
     def state_extra(self, ctx: StepContext) -> np.ndarray:
         return np.zeros((self.E, 0))
@@ -168,19 +229,25 @@ class Task:
     def episode_metrics(self, e: int) -> dict[str, float]:
         return {}
 
+    # ---- outside training ---------------------------------------------------------------------------------
+    @classmethod
+    def start_layout(cls, options: OptionsT, seed: int) -> StartLayout | None:
+        """Starts and goals of ``options.n_agents`` vehicles for a cooperative flight over MAVLink, laid out as
+        `reset_slot` lays out an episode; None when the task has no fixed layout to fly from."""
+        return None
 
-class ReachTask(Task):
+
+class ReachTask(Task[OptionsT]):
     """Each agent reaches its own goal; reward = progress toward it plus a bonus inside the goal radius.
 
     ``reward = progress_weight * (d_prev - d) / (max_speed * 0.1 s) + near_bonus * [d < goal_radius_m] * dt / 0.1 s``,
     so flying straight at full speed earns ``progress_weight`` per 0.1 s.
     """
 
-    goal_radius_m: ClassVar[float] = 0.1
     progress_weight: ClassVar[float] = 0.1
     near_bonus: ClassVar[float] = 0.1
 
-    def __init__(self, options: TaskOptions, n_slots: int) -> None:
+    def __init__(self, options: OptionsT, n_slots: int) -> None:
         super().__init__(options, n_slots)
         self.d_prev = np.zeros((self.E, self.A))
 
@@ -225,7 +292,7 @@ def wrap_pi(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
-class TrackingTask(Task):
+class TrackingTask(Task[TrackingOptionsT]):
     """Agents track moving goal points (``goal``, ``goal_vel`` written by `advance`) for the whole episode.
 
     Reward per agent (per 0.1 s): ``own = 0.1 (1 - min(d, 1)) + 0.1 [d < threshold]`` mixed with the team mean,
@@ -237,7 +304,7 @@ class TrackingTask(Task):
     terminate_on_success = False
     team_weight: ClassVar[float] = 0.0
 
-    def __init__(self, options: TaskOptions, n_slots: int) -> None:
+    def __init__(self, options: TrackingOptionsT, n_slots: int) -> None:
         super().__init__(options, n_slots)
         self.err_sum = np.zeros(self.E)
         self.err_n = np.zeros(self.E)
@@ -245,7 +312,7 @@ class TrackingTask(Task):
 
     @property
     def threshold(self) -> float:
-        return float(self.o.error_threshold_m)  # type: ignore[attr-defined]
+        return float(self.o.error_threshold_m)
 
     def _reset_metrics(self, e: int) -> None:
         self.err_sum[e] = self.err_n[e] = 0.0
@@ -259,7 +326,7 @@ class TrackingTask(Task):
         near = d < self.threshold
         own = (0.1 * (1.0 - np.minimum(d, 1.0)) + 0.1 * near) * (ctx.dt / REFERENCE_DT)
         r = (1.0 - self.team_weight) * own + self.team_weight * own.mean(1, keepdims=True)
-        counted = ctx.t >= self.o.warmup_s - 1e-9  # type: ignore[attr-defined]
+        counted = ctx.t >= self.o.warmup_s - 1e-9
         self.err_sum += np.where(counted, np.where(ctx.alive, d, 0.0).sum(1), 0.0)
         self.err_n += np.where(counted, ctx.alive.sum(1), 0)
         return r, near
@@ -274,12 +341,12 @@ class TrackingTask(Task):
         return {"tracking_error_m": self.tracking_error(e)}
 
 
-class PlannedTrackingTask(TrackingTask):
+class PlannedTrackingTask(TrackingTask[TrackingOptionsT]):
     """Tracking of trajectories planned at reset: ``traj``/``traj_vel`` (E, steps + 1, A, 3) at the policy rate."""
 
-    def __init__(self, options: TaskOptions, n_slots: int) -> None:
+    def __init__(self, options: TrackingOptionsT, n_slots: int) -> None:
         super().__init__(options, n_slots)
-        policy_hz = float(options.policy_hz)  # type: ignore[arg-type]   # resolved by the core
+        policy_hz = resolved_policy_hz(options)
         self.dt = 1.0 / policy_hz
         self.T = int(round(options.episode_s * policy_hz))
         self.traj = np.zeros((self.E, self.T + 1, self.A, 3))

@@ -19,18 +19,29 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rl_agents.observations import ObservationConfig
-from rl_agents.tasks.base import SlotInit, StepContext, TaskOptions, TrackingTask
-from sitl.scenario import Obstacle
+from rl_agents.runtime.observations import ObservationConfig
+from rl_agents.tasks.base import (
+    FieldGains,
+    SlotInit,
+    StepContext,
+    TrackingOptions,
+    TrackingTask,
+    cylinders,
+    resolved_policy_hz,
+)
+
+if TYPE_CHECKING:
+    from sitl.scenario import Obstacle
 
 PATH_X = (-4.0, 4.0)
 
 
 @dataclass
-class FollowLeaderOptions(TaskOptions):
+class FollowLeaderOptions(TrackingOptions):
     n_agents: int = 2
     episode_s: float = 22.0
     altitude_m: float = 1.5
@@ -49,17 +60,18 @@ def v_slots(n: int) -> np.ndarray:
     return np.stack([-0.6 * rank, 0.5 * rank * side], axis=1)
 
 
-class FollowLeader(TrackingTask):
+class FollowLeader(TrackingTask[FollowLeaderOptions]):
     name = "follow_leader"
     Options = FollowLeaderOptions
+    baseline_gains = FieldGains(r_agent=0.45, k_agent=1.0)   # the slots sit close together: push at short range
     fixed_altitude_m = 1.5
     n_npcs = 1
 
-    def __init__(self, options: TaskOptions, n_slots: int) -> None:
+    def __init__(self, options: FollowLeaderOptions, n_slots: int) -> None:
         super().__init__(options, n_slots)
-        self.fixed_altitude_m = float(options.altitude_m)  # type: ignore[attr-defined,misc]
+        self.fixed_altitude_m = float(options.altitude_m)
         self.slots = v_slots(self.A)
-        self.dt = 1.0 / float(options.policy_hz)  # type: ignore[arg-type]
+        self.dt = 1.0 / resolved_policy_hz(options)
         self.T = int(round(options.episode_s / self.dt))
         self.plan = np.zeros((self.E, self.T + 1, 3))
         self.plan_vel = np.zeros((self.E, self.T + 1, 3))
@@ -67,9 +79,7 @@ class FollowLeader(TrackingTask):
         self.k = np.zeros(self.E, dtype=np.int64)
 
     def obstacles(self) -> tuple[Obstacle, ...]:
-        o = self.o
-        return tuple(Obstacle("cylinder", (0.0, 0.0, 1.5), radius_m=o.obstacle_radius_m, height_m=3.0)  # type: ignore
-                     for _ in range(o.n_obstacles))  # type: ignore[attr-defined]
+        return cylinders(self.o.n_obstacles, self.o.obstacle_radius_m)
 
     def arena(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([-6.5, -4.5, 0.3]), np.array([6.5, 4.5, 3.0])
@@ -88,9 +98,9 @@ class FollowLeader(TrackingTask):
         seg = np.hypot(np.diff(x), np.diff(y))
         s = np.concatenate([[0.0], np.cumsum(seg)])
         t = np.arange(self.T + 1) * self.dt
-        dist = np.minimum(t * o.leader_speed_m_s, s[-1])  # type: ignore[attr-defined]
+        dist = np.minimum(t * o.leader_speed_m_s, s[-1])
         px, py = np.interp(dist, s, x), np.interp(dist, s, y)
-        z = np.full_like(px, o.altitude_m)  # type: ignore[attr-defined]
+        z = np.full_like(px, o.altitude_m)
         plan = np.stack([px, py, z], axis=1)
         vel = np.gradient(plan, self.dt, axis=0)
         vel[dist >= s[-1]] = 0.0
@@ -99,7 +109,7 @@ class FollowLeader(TrackingTask):
     def _obstacle_centres(self, rng: np.random.Generator, plan: np.ndarray) -> np.ndarray:
         o = self.o
         m = len(self.obstacles())
-        r = o.obstacle_radius_m  # type: ignore[attr-defined]
+        r = o.obstacle_radius_m
         out: list[np.ndarray] = []
         for _ in range(5000):
             if len(out) == m:

@@ -16,20 +16,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from rl_agents.errors import OptionError
-from rl_agents.tasks.base import PlannedTrackingTask, SlotInit, TaskOptions
+from rl_agents.tasks.base import FieldGains, PlannedTrackingTask, SlotInit, TrackingOptions, TrainingPreset
 
 SHAPES = ("polygon", "line", "wedge")
 
 
 @dataclass
-class FormationOptions(TaskOptions):
+class FormationOptions(TrackingOptions):
     n_agents: int = 4
     episode_s: float = 15.0
-    shape: str = "polygon"
+    shape: Literal["polygon", "line", "wedge"] = "polygon"
     spacing_m: float = 0.7
     speed_m_s: float = 0.4
     altitude_m: float = 1.5
@@ -54,18 +55,22 @@ def shape_offsets(shape: str, n: int, spacing: float) -> np.ndarray:
     return np.stack([np.zeros(n), y], axis=1)
 
 
-class Formation(PlannedTrackingTask):
+class Formation(PlannedTrackingTask[FormationOptions]):
     name = "formation"
     Options = FormationOptions
+    preset = TrainingPreset(task={"physics_hz": 120.0},
+                            config={"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
+                                    "lr_critic": 5e-4, "ent_coef_start": 0.003, "hidden_sizes": (128, 128)})
+    baseline_gains = FieldGains(r_agent=0.45, k_agent=1.0)   # the vertices sit close together: push at short range
     team_weight = 0.5
 
-    def __init__(self, options: TaskOptions, n_slots: int) -> None:
+    def __init__(self, options: FormationOptions, n_slots: int) -> None:
         super().__init__(options, n_slots)
-        self.offsets = shape_offsets(options.shape, self.A, options.spacing_m)  # type: ignore[attr-defined]
+        self.offsets = shape_offsets(options.shape, self.A, options.spacing_m)
 
     def arena(self) -> tuple[np.ndarray, np.ndarray]:
-        reach = self.o.speed_m_s * self.o.episode_s + 3.0  # type: ignore[attr-defined]
-        return np.array([-reach, -reach, 0.3]), np.array([reach, reach, self.o.altitude_m + 2.0])  # type: ignore
+        reach = self.o.speed_m_s * self.o.episode_s + 3.0
+        return np.array([-reach, -reach, 0.3]), np.array([reach, reach, self.o.altitude_m + 2.0])
 
     def reset_slot(self, e: int, rng: np.random.Generator) -> SlotInit:
         o = self.o
@@ -74,9 +79,9 @@ class Formation(PlannedTrackingTask):
         turn = math.radians(rng.uniform(-45, 45))
         mid = o.episode_s / 2
         heading = h0 + turn * np.clip((t - mid) / 2.0, 0.0, 1.0)
-        speed = o.speed_m_s  # type: ignore[attr-defined]
+        speed = o.speed_m_s
         vel_c = speed * np.stack([np.cos(heading), np.sin(heading), np.zeros_like(t)], axis=1)
-        centre = np.array([-2.0, rng.uniform(-0.5, 0.5), o.altitude_m])  # type: ignore[attr-defined]
+        centre = np.array([-2.0, rng.uniform(-0.5, 0.5), o.altitude_m])
         path = centre + np.concatenate([np.zeros((1, 3)), np.cumsum(vel_c[:-1] * self.dt, axis=0)])
         c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
         ox, oy = self.offsets[:, 0][None], self.offsets[:, 1][None]

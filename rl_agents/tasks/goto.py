@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
-from rl_agents.envs.sim import ACTION_LEVELS
-from rl_agents.observations import ObservationConfig
-from rl_agents.tasks.base import ReachTask, SlotInit, TaskOptions
+from rl_agents.runtime.observations import ObservationConfig
+from rl_agents.tasks.base import ACTION_LEVELS, ReachTask, SlotInit, TaskOptions, TrainingPreset
 
 
 @dataclass
@@ -32,9 +32,12 @@ class GotoOptions(TaskOptions):
     start_tilt_deg: float = 0.0           # attitude/motor levels: random initial roll/pitch up to this
 
 
-class Goto(ReachTask):
-    name = "goto"
-    Options = GotoOptions
+GotoOptionsT = TypeVar("GotoOptionsT", bound=GotoOptions)
+
+
+class GotoBase(ReachTask[GotoOptionsT]):
+    """What `goto` and `hover` share: the cube, the arena, the observation, the start pose."""
+
     levels = ACTION_LEVELS
     hold_s = 1.0
     goal_radius_m = 0.1
@@ -67,3 +70,11 @@ class Goto(ReachTask):
                 break
         self.goal[e, 0] = goal
         return self._start_pose(e, rng, start)
+
+
+class Goto(GotoBase[GotoOptions]):
+    name = "goto"
+    Options = GotoOptions
+    preset = TrainingPreset(task={"physics_hz": 120.0},
+                            config={"rollout_steps": 32, "num_minibatches": 4, "epochs": 5, "lr_actor": 1e-3,
+                                    "lr_critic": 1e-3, "ent_coef_start": 0.0, "gamma": 0.98, "log_std_init": -0.7})

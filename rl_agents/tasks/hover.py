@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rl_agents.tasks.base import REFERENCE_DT, StepContext
-from rl_agents.tasks.goto import Goto, GotoOptions
+from rl_agents.tasks.base import REFERENCE_DT, SlotInit, StepContext
+from rl_agents.tasks.goto import GotoBase, GotoOptions
 
 
 @dataclass
@@ -27,13 +27,13 @@ class HoverOptions(GotoOptions):
     start_tilt_deg: float = 10.0
 
 
-class Hover(Goto):
+class Hover(GotoBase[HoverOptions]):
     name = "hover"
     Options = HoverOptions
     terminate_on_success = False
     hold_s = 1.0
 
-    def reset_slot(self, e: int, rng):
+    def reset_slot(self, e: int, rng: np.random.Generator) -> SlotInit:
         o, c, h = self.o, self.centre(), self.o.cube_m / 2
         goal = rng.uniform(c - h, c + h)
         start = goal + rng.uniform(-o.start_offset_m, o.start_offset_m, 3)

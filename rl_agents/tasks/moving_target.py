@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rl_agents.tasks.base import PlannedTrackingTask, SlotInit, TaskOptions, sample_separated
+from rl_agents.tasks.base import PlannedTrackingTask, SlotInit, TrackingOptions, sample_separated
 
 
 @dataclass
-class MovingTargetOptions(TaskOptions):
+class MovingTargetOptions(TrackingOptions):
     n_agents: int = 3
     episode_s: float = 15.0
     altitude_m: float = 1.5
@@ -30,22 +30,22 @@ class MovingTargetOptions(TaskOptions):
     error_threshold_m: float = 0.25
 
 
-class MovingTarget(PlannedTrackingTask):
+class MovingTarget(PlannedTrackingTask[MovingTargetOptions]):
     name = "moving_target"
     Options = MovingTargetOptions
     team_weight = 0.5
 
     def arena(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.array([-3.5, -3.5, 0.3]), np.array([3.5, 3.5, self.o.altitude_m + 2.0])  # type: ignore
+        return np.array([-3.5, -3.5, 0.3]), np.array([3.5, 3.5, self.o.altitude_m + 2.0])
 
     def _targets(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         o, a = self.o, self.A
         t = self.time_grid()[:, None, None]
         amp = np.concatenate([rng.uniform(0.6, 1.5, (a, 2)), rng.uniform(0.0, 0.3, (a, 1))], axis=1)
         omega = rng.uniform(0.15, 0.45, (a, 3))
-        omega = np.minimum(omega, o.target_speed_m_s / np.sqrt(3) / np.maximum(amp, 1e-6))  # type: ignore
+        omega = np.minimum(omega, o.target_speed_m_s / np.sqrt(3) / np.maximum(amp, 1e-6))
         phase = rng.uniform(-np.pi, np.pi, (a, 3))
-        centre = np.array([0.0, 0.0, o.altitude_m])  # type: ignore[attr-defined]
+        centre = np.array([0.0, 0.0, o.altitude_m])
         traj = centre + amp * np.sin(omega * t + phase)
         vel = amp * omega * np.cos(omega * t + phase)
         return traj, vel
@@ -57,6 +57,6 @@ class MovingTarget(PlannedTrackingTask):
             if gaps.min() >= 0.5:
                 break
         self.set_plan(e, traj, vel)
-        z = self.o.altitude_m  # type: ignore[attr-defined]
+        z = self.o.altitude_m
         start = sample_separated(rng, self.A, np.array([-1.0, -1.0, z - 0.2]), np.array([1.0, 1.0, z + 0.2]), 0.5)
         return SlotInit(pos=start)

@@ -17,12 +17,15 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rl_agents.observations import ObservationConfig
-from rl_agents.tasks.base import ReachTask, SlotInit, StepContext, TaskOptions, sample_separated
-from sitl.scenario import Obstacle
+from rl_agents.runtime.observations import ObservationConfig
+from rl_agents.tasks.base import ReachTask, SlotInit, StepContext, TaskOptions, cylinders, sample_separated
+
+if TYPE_CHECKING:
+    from sitl.scenario import Obstacle
 
 
 @dataclass
@@ -37,7 +40,7 @@ class ObstaclePairOptions(TaskOptions):
     k_obstacles: int = 3
 
 
-class ObstaclePair(ReachTask):
+class ObstaclePair(ReachTask[ObstaclePairOptions]):
     name = "obstacle_pair"
     Options = ObstaclePairOptions
     multi_agent = True
@@ -45,32 +48,29 @@ class ObstaclePair(ReachTask):
     hold_s = 0.5
     goal_radius_m = 0.2
 
-    def __init__(self, options: TaskOptions, n_slots: int) -> None:
+    def __init__(self, options: ObstaclePairOptions, n_slots: int) -> None:
         super().__init__(options, n_slots)
-        self.fixed_altitude_m = float(options.altitude_m)  # type: ignore[attr-defined,misc]
+        self.fixed_altitude_m = float(options.altitude_m)
 
     def obstacles(self) -> tuple[Obstacle, ...]:
-        o = self.o
-        return tuple(Obstacle("cylinder", (0.0, 0.0, 1.5), radius_m=o.obstacle_radius_m, height_m=3.0)  # type: ignore
-                     for _ in range(o.n_obstacles))  # type: ignore[attr-defined]
+        return cylinders(self.o.n_obstacles, self.o.obstacle_radius_m)
 
     def arena(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([-6.0, -4.0, 0.3]), np.array([6.0, 4.0, 3.0])
 
     def obs_config(self) -> ObservationConfig:
-        return dataclasses.replace(super().obs_config(), k_obstacles=self.o.k_obstacles,  # type: ignore
-                                   obstacle_range_m=2.0)
+        return dataclasses.replace(super().obs_config(), k_obstacles=self.o.k_obstacles, obstacle_range_m=2.0)
 
     def state_extra_dim(self) -> int:
         return 2 * len(self.obstacles())
 
     def reset_slot(self, e: int, rng: np.random.Generator) -> SlotInit:
         o = self.o
-        z = o.altitude_m  # type: ignore[attr-defined]
-        h = o.field_m / 2  # type: ignore[attr-defined]
+        z = o.altitude_m
+        h = o.field_m / 2
         m = len(self.obstacles())
-        r = o.obstacle_radius_m  # type: ignore[attr-defined]
-        centres = sample_separated(rng, m, np.array([-h, -h]), np.array([h, h]), 2 * r + o.min_gap_m)  # type: ignore
+        r = o.obstacle_radius_m
+        centres = sample_separated(rng, m, np.array([-h, -h]), np.array([h, h]), 2 * r + o.min_gap_m)
         ys = np.sort(sample_separated(rng, self.A, np.array([-2.0]), np.array([2.0]), 0.8)[:, 0])
         yg = np.sort(sample_separated(rng, self.A, np.array([-2.0]), np.array([2.0]), 0.8)[:, 0])[::-1]
         perm = rng.permutation(self.A)

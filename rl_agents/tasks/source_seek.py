@@ -20,14 +20,27 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from frames import rotate_xy, yaw_from_matrix
-from rl_agents.observations import ObservationConfig
-from rl_agents.tasks.base import REFERENCE_DT, ReachTask, SlotInit, StepContext, TaskOptions
-from sitl.scenario import Obstacle, load_scenario
-from sitl.sensors import RANGE_DIRECTIONS
+from frames import RANGE_DIRECTIONS_FLU, rotate_xy, yaw_from_matrix
+from rl_agents.runtime.observations import ObservationConfig
+from rl_agents.tasks.base import (
+    REFERENCE_DT,
+    ReachTask,
+    SlotInit,
+    StepContext,
+    TaskFeatures,
+    TaskOptions,
+    TrainingPreset,
+)
+
+if TYPE_CHECKING:
+    from sitl.scenario import Obstacle
+
+HEADING_FEATURES = ("heading_sin", "heading_cos", *(f"ray_{r}_{a}" for r in ("front", "back", "left", "right")
+                                                    for a in ("x", "y")))
 
 
 @dataclass
@@ -42,43 +55,29 @@ class SourceSeekOptions(TaskOptions):
     yaw_to_travel: bool = False   # head where the velocity setpoint points (the front ray looks ahead)
 
 
-class SourceSeek(ReachTask):
-    name = "source_seek"
-    Options = SourceSeekOptions
-    fixed_altitude_m = 1.0
-    near_bonus = 0.0
+class SourceSeekFeatures(TaskFeatures):
+    """With ``yaw_to_travel``: the heading and the four horizontal rays' hit points in the world frame as extra
+    observations, and setpoint headings along the velocity. Without it: nothing."""
 
-    def __init__(self, options: TaskOptions, n_slots: int) -> None:
-        self.room = load_scenario("room")
-        super().__init__(options, n_slots)
-        self.goal_radius_m = options.success_radius_m  # type: ignore[attr-defined]
-        self.fixed_altitude_m = float(options.altitude_m)  # type: ignore[attr-defined,misc]
-        self.pillars = np.array([[*o.pos_m[:2], o.radius_m] for o in self.room.obstacles if o.kind == "cylinder"])
+    def __init__(self, options: TaskOptions, n_agents: int) -> None:
+        super().__init__(options, n_agents)
+        self.yaw_to_travel = isinstance(options, SourceSeekOptions) and options.yaw_to_travel
 
-    def obstacles(self) -> tuple[Obstacle, ...]:
-        return self.room.obstacles
-
-    def arena(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.array([-10.5, -10.5, 0.15]), np.array([10.5, 10.5, 2.9])
-
-    def obs_config(self) -> ObservationConfig:
-        heading = bool(self.o.yaw_to_travel)  # type: ignore[attr-defined]
-        names = ("heading_sin", "heading_cos", *(f"ray_{r}_{a}" for r in ("front", "back", "left", "right")
-                                                 for a in ("x", "y"))) if heading else ()
-        return ObservationConfig(dims=2, goal="polar", vel_scale_m_s=self.o.max_speed_m_s, n_ranges=4,
-                                 range_max_m=4.0, pos_scale_m=5.0, extra_dim=len(names), extra_names=names)
+    def names(self) -> tuple[str, ...]:
+        return HEADING_FEATURES if self.yaw_to_travel else ()
 
     def extra_obs(self, ctx: StepContext) -> np.ndarray | None:
-        if not self.o.yaw_to_travel:  # type: ignore[attr-defined]
+        if not self.yaw_to_travel:
             return None
-        yaw = yaw_from_matrix(ctx.rot[:, :self.A])
-        reach = ctx.ranges[:, :self.A, :4] / 4.0                       # / range_max_m, like the ranges field
-        rays = rotate_xy(RANGE_DIRECTIONS[:4, :2], yaw[..., None])     # front, back, left, right in the world
+        a = self.n_agents
+        yaw = yaw_from_matrix(ctx.rot[:, :a])
+        reach = ctx.ranges[:, :a, :4] / 4.0                            # / range_max_m, like the ranges field
+        rays = rotate_xy(RANGE_DIRECTIONS_FLU[:4, :2], yaw[..., None])  # front, back, left, right in the world
         hits = (rays * reach[..., None]).reshape(reach.shape[:-1] + (8,))
         return np.concatenate([np.sin(yaw)[..., None], np.cos(yaw)[..., None], hits], axis=-1)
 
     def velocity_yaw(self, ctx: StepContext | None, vel: np.ndarray) -> np.ndarray | None:
-        if not self.o.yaw_to_travel:  # type: ignore[attr-defined]
+        if not self.yaw_to_travel:
             return None
         travel = np.arctan2(vel[..., 1], vel[..., 0])
         if ctx is None:
@@ -86,8 +85,39 @@ class SourceSeek(ReachTask):
         current = yaw_from_matrix(ctx.rot)
         return np.where(np.linalg.norm(vel[..., :2], axis=-1) > 0.05, travel, current)
 
+
+class SourceSeek(ReachTask[SourceSeekOptions]):
+    name = "source_seek"
+    Options = SourceSeekOptions
+    Features = SourceSeekFeatures
+    preset = TrainingPreset(task={"physics_hz": 120.0},
+                            config={"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
+                                    "lr_critic": 5e-4, "ent_coef_start": 0.003, "gamma": 0.99,
+                                    "hidden_sizes": (128, 128)})
+    fixed_altitude_m = 1.0
+    near_bonus = 0.0
+
+    def __init__(self, options: SourceSeekOptions, n_slots: int) -> None:
+        from sitl.scenario import load_scenario  # training side only (the planner never builds the task)
+        self.room = load_scenario("room")
+        super().__init__(options, n_slots)
+        self.goal_radius_m = options.success_radius_m
+        self.fixed_altitude_m = float(options.altitude_m)
+        self.pillars = np.array([[*o.pos_m[:2], o.radius_m] for o in self.room.obstacles if o.kind == "cylinder"])
+
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        return tuple(self.room.obstacles)
+
+    def arena(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([-10.5, -10.5, 0.15]), np.array([10.5, 10.5, 2.9])
+
+    def obs_config(self) -> ObservationConfig:
+        names = self.features.names()
+        return ObservationConfig(dims=2, goal="polar", vel_scale_m_s=self.o.max_speed_m_s, n_ranges=4,
+                                 range_max_m=4.0, pos_scale_m=5.0, extra_dim=len(names), extra_names=names)
+
     def free_point(self, rng: np.random.Generator) -> np.ndarray:
-        c = self.o.clearance_m  # type: ignore[attr-defined]
+        c = self.o.clearance_m
         lim = 10.0 - c
         for _ in range(10_000):
             q = rng.uniform(-lim, lim, 2)
@@ -97,11 +127,11 @@ class SourceSeek(ReachTask):
 
     def reset_slot(self, e: int, rng: np.random.Generator) -> SlotInit:
         o = self.o
-        alt = o.altitude_m  # type: ignore[attr-defined]
+        alt = o.altitude_m
         source = self.free_point(rng)
         while True:
             start = self.free_point(rng)
-            if np.linalg.norm(start - source) >= o.min_start_source_m:  # type: ignore[attr-defined]
+            if np.linalg.norm(start - source) >= o.min_start_source_m:
                 break
         self.goal[e, 0] = [source[0], source[1], alt]
         pos = np.array([[start[0], start[1], alt]])
@@ -112,6 +142,6 @@ class SourceSeek(ReachTask):
         r, near = super().reward(ctx)
         o = self.o
         closest = ctx.ranges[:, :1, :4].min(-1)
-        safe = o.obstacle_safe_m  # type: ignore[attr-defined]
+        safe = o.obstacle_safe_m
         near_obstacle = np.clip((safe - closest) / max(safe - 0.15, 1e-3), 0.0, 1.0)
-        return r - o.obstacle_penalty * near_obstacle * (ctx.dt / REFERENCE_DT), near  # type: ignore[attr-defined]
+        return r - o.obstacle_penalty * near_obstacle * (ctx.dt / REFERENCE_DT), near

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rl_agents.tasks.base import ReachTask, SlotInit, TaskOptions
+from rl_agents.tasks.base import ReachTask, SlotInit, StartLayout, TaskOptions, TrainingPreset
 
 
 @dataclass
@@ -29,29 +29,53 @@ class SwapOptions(TaskOptions):
     jitter_m: float = 0.1
 
 
-class Swap(ReachTask):
+def ring_radius(o: SwapOptions) -> float:
+    """The start circle's radius (m): ``radius_m``, or max(1.2, 0.3 N) for N vehicles."""
+    return float(o.radius_m) if o.radius_m is not None else max(1.2, 0.3 * o.n_agents)
+
+
+def ring(o: SwapOptions, rotation_rad: float) -> np.ndarray:
+    """(N, 3) evenly spaced points on the start circle at ``altitude_m``, the first at `rotation_rad`."""
+    n, r = o.n_agents, ring_radius(o)
+    ang = rotation_rad + 2 * math.pi * np.arange(n) / n
+    return np.stack([r * np.cos(ang), r * np.sin(ang), np.full(n, o.altitude_m)], axis=1)
+
+
+class Swap(ReachTask[SwapOptions]):
     name = "swap"
     Options = SwapOptions
+    # a stronger safety-distance penalty (reward only; success still needs 0.25 m) and a narrower initial policy;
+    # without them the agents learn to pass within 0.1 m and success stays near 0 (runs/swap_4_try1)
+    preset = TrainingPreset(task={"physics_hz": 120.0, "proximity_penalty": 1.0, "safe_distance_m": 0.5},
+                            config={"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
+                                    "lr_critic": 5e-4, "ent_coef_start": 0.001, "gamma": 0.99,
+                                    "hidden_sizes": (128, 128), "log_std_init": -1.0})
     multi_agent = True
     hold_s = 0.5
     goal_radius_m = 0.15
 
     @property
     def radius(self) -> float:
-        r = self.o.radius_m  # type: ignore[attr-defined]
-        return float(r) if r is not None else max(1.2, 0.3 * self.A)
+        return ring_radius(self.o)
 
     def arena(self) -> tuple[np.ndarray, np.ndarray]:
         half = self.radius + 1.5
-        return np.array([-half, -half, 0.3]), np.array([half, half, self.o.altitude_m + 2.0])  # type: ignore[attr-defined]
+        return np.array([-half, -half, 0.3]), np.array([half, half, self.o.altitude_m + 2.0])
 
     def reset_slot(self, e: int, rng: np.random.Generator) -> SlotInit:
-        o, n, r = self.o, self.A, self.radius
-        ang = rng.uniform(-math.pi, math.pi) + 2 * math.pi * np.arange(n) / n
-        ring = np.stack([r * np.cos(ang), r * np.sin(ang), np.full(n, o.altitude_m)], axis=1)  # type: ignore[attr-defined]
-        jit = o.jitter_m  # type: ignore[attr-defined]
-        start = ring + rng.uniform(-jit, jit, (n, 3))
-        goal = np.stack([-ring[:, 0], -ring[:, 1], ring[:, 2]], axis=1) + rng.uniform(-jit, jit, (n, 3))
+        o, n = self.o, self.A
+        points = ring(o, rng.uniform(-math.pi, math.pi))
+        jit = o.jitter_m
+        start = points + rng.uniform(-jit, jit, (n, 3))
+        goal = np.stack([-points[:, 0], -points[:, 1], points[:, 2]], axis=1) + rng.uniform(-jit, jit, (n, 3))
         self.goal[e] = goal
         self.start_distances(e, start)
         return SlotInit(pos=start)
+
+    @classmethod
+    def start_layout(cls, options: SwapOptions, seed: int) -> StartLayout:
+        """The start circle at a rotation drawn from `seed` and, as goals, the opposite points (no jitter)."""
+        points = ring(options, np.random.default_rng(seed).uniform(-math.pi, math.pi))
+        opposite = points.copy()
+        opposite[:, :2] *= -1
+        return StartLayout(points, opposite)

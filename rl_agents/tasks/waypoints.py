@@ -19,8 +19,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from rl_agents.errors import OptionError
-from rl_agents.observations import ObservationConfig
-from rl_agents.tasks.base import REFERENCE_DT, ReachTask, SlotInit, StepContext, TaskOptions, sample_separated
+from rl_agents.runtime.observations import ObservationConfig
+from rl_agents.tasks.base import (
+    REFERENCE_DT,
+    ReachTask,
+    SlotInit,
+    StepContext,
+    TaskOptions,
+    TrainingPreset,
+    sample_separated,
+)
 
 
 @dataclass
@@ -33,23 +41,28 @@ class WaypointsOptions(TaskOptions):
     waypoint_radius_m: float = 0.2
 
 
-class Waypoints(ReachTask):
+class Waypoints(ReachTask[WaypointsOptions]):
+    """The extras (next waypoint, progress) are episode state: the planner cannot compute them from telemetry."""
+
     name = "waypoints"
     Options = WaypointsOptions
+    preset = TrainingPreset(task={"physics_hz": 120.0},
+                            config={"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
+                                    "lr_critic": 5e-4, "ent_coef_start": 0.003, "hidden_sizes": (128, 128)})
     multi_agent = True
     hold_s = 0.5
     goal_radius_m = 0.15
 
-    def __init__(self, options: TaskOptions, n_slots: int) -> None:
+    def __init__(self, options: WaypointsOptions, n_slots: int) -> None:
         super().__init__(options, n_slots)
-        self.W = int(options.n_waypoints)  # type: ignore[attr-defined]
+        self.W = int(options.n_waypoints)
         if self.W < 1:
             raise OptionError("n_waypoints must be >= 1")
         self.wps = np.zeros((self.E, self.A, self.W, 3))
         self.idx = np.zeros((self.E, self.A), dtype=np.int64)
 
     def _box(self) -> tuple[np.ndarray, np.ndarray]:
-        h = self.o.area_m / 2  # type: ignore[attr-defined]
+        h = self.o.area_m / 2
         return np.array([-h, -h, 1.0]), np.array([h, h, 2.0])
 
     def arena(self) -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +80,7 @@ class Waypoints(ReachTask):
         lo, hi = self._box()
         start = sample_separated(rng, self.A, lo, hi, 0.6)
         finals = sample_separated(rng, self.A, lo, hi, 0.6)
-        leg = self.o.min_leg_m  # type: ignore[attr-defined]
+        leg = self.o.min_leg_m
         for a in range(self.A):
             prev = start[a]
             for w in range(self.W - 1):
@@ -85,7 +98,7 @@ class Waypoints(ReachTask):
     def reward(self, ctx: StepContext) -> tuple[np.ndarray, np.ndarray]:
         r, _ = super().reward(ctx)
         d = self.d_prev
-        passed = (d < self.o.waypoint_radius_m) & (self.idx < self.W - 1) & ctx.alive  # type: ignore[attr-defined]
+        passed = (d < self.o.waypoint_radius_m) & (self.idx < self.W - 1) & ctx.alive
         if passed.any():
             self.idx += passed
             e_idx = np.arange(self.E)[:, None]
