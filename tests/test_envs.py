@@ -226,6 +226,21 @@ def test_bad_option_lists_the_valid_ones() -> None:
         make_vec_env("goto", num_envs=1, n_agents=2)
 
 
+def test_options_are_typed() -> None:
+    o = make_options("swap", n_agents="3", radius_m="none", physics_hz=120, domain_randomization="yes")
+    assert (o.n_agents, o.radius_m, o.physics_hz, o.domain_randomization) == (3, None, 120.0, True)
+    assert isinstance(o.physics_hz, float) and make_options("swap", radius_m="2.5").radius_m == 2.5
+    for bad, message in ((dict(n_agents=2.5), "option n_agents must be an integer, got 2.5"),
+                         (dict(n_agents="four"), "option n_agents must be an integer"),
+                         (dict(radius_m="big"), "option radius_m must be a number or none, got 'big'"),
+                         (dict(domain_randomization=1), "option domain_randomization must be true or false"),
+                         (dict(model=3), "option model must be text")):
+        with pytest.raises(ValueError, match=message):
+            make_options("swap", **bad)
+    with pytest.raises(ValueError, match="option shape must be one of polygon, line, wedge, got 'circle'"):
+        make_options("formation", shape="circle")
+
+
 def test_domain_randomisation_changes_the_vehicles() -> None:
     env = make_vec_env("goto", num_envs=4, seed=2, domain_randomization=True)
     env.reset(seed=2)

@@ -141,6 +141,15 @@ def test_planner_refuses_goal_shape_mismatch(n: int) -> None:
         Planner(None, [object(), object()], policy, np.zeros((3, 3)))   # type: ignore[arg-type]
 
 
+def test_planner_refuses_extras_it_cannot_compute_from_telemetry() -> None:
+    """waypoints observes its next waypoint and progress: episode state, not telemetry."""
+    from ground_station.planner import Planner
+    from rl_agents.policy import PolicyError
+    policy = scripted_baseline("waypoints", 2)
+    with pytest.raises(PolicyError, match=r"observes task extras \('next_dx'.* the planner cannot fly it"):
+        Planner(None, [object(), object()], policy, np.zeros((2, 3)))   # type: ignore[arg-type]
+
+
 def test_source_seek_policy_flies_the_room_on_its_range_finders_over_mavlink(sim_process, tmp_path: Path) -> None:
     from ground_station.planner import Planner
     sim = sim_process(1, speedup=5, extra=["--scenario", "room"])

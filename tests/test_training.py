@@ -10,9 +10,11 @@ import pytest
 import torch
 
 from rl_agents.evaluation import checkpoint_options, evaluate_checkpoint
+from rl_agents.mappo.config import MAPPOConfig
 from rl_agents.mappo.trainer import load_checkpoint
-from rl_agents.policy import PolicyError, load_policy
-from rl_agents.registry import make_vec_env
+from rl_agents.policy import PolicyError, PolicyMeta, load_policy
+from rl_agents.registry import TASKS, make_options, make_vec_env
+from rl_agents.training import config_names
 from swarm_cli.main import main
 
 POLICIES = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
@@ -92,6 +94,36 @@ def test_bad_task_and_option_list_valid_ones(tiny_run: Path, capsys: pytest.Capt
     assert "valid options" in capsys.readouterr().err
     assert main(["train", "swap", "--option", "no_equals_sign"]) == 2
     assert "key=value" in capsys.readouterr().err
+    # values are checked against the option's type, and the error names the option
+    assert main(["train", "swap", "--steps", "10", "--option", "physics_hz=fast"]) == 2
+    err = capsys.readouterr().err
+    assert "option physics_hz must be a number, got 'fast'" in err and len(err.strip().splitlines()) == 1
+    assert main(["train", "swap", "--steps", "10", "--option", "hidden_sizes=(64,x)"]) == 2
+    assert "option hidden_sizes must be a tuple" in capsys.readouterr().err
+    assert main(["eval", "goto", "--checkpoint", str(tiny_run / "final.pt"), "--option", "random_yaw=maybe"]) == 2
+    assert "option random_yaw must be true or false, got 'maybe'" in capsys.readouterr().err
+
+
+def test_every_task_preset_names_real_options() -> None:
+    for name, cls in TASKS.items():
+        make_options(cls, **cls.preset.task)                             # typed: a bad name or value raises
+        assert set(cls.preset.config) <= set(config_names()), name
+        MAPPOConfig(**cls.preset.config)
+    assert TASKS["swap"].preset.task["proximity_penalty"] == 1.0 and TASKS["hover"].preset == TASKS["hover"].preset
+    assert not TASKS["hover"].preset.task and TASKS["goto"].preset.task == {"physics_hz": 120.0}
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_metadata_reads_typed_and_writes_back_unchanged(name: str) -> None:
+    extra = load_checkpoint(POLICIES / name)["extra"]
+    meta = PolicyMeta.from_dict(extra, what=name)
+    assert meta.task == SHIPPED[name][0] and isinstance(meta.policy_hz, float) and meta.dims in (2, 3)
+    assert meta.to_dict() == extra                                   # nothing lost, nothing renamed
+    assert meta.options().n_agents == extra["task_options"]["n_agents"]
+    with pytest.raises(PolicyError, match="no flyable policy metadata"):
+        PolicyMeta.from_dict({**extra, "policy_format": 0}, what=name)
+    with pytest.raises(PolicyError, match="lacks act_dim"):
+        PolicyMeta.from_dict({k: v for k, v in extra.items() if k != "act_dim"}, what=name)
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))

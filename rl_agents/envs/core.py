@@ -187,15 +187,15 @@ class SwarmCore:
         all_there = (at_goal & self.alive).all(1)
         first = all_there & np.isnan(self.time_to_goal)
         self.time_to_goal[first] = self.t[first]
-        completed = self.alive.all(1) & at_goal.all(1) & (self.hold >= task.hold_s - 1e-9).all(1)
-        terminated = ~self.alive.any(1)
+        completed = np.asarray(self.alive.all(1) & at_goal.all(1) & (self.hold >= task.hold_s - 1e-9).all(1))
+        terminated = np.asarray(~self.alive.any(1))
         if task.terminate_on_success:
             terminated |= completed
         truncated = (self.steps >= self.max_steps) & ~terminated
         done = terminated | truncated
         success = np.zeros(self.E, dtype=bool)
         for e in np.flatnonzero(done):
-            success[e] = self._clean(e) and task.task_success(int(e), bool(completed[e]))
+            success[e] = self._clean(int(e)) and task.task_success(int(e), bool(completed[e]))
         rewards = rewards + o.success_bonus * (success[:, None] & self.alive)
         rewards = np.where(alive_before, rewards, 0.0).astype(np.float32)
         self.ep_return += rewards

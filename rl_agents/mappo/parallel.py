@@ -106,7 +106,8 @@ class SubprocVecMAEnv:
         for k, conn in enumerate(self._conns):
             conn.send(("reset", None if seed is None else seed + k))
         parts = [self._recv(c) for c in self._conns]
-        return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))  # type: ignore[return-value]
+        obs, state, alive = (np.concatenate([p[i] for p in parts]) for i in range(3))
+        return obs, state, alive
 
     def step(self, actions: np.ndarray) -> tuple[Any, ...]:
         """Scatter actions to the workers, step them concurrently, gather and concatenate."""

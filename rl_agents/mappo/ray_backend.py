@@ -139,7 +139,10 @@ class _PoolBase:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.close()  # type: ignore[attr-defined]
+        self.close()
+
+    def close(self) -> None:
+        raise NotImplementedError
 
 
 class LocalRolloutPool(_PoolBase):

@@ -59,7 +59,7 @@ class MAPPOTrainer:
             self.env: VecMAEnv | None = getattr(source, "env", None)
             dims: Any = source if hasattr(source, "obs_dim") else self.env   # None when the envs live elsewhere
         else:
-            self.env = dims = source
+            self.env = dims = cast(VecMAEnv, source)
         self.num_agents, self.obs_dim = int(dims.num_agents), int(dims.obs_dim)
         self.state_dim, self.act_dim = int(dims.state_dim), int(dims.act_dim)
         self.actor = Actor(self.obs_dim, self.act_dim, cfg.hidden_sizes, cfg.layer_norm, cfg.log_std_init)
@@ -107,9 +107,9 @@ class MAPPOTrainer:
                 "update_time": dt - t_collect,
                 "fps": batch.agent_steps / dt,
             }
-            stats = getattr(self.worker, "stats", None)
-            if stats is not None:
-                m.update(stats())
+            pool_stats = getattr(self.worker, "stats", None)
+            if pool_stats is not None:
+                m.update(pool_stats())
             self.metrics.append(m)
             out.append(m)
             if callback is not None and callback(m) is True:

@@ -31,8 +31,9 @@ clipped to +-10 (``OBS_BOUND``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -156,7 +157,7 @@ def obstacle_array(obstacles: Sequence[Any]) -> np.ndarray:
     or dicts with the same keys."""
     rows = np.zeros((len(obstacles), OBSTACLE_COLS))
     for j, o in enumerate(obstacles):
-        get = o.get if isinstance(o, dict) else lambda k, _o=o: getattr(_o, k)
+        get: Callable[[str], Any] = o.get if isinstance(o, dict) else functools.partial(getattr, o)
         kind = get("kind")
         rows[j, 0] = _KIND_CODES[kind]
         rows[j, 1:4] = get("pos_m")

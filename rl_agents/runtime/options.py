@@ -102,9 +102,12 @@ def _convert(value: Any, tp: Any) -> Any:
                 return tp(text)
             except ValueError:
                 raise _Mismatch from None
-        kind = numbers.Integral if tp is int else numbers.Real
-        if isinstance(value, kind) and not isinstance(value, bool):
-            return tp(value)
+        if isinstance(value, bool):
+            raise _Mismatch
+        if isinstance(value, numbers.Integral):
+            return tp(int(value))
+        if tp is float and isinstance(value, numbers.Real):
+            return float(value)
         raise _Mismatch
     if tp is str:
         if text is None:
