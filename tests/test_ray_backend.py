@@ -142,13 +142,14 @@ def test_killed_worker_is_replaced_and_its_batch_dropped() -> None:
 def test_hung_worker_is_replaced_after_the_worker_timeout_and_its_batch_dropped() -> None:
     """Worker 0 (seed 0) hangs in its env's 33rd step, in iteration 3's collect; worker_timeout_s comes from the
     config, where `swarm train --option worker_timeout_s=2` puts it."""
-    from rl_agents.training import parse_options, parse_value, split_options
+    from rl_agents.training import parse_options, split_options
 
     task_opts, cfg_opts = split_options("swap", parse_options(["worker_timeout_s=2"]))
     assert task_opts == {} and cfg_opts == {"worker_timeout_s": 2}
     cfg = MAPPOConfig.from_dict({**MAPPOConfig(seed=0, rollout_steps=16).to_dict(), **cfg_opts})
     assert cfg.worker_timeout_s == 2.0 and MAPPOConfig().worker_timeout_s == 60.0
-    assert MAPPOConfig(worker_timeout_s=parse_value("None")).worker_timeout_s is None   # wait for ever
+    _, forever = split_options("swap", parse_options(["worker_timeout_s=none"]))   # typed: "none" is None here
+    assert forever == {"worker_timeout_s": None} and MAPPOConfig(**forever).worker_timeout_s is None
     with pytest.raises(ValueError, match="worker_timeout_s must be a number of seconds > 0"):
         MAPPOConfig(worker_timeout_s=0)
     pool = RayRolloutPool(functools.partial(HangingPointNavVecEnv, 4, 2, worker_seed(0, 0), 2 * 16 + 1), 2,
