@@ -2,7 +2,7 @@
 
 * The planner (and everything it uses of a policy: loading, task features, start layouts, observations) imports
   neither the simulator (`sitl`, `sitl_runner`, PyBullet) nor the autopilot.
-* `swarm sim` never imports torch.
+* (`swarm sim` never importing torch is checked in tests/test_layers.py.)
 * Name look-ups import no environments: `rl_agents.envs.*` do not import the registry, the Ray backend does not
   import the backend chooser.
 """
@@ -14,8 +14,6 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
-
-from conftest import free_ports
 
 REPO = Path(__file__).resolve().parents[1]
 SIMULATOR = ("sitl", "sitl_runner", "autopilot", "pybullet")
@@ -75,18 +73,6 @@ def test_flying_every_shipped_policy_needs_no_simulator() -> None:
     assert {"goto.pt", "swap_4.pt", "source_seek.pt", "formation_4.pt"} <= set(report["flown"])
     assert len(report["flown"]["source_seek.pt"][1]) == 10          # yaw_to_travel: heading + 4 world-frame rays
     assert report["flown"]["swap_4.pt"][1] == []
-
-
-def test_swarm_sim_never_imports_torch() -> None:
-    udp, tcp = free_ports(1)
-    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "swarm_cli.main", "sim", "--vehicles", "1",
-                           "--duration", "1", "--speedup", "0", "--param-dir", "", "--udp-base", str(udp),
-                           "--tcp-base", str(tcp)], cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "stopped after" in proc.stdout
-    imported = {line.rsplit("|", 1)[-1].strip() for line in proc.stderr.splitlines() if line.startswith("import time:")}
-    assert "pybullet" in imported                       # the import log is real: the simulator is in it ...
-    assert not {m for m in imported if m == "torch" or m.startswith("torch.")}   # ... and torch is not
 
 
 def test_name_lookups_import_no_environments() -> None:
