@@ -30,7 +30,7 @@ import numpy as np
 
 from rl_agents.envs.sim import PackedSim, SimConfig
 from rl_agents.errors import OptionError
-from rl_agents.observations import ObservationSpec, build_observations
+from rl_agents.runtime.observations import ObservationSpec, build_observations
 from rl_agents.tasks.base import LEVEL_POLICY_HZ, REFERENCE_DT, SENSOR_NOISE, StepContext, Task, TaskOptions
 from sitl.world import MAX_VEHICLES
 
@@ -41,7 +41,7 @@ STATE_PER_AGENT = 10
 class SwarmCore:
     """E independent episodes of one task, stepped together."""
 
-    def __init__(self, task_cls: type[Task], options: TaskOptions, n_slots: int = 1, seed: int = 0) -> None:
+    def __init__(self, task_cls: type[Task[Any]], options: TaskOptions, n_slots: int = 1, seed: int = 0) -> None:
         if options.action_level not in LEVEL_POLICY_HZ:
             raise OptionError(f"action_level must be one of {', '.join(LEVEL_POLICY_HZ)}, got {options.action_level!r}")
         policy_hz = float(options.policy_hz or min(LEVEL_POLICY_HZ[options.action_level], options.physics_hz))
@@ -187,15 +187,15 @@ class SwarmCore:
         all_there = (at_goal & self.alive).all(1)
         first = all_there & np.isnan(self.time_to_goal)
         self.time_to_goal[first] = self.t[first]
-        completed = self.alive.all(1) & at_goal.all(1) & (self.hold >= task.hold_s - 1e-9).all(1)
-        terminated = ~self.alive.any(1)
+        completed = np.asarray(self.alive.all(1) & at_goal.all(1) & (self.hold >= task.hold_s - 1e-9).all(1))
+        terminated = np.asarray(~self.alive.any(1))
         if task.terminate_on_success:
             terminated |= completed
         truncated = (self.steps >= self.max_steps) & ~terminated
         done = terminated | truncated
         success = np.zeros(self.E, dtype=bool)
         for e in np.flatnonzero(done):
-            success[e] = self._clean(e) and task.task_success(int(e), bool(completed[e]))
+            success[e] = self._clean(int(e)) and task.task_success(int(e), bool(completed[e]))
         rewards = rewards + o.success_bonus * (success[:, None] & self.alive)
         rewards = np.where(alive_before, rewards, 0.0).astype(np.float32)
         self.ep_return += rewards
@@ -294,7 +294,7 @@ class SwarmCore:
         self.sim.close()
 
 
-def _validate(task: type[Task], o: TaskOptions, n_slots: int) -> None:
+def _validate(task: type[Task[Any]], o: TaskOptions, n_slots: int) -> None:
     if o.action_level not in task.levels:
         raise OptionError(f"task {task.name!r}: action_level must be one of {', '.join(task.levels)}, "
                          f"got {o.action_level!r}")
