@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from autopilot.control import ACC, MOTORS_FLYING, POS, VEL, YAW_ANGLE, YAW_RATE, Targets
+from autopilot.control import ACC, MOTORS_FLYING, POS, VEL, YAW_ANGLE, YAW_RATE
 
 if TYPE_CHECKING:
     from autopilot.modes import VehicleAutopilot
@@ -68,9 +68,10 @@ def _angles(n: int, yaw: np.ndarray | None, yaw_rate: np.ndarray | None) -> np.n
     return np.concatenate(cols, axis=1) if cols else None
 
 
-def _admit(vehicles: Sequence[VehicleAutopilot], problems: list[str], what: str) -> tuple[list[str], np.ndarray]:
+def _admit(vehicles: Sequence[VehicleAutopilot], problems: list[str],
+           what: str) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Readiness first (not GUIDED / not flying: ignored), then the setpoint's own problems (refused, and a
-    vehicle flying in GUIDED stops). Returns the reasons and the indices (into `vehicles`) to fly."""
+    vehicle flying in GUIDED stops). Returns the reasons, the indices (into `vehicles`) to fly and their target rows."""
     reasons = [""] * len(vehicles)
     for k, v in enumerate(vehicles):
         why = v.guided_refusal()
@@ -78,17 +79,23 @@ def _admit(vehicles: Sequence[VehicleAutopilot], problems: list[str], what: str)
             reasons[k] = why
         elif problems[k]:
             reasons[k] = v.reject_setpoint(problems[k] if problems[k] != "non-finite" else what)[1]
-    ok = np.array([not r for r in reasons], dtype=bool)
-    return reasons, np.flatnonzero(ok)
+    ok = np.flatnonzero(np.array([not r for r in reasons], dtype=bool))
+    return reasons, ok, np.array([vehicles[int(k)].i for k in ok], dtype=int)
 
 
-def _set_yaw(t: Targets, rows: np.ndarray, yaw: np.ndarray | None, yaw_rate: np.ndarray | None) -> None:
+def _finish(vehicles: Sequence[VehicleAutopilot], ok: np.ndarray, rows: np.ndarray, yaw: np.ndarray | None,
+            yaw_rate: np.ndarray | None, kind: GuidedKind, speed_limits: bool = True) -> None:
+    """The part every setpoint shares after its own targets: heading (a yaw rate wins over a yaw angle), and each
+    accepted vehicle's GUIDED bookkeeping."""
+    t = vehicles[0].t
     if yaw_rate is not None:
-        t.yaw_mode[rows], t.yaw_rate[rows] = YAW_RATE, yaw_rate[:, 0]
+        t.yaw_mode[rows], t.yaw_rate[rows] = YAW_RATE, yaw_rate[ok, 0]
     else:
         t.yaw_mode[rows] = YAW_ANGLE
         if yaw is not None:
-            t.yaw[rows] = yaw[:, 0]
+            t.yaw[rows] = yaw[ok, 0]
+    for k in ok:
+        vehicles[int(k)].guided_started(kind, speed_limits=speed_limits)
 
 
 def command_velocity(vehicles: Sequence[VehicleAutopilot], vel_enu_m_s: ArrayLike,
@@ -100,11 +107,10 @@ def command_velocity(vehicles: Sequence[VehicleAutopilot], vel_enu_m_s: ArrayLik
     vel, yaw, yaw_rate = _required(vel_enu_m_s, n, 3), _rows(yaw_rad, n, 1), _rows(yaw_rate_rad_s, n, 1)
     hold = _rows(hold_alt_m, n, 1)
     problems = setpoint_problems(n, rates=vel, angles=_angles(n, yaw, yaw_rate))
-    reasons, ok = _admit(vehicles, problems, "velocity")
+    reasons, ok, rows = _admit(vehicles, problems, "velocity")
     if ok.size == 0:
         return reasons
     t = vehicles[0].t
-    rows = np.array([vehicles[k].i for k in ok])
     v = vel[ok].copy()
     t.motor_state[rows], t.xy_mode[rows], t.z_mode[rows] = MOTORS_FLYING, VEL, VEL
     if hold is not None:
@@ -115,9 +121,7 @@ def command_velocity(vehicles: Sequence[VehicleAutopilot], vel_enu_m_s: ArrayLik
         v[held, 2] = 0.0
     t.vel[rows] = v
     t.acc[rows] = 0.0
-    _set_yaw(t, rows, None if yaw is None else yaw[ok], None if yaw_rate is None else yaw_rate[ok])
-    for k in ok:
-        vehicles[k].guided_started(GuidedKind.VELOCITY)
+    _finish(vehicles, ok, rows, yaw, yaw_rate, GuidedKind.VELOCITY)
     return reasons
 
 
@@ -128,17 +132,14 @@ def command_acceleration(vehicles: Sequence[VehicleAutopilot], acc_enu_m_s2: Arr
     n = len(vehicles)
     acc, yaw, yaw_rate = _required(acc_enu_m_s2, n, 3), _rows(yaw_rad, n, 1), _rows(yaw_rate_rad_s, n, 1)
     problems = setpoint_problems(n, rates=acc, angles=_angles(n, yaw, yaw_rate))
-    reasons, ok = _admit(vehicles, problems, "acceleration")
+    reasons, ok, rows = _admit(vehicles, problems, "acceleration")
     if ok.size == 0:
         return reasons
     t = vehicles[0].t
-    rows = np.array([vehicles[k].i for k in ok])
     t.motor_state[rows], t.xy_mode[rows], t.z_mode[rows] = MOTORS_FLYING, ACC, ACC
     t.vel[rows] = 0.0
     t.acc[rows] = np.clip(acc[ok], -MAX_ACCEL_M_S2, MAX_ACCEL_M_S2)
-    _set_yaw(t, rows, None if yaw is None else yaw[ok], None if yaw_rate is None else yaw_rate[ok])
-    for k in ok:
-        vehicles[k].guided_started(GuidedKind.ACCELERATION, speed_limits=False)
+    _finish(vehicles, ok, rows, yaw, yaw_rate, GuidedKind.ACCELERATION, speed_limits=False)
     return reasons
 
 
@@ -151,17 +152,14 @@ def command_position(vehicles: Sequence[VehicleAutopilot], pos_enu_m: ArrayLike,
     pos, yaw, yaw_rate = _required(pos_enu_m, n, 3), _rows(yaw_rad, n, 1), _rows(yaw_rate_rad_s, n, 1)
     vel_ff = _rows(vel_ff_enu_m_s, n, 3)
     problems = setpoint_problems(n, pos=pos, rates=vel_ff, angles=_angles(n, yaw, yaw_rate))
-    reasons, ok = _admit(vehicles, problems, "position")
+    reasons, ok, rows = _admit(vehicles, problems, "position")
     if ok.size == 0:
         return reasons
     t = vehicles[0].t
-    rows = np.array([vehicles[k].i for k in ok])
     t.motor_state[rows], t.xy_mode[rows], t.z_mode[rows] = MOTORS_FLYING, POS, POS
     t.vel[rows] = 0.0 if vel_ff is None else vel_ff[ok]
     t.acc[rows] = 0.0
     for k, row in zip(ok, rows, strict=True):
         t.pos[row] = vehicles[k].clamp_to_fence(pos[k])
-    _set_yaw(t, rows, None if yaw is None else yaw[ok], None if yaw_rate is None else yaw_rate[ok])
-    for k in ok:
-        vehicles[k].guided_started(GuidedKind.POSITION)
+    _finish(vehicles, ok, rows, yaw, yaw_rate, GuidedKind.POSITION)
     return reasons
