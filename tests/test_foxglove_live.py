@@ -242,7 +242,9 @@ def test_log_and_live_view_build_the_same_records(tmp_path: Path) -> None:
 def test_a_sink_that_fails_is_dropped_and_the_sim_flies_on(tmp_path: Path, caplog) -> None:
     """Any RecordSink can take the sim's feed, the MCAP writer too; once it raises (here: closed under the
     feed) it is logged once and dropped, and the loop runs on."""
-    server = SwarmServer(SimConfig(vehicles=2, speedup=0, tcp_base=0, udp_base=0, param_dir=None))
+    # paced at 4x: flat out, a fast machine runs 1 sim s in under 1/60 wall s and the feed's wall-rate cap (60/s)
+    # then lets a single pose through, whatever the sim-time rate
+    server = SwarmServer(SimConfig(vehicles=2, speedup=4, tcp_base=0, udp_base=0, param_dir=None))
     try:
         writer = FlightLogWriter(tmp_path / "truth.mcap", {"source": "swarm sim live feed"})
         feed = server.attach_live_view(writer)
