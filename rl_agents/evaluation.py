@@ -45,7 +45,7 @@ def evaluate_checkpoint(task: str, checkpoint: str | Path, *, episodes: int = 10
     from rl_agents.registry import make_options, make_vec_env, option_names, option_values, resolve_task
 
     cls = resolve_task(task)
-    names = set(option_names(cls))
+    names = set(option_names(cls)) - set(cls.training_only_options)   # the training mix is not the eval's
     opts = {k: v for k, v in checkpoint_options(checkpoint).items() if k in names}
     opts.update(options or {})
     if agents is not None:

@@ -45,7 +45,7 @@ class SwarmCore:
         if options.action_level not in LEVEL_POLICY_HZ:
             raise OptionError(f"action_level must be one of {', '.join(LEVEL_POLICY_HZ)}, got {options.action_level!r}")
         policy_hz = float(options.policy_hz or min(LEVEL_POLICY_HZ[options.action_level], options.physics_hz))
-        self.o = o = options.replace(policy_hz=policy_hz)
+        self.o = o = task_cls.resolve(options.replace(policy_hz=policy_hz))
         _validate(task_cls, o, n_slots)
         self.task = task = task_cls(o, n_slots)
         self.E, self.A, self.V = n_slots, task.A, task.V
@@ -63,12 +63,16 @@ class SwarmCore:
         self.obs_spec = ObservationSpec.from_config(cfg)
         self.obs_dim = self.obs_spec.size
         self.act_dim = task.dims if o.action_level == "velocity" else 4
-        self.state_dim = STATE_PER_AGENT * self.A + 6 * task.n_npcs + task.state_extra_dim() + 1
+        if task.critic_state == "agents":     # per agent [obs, alive], then the episode's elapsed fraction
+            self.state_dim = self.A * (self.obs_dim + 1) + 1
+        else:
+            self.state_dim = STATE_PER_AGENT * self.A + 6 * task.n_npcs + task.state_extra_dim() + 1
         self.rng = np.random.default_rng(seed)
         self.hover_nominal = self.sim.model.hover_rpm / self.sim.model.max_rpm
         self.arena_lo, self.arena_hi = lo, hi
         e, a = self.E, self.A
         self.alive = np.ones((e, a), dtype=bool)
+        self.active = np.ones((e, a), dtype=bool)   # agents flying this episode (tasks may park some at reset)
         self.t = np.zeros(e)
         self.steps = np.zeros(e, dtype=np.int64)
         self.ep_return = np.zeros((e, a))
@@ -124,7 +128,10 @@ class SwarmCore:
             sim.place(e, init.pos, init.yaw, init.vel, init.rpy, refresh=False)
             if task.fixed_altitude_m is not None:
                 sim.alt_hold[sim.rows(e)] = init.pos[:, 2]
-            self.alive[e] = True
+            self.active[e] = True if init.active is None else np.asarray(init.active, dtype=bool)
+            if not self.active[e].all():
+                sim.park(e, np.flatnonzero(~self.active[e]), refresh=False)
+            self.alive[e] = self.active[e]
             self.t[e], self.steps[e] = 0.0, 0
             self.ep_return[e] = 0.0
             self.hold[e] = 0.0
@@ -184,10 +191,12 @@ class SwarmCore:
                 sim.park(int(e), np.flatnonzero(dead[e]), refresh=False)
             sim.refresh()
         self.hold = np.where(at_goal & self.alive, self.hold + self.dt, 0.0)
-        all_there = (at_goal & self.alive).all(1)
+        idle = ~self.active                      # agents parked for the whole episode count as there
+        all_there = ((at_goal & self.alive) | idle).all(1)
         first = all_there & np.isnan(self.time_to_goal)
         self.time_to_goal[first] = self.t[first]
-        completed = np.asarray(self.alive.all(1) & at_goal.all(1) & (self.hold >= task.hold_s - 1e-9).all(1))
+        completed = np.asarray((self.alive | idle).all(1) & (at_goal | idle).all(1)
+                               & ((self.hold >= task.hold_s - 1e-9) | idle).all(1))
         terminated = np.asarray(~self.alive.any(1))
         if task.terminate_on_success:
             terminated |= completed
@@ -245,9 +254,10 @@ class SwarmCore:
 
     def _episode(self, e: int, success: bool) -> dict[str, Any]:
         return {
-            "return": float(self.ep_return[e].mean()), "length": int(self.steps[e]), "success": success,
+            "return": float(self.ep_return[e][self.active[e]].mean()), "length": int(self.steps[e]),
+            "success": success, "agents": int(self.active[e].sum()),
             "collisions": int(self.collisions[e]), "out_of_bounds": int(self.out_of_bounds[e]),
-            "flips": int(self.flips[e]), "deaths": int((~self.alive[e]).sum()),
+            "flips": int(self.flips[e]), "deaths": int((self.active[e] & ~self.alive[e]).sum()),
             "min_separation_m": float(self.sim.min_sep[e]), "time_to_goal_s": float(self.time_to_goal[e]),
             "duration_s": float(self.t[e]), **self.task.episode_metrics(e),
         }
@@ -274,6 +284,10 @@ class SwarmCore:
                                  ranges=sim.ranges()[..., :4] if cfg.n_ranges else None,
                                  obstacles=task.obstacle_rows if cfg.k_obstacles else None, extra=extra)[:, :self.A]
         obs *= self.alive[..., None]
+        if task.critic_state == "agents":
+            rows = np.concatenate([obs, self.alive[..., None].astype(np.float32)], axis=-1).reshape(self.E, -1)
+            frac = (self.steps / self.max_steps)[:, None].astype(np.float32)
+            return obs, np.concatenate([rows, frac], axis=1), self.alive.copy()
         return obs, self._state(ctx), self.alive.copy()
 
     def _state(self, ctx: StepContext) -> np.ndarray:

@@ -10,6 +10,7 @@ from typing import Any
 from rl_agents.errors import OptionError
 
 SCHEDULES = ("linear", "constant")
+CRITICS = ("central", "pooled")
 
 
 @dataclass
@@ -33,6 +34,7 @@ class MAPPOConfig:
     hidden_sizes: tuple[int, ...] = (64, 64)
     critic_hidden_sizes: tuple[int, ...] | None = None  # None: same as hidden_sizes
     layer_norm: bool = False
+    critic: str = "central"  # "central": MLP on the global state; "pooled": size-independent deep-sets critic
     log_std_init: float = -0.5
     value_norm: bool = True
     value_norm_beta: float = 0.99999
@@ -57,6 +59,8 @@ class MAPPOConfig:
         for name in ("lr_schedule", "ent_schedule"):
             if getattr(self, name) not in SCHEDULES:
                 raise OptionError(f"{name} must be one of {SCHEDULES}, got {getattr(self, name)!r}")
+        if self.critic not in CRITICS:
+            raise OptionError(f"critic must be one of {CRITICS}, got {self.critic!r}")
         if self.rollout_steps < 1 or self.epochs < 1 or self.num_minibatches < 1:
             raise OptionError("rollout_steps, epochs and num_minibatches must be >= 1")
         if self.imitation_steps < 0 or self.imitation_rounds < 1 or self.critic_warmup_iterations < 0:

@@ -111,3 +111,34 @@ class Critic(nn.Module):
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """Values [..., num_agents] (in normalised units when the trainer uses value normalisation)."""
         return self.head(self.trunk(state))
+
+
+class PooledCritic(nn.Module):
+    """Size-independent centralised value (deep sets): per-agent rows of the state -> one value per agent.
+
+    The state is ``A`` rows of ``row_dim`` (an agent's observation, then its alive flag) followed by one shared
+    scalar (the elapsed fraction of the episode), so ``A`` is read off the state's size and one critic serves
+    any swarm size. Agent i's value is ``head([phi(row_i), mean over live j of phi(row_j), frac])``: its own
+    view plus a permutation-invariant summary of the whole team.
+    """
+
+    def __init__(self, row_dim: int, hidden_sizes: Sequence[int] = (64, 64), layer_norm: bool = False) -> None:
+        super().__init__()
+        self.row_dim = int(row_dim)
+        self.phi = mlp_trunk(row_dim, hidden_sizes, layer_norm)
+        width = hidden_sizes[-1] if len(hidden_sizes) else row_dim
+        self.rho = mlp_trunk(2 * width + 1, hidden_sizes[-1:], layer_norm)
+        self.head = _orthogonal(nn.Linear(hidden_sizes[-1] if len(hidden_sizes) else 2 * width + 1, 1), 1.0)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        """Values [..., A] for state [..., A * row_dim + 1]."""
+        n_rows = (state.shape[-1] - 1) // self.row_dim
+        if n_rows * self.row_dim + 1 != state.shape[-1]:
+            raise ValueError(f"state size {state.shape[-1]} is not A x {self.row_dim} + 1")
+        rows = state[..., :-1].reshape(state.shape[:-1] + (n_rows, self.row_dim))
+        frac = state[..., -1:]
+        mask = rows[..., -1:]                                     # the alive flag
+        h = self.phi(rows)
+        pooled = (h * mask).sum(-2) / mask.sum(-2).clamp(min=1.0)
+        z = torch.cat([h, pooled.unsqueeze(-2).expand_as(h), frac.unsqueeze(-2).expand(h.shape[:-1] + (1,))], -1)
+        return self.head(self.rho(z)).squeeze(-1)

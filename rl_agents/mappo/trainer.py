@@ -17,7 +17,7 @@ from .backends import BackendKind, RolloutBackend, make_collector
 from .buffer import RolloutBatch, compute_gae
 from .config import MAPPOConfig
 from .losses import actor_loss, value_loss
-from .networks import Actor, Critic
+from .networks import Actor, Critic, PooledCritic
 from .rollout import Collector, RolloutWorker
 from .value_norm import ValueNorm
 from .vec_env import VecMAEnv
@@ -63,7 +63,15 @@ class MAPPOTrainer:
         self.num_agents, self.obs_dim = int(dims.num_agents), int(dims.obs_dim)
         self.state_dim, self.act_dim = int(dims.state_dim), int(dims.act_dim)
         self.actor = Actor(self.obs_dim, self.act_dim, cfg.hidden_sizes, cfg.layer_norm, cfg.log_std_init)
-        self.critic = Critic(self.state_dim, self.num_agents, cfg.critic_hidden, cfg.layer_norm)
+        self.critic: Critic | PooledCritic
+        if cfg.critic == "pooled":
+            if self.state_dim != self.num_agents * (self.obs_dim + 1) + 1:
+                raise ValueError(f"critic 'pooled' needs the per-agent state (A x (obs_dim + 1) + 1 = "
+                                 f"{self.num_agents * (self.obs_dim + 1) + 1}), the env's state has {self.state_dim}: "
+                                 "the task must set critic_state = 'agents'")
+            self.critic = PooledCritic(self.obs_dim + 1, cfg.critic_hidden, cfg.layer_norm)
+        else:
+            self.critic = Critic(self.state_dim, self.num_agents, cfg.critic_hidden, cfg.layer_norm)
         self.actor_opt = _adam(self.actor, cfg.lr_actor, cfg.adam_eps)
         self.critic_opt = _adam(self.critic, cfg.lr_critic, cfg.adam_eps)
         self.value_norm = ValueNorm(cfg.value_norm_beta)

@@ -139,6 +139,7 @@ class SlotInit:
     vel: np.ndarray | None = None
     rpy: np.ndarray | None = None
     obstacle_centres: np.ndarray | None = None
+    active: np.ndarray | None = None      # (A,) bool: agents that fly this episode (None: all); the rest are parked
 
 
 class Task(Generic[OptionsT]):
@@ -163,6 +164,17 @@ class Task(Generic[OptionsT]):
     hold_s: ClassVar[float] = 0.0                          # at-goal time before an agent counts as done
     goal_radius_m: float = 0.1                             # "at its goal" within this (goal tasks)
     n_npcs: ClassVar[int] = 0
+    # the critic's input: "global" (the core's global state) or "agents" (per agent row: its observation and
+    # alive flag, for the size-independent `PooledCritic`; MAPPOConfig.critic = "pooled")
+    critic_state: ClassVar[str] = "global"
+    # options describing the training mixture: `swarm eval` does not take them from the checkpoint but uses the
+    # option's default (or the user's value)
+    training_only_options: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def resolve(cls, options: OptionsT) -> OptionsT:
+        """Options with task-computed defaults filled in (e.g. an episode length that grows with the arena)."""
+        return options
 
     def __init__(self, options: OptionsT, n_slots: int) -> None:
         self.o: OptionsT = options

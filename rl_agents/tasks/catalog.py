@@ -20,12 +20,13 @@ from rl_agents.tasks.moving_target import MovingTarget
 from rl_agents.tasks.obstacle_pair import ObstaclePair
 from rl_agents.tasks.source_seek import SourceSeek
 from rl_agents.tasks.swap import Swap
+from rl_agents.tasks.swarm_goto import SwarmGoto
 from rl_agents.tasks.waypoints import Waypoints
 
 TaskClass = type[Task[Any]]
 # the registry: one line per task
 TASKS: dict[str, TaskClass] = {cls.name: cls for cls in (
-    Hover, Goto, SourceSeek, Waypoints, FollowLeader, Swap, ObstaclePair, MovingTarget, Formation)}
+    Hover, Goto, SourceSeek, Waypoints, FollowLeader, Swap, ObstaclePair, MovingTarget, Formation, SwarmGoto)}
 ENV_VERSION = 0
 SINGLE_AGENT_TASKS = tuple(name for name, cls in TASKS.items() if not cls.multi_agent)
 MULTI_AGENT_TASKS = tuple(name for name, cls in TASKS.items() if cls.multi_agent)
