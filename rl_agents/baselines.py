@@ -260,6 +260,9 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "mean_return": float(np.mean([e["return"] for e in episodes])),
         "mean_length": float(np.mean([e["length"] for e in episodes])),
     }
+    jerk = [e["setpoint_jerk"] for e in episodes if math.isfinite(e.get("setpoint_jerk", math.nan))]
+    if jerk:   # mean |change of the velocity setpoint| per policy tick (m/s), velocity-level tasks
+        out["setpoint_jerk"] = float(np.mean(jerk))
     if "tracking_error_m" in episodes[0]:
         out["tracking_error_m"] = float(np.mean([e["tracking_error_m"] for e in episodes]))
     return out

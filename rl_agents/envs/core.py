@@ -81,6 +81,8 @@ class SwarmCore:
         self.out_of_bounds = np.zeros(e, dtype=np.int64)
         self.flips = np.zeros(e, dtype=np.int64)
         self.time_to_goal = np.full(e, np.nan)
+        self.jerk_sum = np.zeros(e)                 # velocity level: sum over live agents and steps of |dv setpoint|
+        self.jerk_n = np.zeros(e)
         self._ctx: StepContext | None = None
         self._last_actions = np.zeros((e, a, self.act_dim))
         self.sim.motor_noise[:] = o.motor_noise
@@ -137,6 +139,7 @@ class SwarmCore:
             self.hold[e] = 0.0
             self.collisions[e] = self.out_of_bounds[e] = self.flips[e] = 0
             self.time_to_goal[e] = np.nan
+            self.jerk_sum[e] = self.jerk_n[e] = 0.0
             self._last_actions[e] = 0.0
         sim.refresh()
         self._ctx = self._context(np.zeros((self.E, self.A, self.act_dim)))
@@ -161,6 +164,7 @@ class SwarmCore:
         o, task, sim = self.o, self.task, self.sim
         a = np.clip(np.nan_to_num(np.asarray(actions, dtype=float).reshape(self.E, self.A, self.act_dim)), -1, 1)
         a = a * self.alive[..., None]
+        self._track_jerk(a)
         self._command(a)
         events = sim.run()
         self.t += self.dt
@@ -216,6 +220,16 @@ class SwarmCore:
         obs, state, alive = self.observe()
         return obs, state, rewards, terminated, truncated, alive, infos
 
+    def _track_jerk(self, a: np.ndarray) -> None:
+        """Accumulate |change of the velocity setpoint| (m/s) per policy step of live agents, from the second step."""
+        if self.o.action_level != "velocity":
+            return
+        scale = np.array([self.o.max_speed_m_s, self.o.max_speed_m_s, self.o.max_climb_m_s])[:self.task.dims]
+        step = np.linalg.norm((a - self._last_actions) * scale, axis=-1)
+        counted = self.alive & (self.steps > 0)[:, None]
+        self.jerk_sum += np.where(counted, step, 0.0).sum(1)
+        self.jerk_n += counted.sum(1)
+
     def _command(self, a: np.ndarray) -> None:
         o, sim, task = self.o, self.sim, self.task
         if o.action_level == "velocity":
@@ -259,7 +273,9 @@ class SwarmCore:
             "collisions": int(self.collisions[e]), "out_of_bounds": int(self.out_of_bounds[e]),
             "flips": int(self.flips[e]), "deaths": int((self.active[e] & ~self.alive[e]).sum()),
             "min_separation_m": float(self.sim.min_sep[e]), "time_to_goal_s": float(self.time_to_goal[e]),
-            "duration_s": float(self.t[e]), **self.task.episode_metrics(e),
+            "duration_s": float(self.t[e]),
+            "setpoint_jerk": float(self.jerk_sum[e] / self.jerk_n[e]) if self.jerk_n[e] else math.nan,
+            **self.task.episode_metrics(e),
         }
 
     # ---- observations and state ----------------------------------------------------------------------------
