@@ -23,8 +23,10 @@ The general cooperative task: one policy for any swarm size, layout, obstacle ma
   critic both fly any N. Training mixes sizes in one run: ``min_agents`` > 0 draws each episode's swarm size
   from [min_agents, n_agents] (weighted toward larger swarms) and parks the rest.
 * Reward per agent: progress toward the goal (0.1 per 0.1 s at full speed), +0.1 per step within the goal
-  radius, ``-smooth_penalty |a_t - a_(t-1)|^2`` (smooth setpoints), the common proximity and collision terms,
-  +5 to all on success.
+  radius, ``-smooth_penalty |a_t - a_(t-1)|^2`` (smooth setpoints), ``-separation_penalty`` per step while the
+  nearest vehicle is within ``min_separation_m + separation_margin_m`` (a run without it failed mostly on
+  closest approaches under 0.25 m: 7 of 12 failures at N = 8), the common proximity and collision terms, +5 to
+  all on success.
 * Termination: every vehicle within ``goal_radius_m`` (0.2 m) of its (possibly moving) goal for 0.5 s, or all
   out; truncation at ``episode_s`` (0: 10 s + the time to cross the arena at full speed).
 * Success: that, with zero collisions (obstacles included), nobody out, a closest approach >= 0.25 m.
@@ -68,6 +70,8 @@ class SwarmGotoOptions(TaskOptions):
     k_obstacles: int = 3
     obstacle_range_m: float = 2.5
     smooth_penalty: float = 0.05
+    separation_penalty: float = 2.0       # per step while the nearest vehicle is closer than min_separation_m + margin
+    separation_margin_m: float = 0.05
 
 
 def arena_half_m(n_agents: int) -> float:
@@ -209,7 +213,17 @@ class SwarmGoto(ReachTask[SwarmGotoOptions]):
         da = ctx.actions - self.prev_act
         self.prev_act = ctx.actions.copy()
         r = r - self.o.smooth_penalty * np.einsum("eak,eak->ea", da, da) * (ctx.dt / 0.1)
+        if self.o.separation_penalty > 0 and self.A > 1:
+            r = r - self.o.separation_penalty * (self._nearest(ctx) < self.o.min_separation_m
+                                                 + self.o.separation_margin_m) * (ctx.dt / 0.1)
         return r, near
+
+    def _nearest(self, ctx: StepContext) -> np.ndarray:
+        """(E, A) distance to the nearest other live agent (inf when alone)."""
+        p = ctx.pos[:, :self.A]
+        d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)
+        d = np.where(ctx.alive[:, None, :] & ~np.eye(self.A, dtype=bool), d, np.inf)
+        return d.min(-1)
 
     def episode_metrics(self, e: int) -> dict[str, float]:
         return {"moving_goals": float(self.goal_vel[e].any())}
