@@ -154,6 +154,7 @@ class TrainConfig:
     command: str = ""                      # the command line, stored in the checkpoint
     checkpoint_every: int = 20             # iterations; 0: only at the end
     target_success: float | None = None
+    max_wall_s: float | None = None        # stop (and save final.pt) once this run's wall time reaches it
 
 
 @dataclass
@@ -311,7 +312,8 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> TrainResult:
         if cfg.checkpoint_every and m["iteration"] % cfg.checkpoint_every == 0:
             trainer.save(plan.out_dir / "checkpoint.pt", extra=meta_now())
             plot_learning_curve(metrics.rows, plan.out_dir / "learning_curve.png", title)
-        return window.reached(m)
+        out_of_time = cfg.max_wall_s is not None and time.perf_counter() - t_start >= cfg.max_wall_s
+        return window.reached(m) or out_of_time
 
     if plan.config.imitation_steps > 0 and cfg.resume is None:
         meta = meta.replace(imitation=_imitate(trainer, plan.factory, plan.config, cfg.seed, log))

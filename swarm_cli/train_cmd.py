@@ -31,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint-every", type=int, default=20, metavar="ITERS")
     p.add_argument("--target-success", type=float, default=None,
                    help="stop once the success rate of the latest 100 or more training episodes reaches this")
+    p.add_argument("--max-wall-s", type=float, default=None, metavar="S",
+                   help="stop once this run has taken S wall seconds (imitation included) and save final.pt")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     add_backend_arguments(p)  # --workers defaults to 1: in-process measured faster here (benchmarks.md)
 
@@ -42,7 +44,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                        out=Path(args.out) if args.out else None, resume=Path(args.resume) if args.resume else None,
                        options=parse_options(args.option), backend=RolloutBackend.from_args(args),
                        command=_command(args), checkpoint_every=args.checkpoint_every,
-                       target_success=args.target_success)
+                       target_success=args.target_success, max_wall_s=args.max_wall_s)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,7 +68,8 @@ def _command(args: argparse.Namespace) -> str:
     parts = ["swarm", "train", args.task]
     for flag, value in (("--agents", args.agents), ("--steps", args.steps), ("--seed", args.seed),
                         ("--workers", args.workers), ("--envs", args.envs), ("--out", args.out),
-                        ("--resume", args.resume), ("--target-success", args.target_success)):
+                        ("--resume", args.resume), ("--target-success", args.target_success),
+                        ("--max-wall-s", args.max_wall_s)):
         if value is not None:
             parts += [flag, str(value)]
     for opt in args.option:

@@ -124,9 +124,10 @@ def test_pooled_critic_needs_the_per_agent_state() -> None:
 def test_a_policy_trained_on_mixed_sizes_evaluates_at_another_size_without_the_training_mix(tmp_path) -> None:
     from rl_agents.evaluation import evaluate_checkpoint
     from rl_agents.training import train_task
-    result = train_task("swarm_goto", steps=4096, seed=0, envs=4, out=tmp_path / "run", log=None,
-                        options={"n_agents": 4, "min_agents": 2, "imitation_steps": 0, "rollout_steps": 16,
-                                 "critic_warmup_iterations": 0})
+    result = train_task("swarm_goto", steps=100_000, seed=0, envs=4, out=tmp_path / "run", log=None,
+                        max_wall_s=0.01, options={"n_agents": 4, "min_agents": 2, "imitation_steps": 0,
+                                                  "rollout_steps": 16, "critic_warmup_iterations": 0})
+    assert result.agent_steps == 16 * 4 * 4     # --max-wall-s: one iteration, then final.pt
     report = evaluate_checkpoint("swarm_goto", result.checkpoint, episodes=2, seed=99, agents=6, num_envs=2)
     assert report["n_agents"] == 6
     # the training mix (random obstacles, moving goals, mixed sizes) is not what eval flies by default

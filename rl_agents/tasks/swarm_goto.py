@@ -3,7 +3,7 @@
 The general cooperative task: one policy for any swarm size, layout, obstacle map and goal motion.
 
 * Arena: ``scenario`` empty (and random): a square of half side ``2 + 0.75 sqrt(N)`` m (N = 2: 3.1 m, 16: 5 m,
-  32: 6.2 m), 0.3-3.5 m up; room / obstacle_course (or a scenario file's path): that file's arena and static
+  32: 6.2 m), 0.2-4 m up; room / obstacle_course (or a scenario file's path): that file's arena and static
   obstacles. ``random`` (training) moves the obstacle course's eight shapes to random places every episode and
   keeps 1-8 of them (the rest are buried out of sight), and half the episodes have none.
 * Starts and goals (``layout``, default ``mixed``: one of these per episode at random): ``uniform`` (random
@@ -15,10 +15,10 @@ The general cooperative task: one policy for any swarm size, layout, obstacle ma
   each goal's velocity (zero for static goals).
 * Observation (3-D): goal - pos, goal velocity, own velocity, the ``k_neighbors`` (6) nearest vehicles within
   ``neighbor_range_m`` (3 m) and the ``k_obstacles`` (3) nearest obstacle surface points within
-  ``obstacle_range_m`` (2.5 m), each masked; its size does not depend on N. Obstacles are given as nearest
-  surface points of the known map rather than range-finder readings: the planner knows the scenario file's
-  obstacles over MAVLink, the features are exact in 3-D (a Crazyflie's four horizontal rangers miss a box below
-  or a sphere above), and they are identical in training and in flight.
+  ``obstacle_range_m`` (2.5 m), each masked, and the altitude / 2 m; its size does not depend on N. Obstacles
+  are given as nearest surface points of the known map rather than range-finder readings: the planner knows the
+  scenario file's obstacles over MAVLink, the features are exact in 3-D (a Crazyflie's four horizontal rangers
+  miss a box below or a sphere above), and they are identical in training and in flight.
 * Critic: per-agent rows (observation, alive) pooled by `rl_agents.mappo.networks.PooledCritic`, so actor and
   critic both fly any N. Training mixes sizes in one run: ``min_agents`` > 0 draws each episode's swarm size
   from [min_agents, n_agents] (weighted toward larger swarms) and parks the rest.
@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
+from rl_agents.runtime.features import TaskFeatures
 from rl_agents.runtime.observations import ObservationConfig, nearest_obstacle_points, obstacle_array
 from rl_agents.tasks.base import FieldGains, ReachTask, SlotInit, StartLayout, StepContext, TaskOptions, TrainingPreset
 
@@ -74,6 +75,20 @@ class SwarmGotoOptions(TaskOptions):
     separation_margin_m: float = 0.05
 
 
+ARENA_Z_M = (0.2, 4.0)      # open arenas: out below / above these altitudes
+ALTITUDE_SCALE_M = 2.0
+
+
+class SwarmGotoFeatures(TaskFeatures):
+    """The agent's altitude / 2 m: with goals 1-2 m up, vehicles that climb or dive to let others pass need it
+    to keep off the floor and the ceiling (a run without it lost agents at 0.3 m and 3.5 m in crowds)."""
+
+    extra_names = ("altitude",)
+
+    def extra_obs(self, ctx: StepContext) -> np.ndarray | None:
+        return ctx.pos[:, :self.n_agents, 2:3] / ALTITUDE_SCALE_M
+
+
 def arena_half_m(n_agents: int) -> float:
     """Half side (m) of the open arena for n vehicles."""
     return 2.0 + 0.75 * math.sqrt(max(n_agents, 1))
@@ -94,6 +109,7 @@ def scenario_obstacles(name: str) -> tuple[tuple[Obstacle, ...], np.ndarray | No
 class SwarmGoto(ReachTask[SwarmGotoOptions]):
     name = "swarm_goto"
     Options = SwarmGotoOptions
+    Features = SwarmGotoFeatures
     multi_agent = True
     hold_s = 0.5
     goal_radius_m = 0.2
@@ -135,8 +151,9 @@ class SwarmGoto(ReachTask[SwarmGotoOptions]):
 
     def obs_config(self) -> ObservationConfig:
         o = self.o
+        names = self.features.names()
         return dataclasses.replace(super().obs_config(), goal_vel=True, k_obstacles=o.k_obstacles,
-                                   obstacle_range_m=o.obstacle_range_m)
+                                   obstacle_range_m=o.obstacle_range_m, extra_dim=len(names), extra_names=names)
 
     # ---- episodes -------------------------------------------------------------------------------------------
     def reset_slot(self, e: int, rng: np.random.Generator) -> SlotInit:
@@ -271,8 +288,8 @@ def _arena(o: SwarmGotoOptions) -> tuple[np.ndarray, np.ndarray]:
     _, lo, hi = scenario_obstacles(o.scenario)
     if lo is None or hi is None:
         half = arena_half_m(o.n_agents)
-        return np.array([-half, -half, 0.3]), np.array([half, half, 3.5])
-    return np.array([lo[0], lo[1], max(lo[2], 0.3)]), hi.copy()
+        return np.array([-half, -half, ARENA_Z_M[0]]), np.array([half, half, ARENA_Z_M[1]])
+    return np.array([lo[0], lo[1], max(lo[2], ARENA_Z_M[0])]), hi.copy()
 
 
 # ---- layouts ------------------------------------------------------------------------------------------------
