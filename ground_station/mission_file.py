@@ -18,16 +18,22 @@ Every step accepts `vehicles: [sysid, ...]` (default all) and `timeout` (sim sec
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
+from ground_station.assignment import assign_slots
 from ground_station.missions import MissionFileError, WireItem, load_wpl, read_utf8
+from ground_station.policy_step import (
+    ScenarioLoader,
+    StepError,
+    check_follow,
+    check_goals,
+    resolve_scenario,
+)
 
 FORMATIONS = ("line", "column", "circle", "grid")
 FAILURE_POLICIES = ("abort_all", "land_that_one")
@@ -47,7 +53,8 @@ STEP_OPTIONS: dict[str, dict[str, tuple[str, bool]]] = {
     "land": {},
     "rtl": {},
     "run_policy": {"task": ("str", True), "checkpoint": ("str", True), "goals": ("any", False),
-                   "duration": ("number", False), "until_success": ("bool", False), "seed": ("number", False),
+                   "follow": ("any", False), "scenario": ("str", False), "duration": ("number", False),
+                   "until_success": ("bool", False), "seed": ("number", False),
                    "max_speed": ("number", False)},
 }
 COMMON_OPTIONS = {"vehicles": ("int_list", False), "timeout": ("number", False)}
@@ -64,6 +71,9 @@ class Step:
     index: int
     line: int
     wpl: list[WireItem] | None = None
+    policy: Any = None                               # run_policy: the loaded `Policy`
+    obstacles: list[dict[str, Any]] | None = None    # run_policy: the scenario's obstacles (scene dicts)
+    scenario: str | None = None                      # run_policy: which scenario they came from
 
     def where(self) -> str:
         return f"step {self.index + 1} ({self.kind}, line {self.line})"
@@ -78,6 +88,7 @@ class MissionFile:
     steps: list[Step] = field(default_factory=list)
     scenario: str | None = None
     log: str | None = None
+    obstacles: list[dict[str, Any]] = field(default_factory=list)    # the mission scenario's (scene dicts)
 
 
 def yaml_error_text(exc: yaml.YAMLError) -> str:
@@ -158,8 +169,10 @@ def _step_lines(text: str) -> list[int]:
     return []
 
 
-def load_mission_file(path: str | Path) -> MissionFile:
-    """Parse and validate a mission YAML file (and every WPL file it names) before anything flies."""
+def load_mission_file(path: str | Path, scenario_loader: ScenarioLoader | None = None) -> MissionFile:
+    """Parse and validate a mission YAML file (and every WPL file, checkpoint and scenario it names) before
+    anything flies. `scenario_loader` reads a scenario's obstacles (`swarm fly` passes one built on sitl.scenario);
+    without one, a scenario a step needs is refused."""
     path = Path(path)
     if not path.is_file():
         raise MissionFileError(f"{path}: file not found")
@@ -192,15 +205,26 @@ def load_mission_file(path: str | Path) -> MissionFile:
         if not isinstance(base, int) or not 1024 <= base <= 65000:
             raise _fail(path, "udp_base", f"must be a port number, got {base!r}")
         urls = {i + 1: f"udpin:127.0.0.1:{base + 10 * i}" for i in range(n)}
+    scenario = data.get("scenario")
+    if scenario is not None and (not isinstance(scenario, str) or not scenario):
+        raise _fail(path, "scenario", f"must be a scenario name or YAML file, got {scenario!r}")
     on_failure = data.get("on_failure", "abort_all")
     if on_failure not in FAILURE_POLICIES:
         raise _fail(path, "on_failure", f"must be one of {', '.join(FAILURE_POLICIES)}, got {on_failure!r}")
+    if scenario is not None and scenario_loader is not None:
+        scenario = resolve_scenario(scenario, path.parent)
+        try:
+            scene = scenario_loader(scenario)
+        except ValueError as exc:
+            raise _fail(path, "scenario", str(exc)) from None
     raw_steps = data.get("steps")
     if not isinstance(raw_steps, list) or not raw_steps:
         raise _fail(path, "steps", "must be a non-empty list")
     lines = _step_lines(text)
     mission = MissionFile(path, str(data.get("name", path.stem)), urls, on_failure,
-                          scenario=data.get("scenario"), log=data.get("log"))
+                          scenario=scenario, log=data.get("log"))
+    if scenario is not None and scenario_loader is not None:
+        mission.obstacles = scene
     for i, raw in enumerate(raw_steps):
         line = lines[i] if i < len(lines) else 0
         where = f"step {i + 1} (line {line})"
@@ -231,6 +255,8 @@ def load_mission_file(path: str | Path) -> MissionFile:
         step = Step(kind, checked, vehicles, checked.pop("timeout", DEFAULT_TIMEOUT_S.get(kind, 30.0)), i, line)
         if kind == "takeoff" and not 0 < checked["alt"] <= 100:
             raise _fail(path, where, f"alt: must be in (0, 100] m, got {checked['alt']}")
+        if kind == "goto" and checked.get("spacing", 1.0) <= 0:
+            raise _fail(path, where, f"spacing: must be > 0, got {checked['spacing']:g}")
         if kind == "goto" and "formation" not in checked and "positions" not in checked:
             raise _fail(path, where, "needs `formation` or `positions`")
         if kind == "goto" and "positions" in checked:
@@ -241,20 +267,7 @@ def load_mission_file(path: str | Path) -> MissionFile:
         if kind in ("velocity", "hold") and checked.get("duration", checked.get("seconds", 1)) <= 0:
             raise _fail(path, where, "duration must be > 0")
         if kind == "run_policy":
-            goals = checked.get("goals", "swap")
-            if goals != "swap":
-                if not isinstance(goals, dict) or not goals:
-                    raise _fail(path, where, f"goals: must be 'swap' or a mapping sysid: [x, y, z], got {goals!r}")
-                checked["goals"] = _check_value(path, where, "goals", "positions", goals)
-                _check_sysids(path, where, "goals", checked["goals"], vehicles, urls)
-                missing = sorted(set(vehicles or urls) - set(checked["goals"]))
-                if missing:
-                    raise _fail(path, where, f"goals: no goal for vehicles {missing}")
-            ckpt = Path(checked["checkpoint"])
-            ckpt = ckpt if ckpt.is_absolute() else path.parent / ckpt
-            if not ckpt.is_file():
-                raise _fail(path, where, f"checkpoint: file not found: {ckpt}")
-            checked["checkpoint"] = str(ckpt)
+            _check_run_policy(path, where, step, urls, mission.scenario, scenario_loader)
         if kind == "auto_mission":
             wpl_path = (path.parent / checked["file"]) if not Path(checked["file"]).is_absolute() else \
                 Path(checked["file"])
@@ -264,6 +277,45 @@ def load_mission_file(path: str | Path) -> MissionFile:
                 raise _fail(path, where, f"file: {exc}") from None
         mission.steps.append(step)
     return mission
+
+
+def _check_run_policy(path: Path, where: str, step: Step, urls: dict[int, str], mission_scenario: str | None,
+                      scenario_loader: ScenarioLoader | None) -> None:
+    """A run_policy step: its checkpoint loads for its task, its goals or follow form names exactly the step's
+    vehicles, its scenario loads. Fills in the step's policy, obstacles and (a leader's mission) WPL items."""
+    from rl_agents.runtime.policy import PolicyError, load_policy
+    opts = step.options
+    ckpt = Path(opts["checkpoint"])
+    ckpt = ckpt if ckpt.is_absolute() else path.parent / ckpt
+    if not ckpt.is_file():
+        raise _fail(path, where, f"checkpoint: file not found: {ckpt}")
+    opts["checkpoint"] = str(ckpt)
+    try:
+        step.policy = load_policy(ckpt, task=opts["task"])
+    except PolicyError as exc:
+        raise _fail(path, where, f"checkpoint: {exc}") from None
+    meta = step.policy.meta
+    step_vehicles = list(step.vehicles or urls)
+    try:
+        if "goals" in opts and "follow" in opts:
+            raise StepError("give `goals` or `follow`, not both")
+        if "follow" in opts:
+            opts["follow"], step.wpl = check_follow(opts["follow"], step_vehicles, list(urls),
+                                                    meta.min_separation_m, meta.max_speed_m_s, path.parent)
+        else:
+            opts["goals"] = check_goals(opts.get("goals", "swap"), step_vehicles, list(urls), meta.min_separation_m)
+    except StepError as exc:
+        raise _fail(path, where, str(exc)) from None
+    name = opts.get("scenario") or mission_scenario or meta.task_options.get("scenario")
+    if name:
+        if scenario_loader is None:
+            raise _fail(path, where, f"scenario {name!r}: no scenario loader was given to read its obstacles "
+                        "(swarm fly passes one)")
+        step.scenario = resolve_scenario(str(name), path.parent)
+        try:
+            step.obstacles = scenario_loader(step.scenario)
+        except ValueError as exc:
+            raise _fail(path, where, f"scenario: {exc}") from None
 
 
 def formation_positions(kind: str, n: int, spacing_m: float, center: list[float]) -> list[list[float]]:
@@ -286,19 +338,5 @@ def formation_positions(kind: str, n: int, spacing_m: float, center: list[float]
 
 def assign_targets(starts: list[list[float]], targets: list[list[float]]) -> list[int]:
     """For each start, the index of its target, minimising the total distance (so straight paths do not
-    cross in the plane): exhaustive for up to 7 vehicles, greedy nearest pairs beyond."""
-    a, b = np.asarray(starts, dtype=float), np.asarray(targets, dtype=float)
-    cost = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
-    n = len(starts)
-    if n <= 7:
-        best = min(itertools.permutations(range(n)), key=lambda p: sum(cost[i, p[i]] for i in range(n)))
-        return list(best)
-    out = [-1] * n
-    free_s, free_t = set(range(n)), set(range(n))
-    for flat in np.argsort(cost, axis=None):
-        i, j = divmod(int(flat), n)
-        if i in free_s and j in free_t:
-            out[i] = j
-            free_s.discard(i)
-            free_t.discard(j)
-    return out
+    cross in the plane): the Hungarian method (`ground_station.assignment`)."""
+    return assign_slots(starts, targets)

@@ -11,9 +11,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ground_station.goals import FollowLeader
 from ground_station.link import LinkError
 from ground_station.mission_file import MissionFile, Step, assign_targets, formation_positions
 from ground_station.missions import upload_mission
+from ground_station.policy_step import follow_offsets, formation_goals, obstacle_rows_input
 from ground_station.station import GroundStation, request_streams
 from ground_station.vehicle import CommandError, Vehicle
 
@@ -255,14 +257,17 @@ def _hold(step: Step, runner: MissionRunner) -> dict[int, str]:
 
 
 def policy_goals(spec, vehicles: list[Vehicle]) -> np.ndarray:
-    """Goals of a run_policy step: a mapping sysid -> [x, y, z], or "swap" (each vehicle to the point opposite
-    it about the swarm's centroid, at its own altitude)."""
+    """Goals of a run_policy step: a mapping sysid -> [x, y, z]; {formation, spacing, center} (slots assigned by
+    least total distance from where the vehicles are); or "swap" (each vehicle to the point opposite it about the
+    swarm's centroid, at its own altitude)."""
     pos = np.array([v.state.pos_enu_m for v in vehicles])
     if spec == "swap":
         centre = pos.mean(axis=0)
         goals = 2 * centre - pos
         goals[:, 2] = pos[:, 2]
         return goals
+    if "formation" in spec:
+        return formation_goals(spec, np.where(np.isfinite(pos), pos, 0.0))
     return np.array([spec[v.sysid] for v in vehicles], dtype=float)
 
 
@@ -278,14 +283,53 @@ def _run_policy(step: Step, runner: MissionRunner) -> None:
     from rl_agents.policy import load_policy
     opts = step.options
     vehicles = runner.targets(step)
-    policy = load_policy(opts["checkpoint"], task=opts["task"])
-    goals = policy_goals(opts.get("goals", "swap"), vehicles)
-    runner.gs.add_scene([], goals.tolist())
+    policy = step.policy or load_policy(opts["checkpoint"], task=opts["task"])
+    obstacles = step.obstacles or []
+    others = [v for v in runner.active if v not in vehicles]        # the mission's other vehicles: neighbours
+    goals: np.ndarray | FollowLeader
+    if "follow" in opts:
+        goals, vehicles, leader = _follow_source(step, runner, vehicles)
+        others.append(leader)
+        scene_goals = (goals.update(runner.sim_time_s())[0]).tolist()
+    else:
+        goals = policy_goals(opts.get("goals", "swap"), vehicles)
+        scene_goals = goals.tolist()
+    runner.gs.add_scene(obstacles, scene_goals)
+    runner.gs.event("mission/run_policy", {"step": step.index, "task": policy.task, "scenario": step.scenario or "",
+                                           "obstacles": len(obstacles), "vehicles": [v.sysid for v in vehicles],
+                                           "others": [v.sysid for v in others],
+                                           **({"follow": opts["follow"]} if "follow" in opts else
+                                              {"goals": scene_goals})}, level="info")
     on_failure = "land_all" if runner.mission.on_failure == "abort_all" else "continue"
-    result = Planner(runner.gs, vehicles, policy, goals, on_failure=on_failure).run(
+    result = Planner(runner.gs, vehicles, policy, goals, obstacles=obstacle_rows_input(obstacles) or None,
+                     on_failure=on_failure, others=others).run(
         duration_sim_s=opts.get("duration", step.timeout_s), until_success=opts.get("until_success", True))
     for sysid, reason in result.failed.items():
         runner.failed[sysid] = f"{step.where()}: {reason}"
     runner.active = [v for v in runner.active if v.sysid not in result.failed]
     if not result.success and not result.failed:
         raise TimeoutError(f"run_policy: {result.reason} (min separation {result.min_separation_m:.2f} m)")
+
+
+def _follow_source(step: Step, runner: MissionRunner,
+                   vehicles: list[Vehicle]) -> tuple[FollowLeader, list[Vehicle], Vehicle]:
+    """The followers' moving goals and the flown vehicles (all the step's but the leader); starts the leader on
+    its own mission when it flies one."""
+    spec = step.options["follow"]
+    leader = runner.gs.by_sysid[spec["leader"]]
+    if leader not in runner.active:
+        raise CommandError(f"follow: leader {leader.sysid} has failed earlier in the mission")
+    followers = [v for v in vehicles if v is not leader]
+    starts = np.array([v.state.pos_enu_m for v in followers])
+    offsets = follow_offsets(spec, [v.sysid for v in followers], np.where(np.isfinite(starts), starts, 0.0),
+                             np.asarray(leader.state.pos_enu_m, dtype=float))
+    last_item = None
+    if "mission" in spec:
+        items = step.wpl or []
+        upload_mission(leader, items)
+        runner.gs.event("mission/upload", {"sysid": leader.sysid, "items": len(items)})
+        last_item = len(items) - 1
+    source = FollowLeader(leader, offsets, spec.get("path"), spec.get("speed", 0.5), last_item)
+    if "mission" in spec:
+        leader.set_mode("AUTO")
+    return source, followers, leader

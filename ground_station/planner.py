@@ -24,6 +24,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from frames import euler_to_quat, quat_to_matrix
+from ground_station.goals import GoalSource, StaticGoals
 from ground_station.link import LinkError
 from ground_station.station import GroundStation
 from ground_station.vehicle import Vehicle
@@ -66,16 +67,28 @@ class PlannerResult:
 class Planner:
     """Flies `vehicles` toward `goals` (A, 3 ENU) with `policy` (or any `act_fn` on observations)."""
 
-    def __init__(self, gs: GroundStation, vehicles: list[Vehicle], policy: Policy, goals: np.ndarray,
+    def __init__(self, gs: GroundStation, vehicles: list[Vehicle], policy: Policy, goals: np.ndarray | GoalSource,
                  obstacles: list | None = None, safety: SafetyConfig | None = None, on_failure: str = "continue",
-                 act_fn: ActFn | None = None) -> None:
+                 act_fn: ActFn | None = None, others: list[Vehicle] | None = None) -> None:
+        """`goals`: (A, 3) fixed ENU goals, or a `GoalSource` whose goals move (updated every tick). `obstacles`:
+        the scenario's static obstacles (`obstacle_array` rows, or objects / dicts it reads). `others`: vehicles
+        the policy sees as neighbours (and the separation guard keeps clear of) but does not fly, e.g. a leader."""
         if on_failure not in ("continue", "land_all"):
             raise ValueError(f"on_failure must be continue or land_all, got {on_failure!r}")
         self.gs, self.vehicles, self.policy = gs, vehicles, policy
-        self.goals = np.asarray(goals, dtype=float)
+        self.others = [v for v in (others or []) if v not in vehicles]
+        if isinstance(goals, np.ndarray) or isinstance(goals, (list, tuple)):
+            goals = StaticGoals(np.asarray(goals, dtype=float))
+        self.source: GoalSource = goals
+        self.goals, self.goal_vel = (np.asarray(g, dtype=float) for g in self.source.update(self.sim_now()))
         if self.goals.shape != (len(vehicles), 3):
             raise ValueError(f"goals must be shape ({len(vehicles)}, 3), got {self.goals.shape}")
-        self.obstacle_rows = obstacle_array(obstacles or ()) if obstacles else None
+        if obstacles is None or len(obstacles) == 0:
+            self.obstacle_rows = None
+        elif isinstance(obstacles, np.ndarray):
+            self.obstacle_rows = np.asarray(obstacles, dtype=float)
+        else:
+            self.obstacle_rows = obstacle_array(obstacles)
         self.safety = safety or SafetyConfig()
         self.on_failure = on_failure
         self.act = act_fn or policy.act
@@ -86,6 +99,9 @@ class Planner:
         fields = {name for name, _ in policy.spec.fields}
         self.uses_ranges = "ranges" in fields
         self.uses_extra = "extra" in fields
+        self.uses_goal_vel = "goal_vel" in fields
+        if self.source.moving and not self.uses_goal_vel:
+            log.warning("%s: the policy does not observe goal velocities; it will chase moving goals", policy.path)
         # the task's features compute its observation extras and setpoint headings from telemetry exactly as the
         # env does from the simulator (source_seek's yaw_to_travel)
         self.features: TaskFeatures = task_features(policy.meta, len(vehicles))
@@ -94,37 +110,55 @@ class Planner:
                               f"that task {policy.task!r} does not compute from telemetry "
                               f"({self.features.names() or 'none'}): the planner cannot fly it")
         self._ctx: StepContext | None = None
+        self._pos_all = np.zeros((len(vehicles) + len(self.others), 3))
+        self._vel_all = np.zeros_like(self._pos_all)
+        self._alive_all = np.ones(len(self._pos_all), dtype=bool)
+        self._next_goal_event = -np.inf
 
     # ---- one tick -------------------------------------------------------------------------------
     def sim_now(self) -> float:
-        return max(v.state.sim_time_s for v in self.vehicles)
+        return max(v.state.sim_time_s for v in self.vehicles + getattr(self, "others", []))
 
     def _count(self, kind: str, sysid: int, detail: dict) -> None:
         self.overrides[kind] += 1
         self.gs.event("planner/override", {"kind": kind, "sysid": sysid, **detail})
 
     def observe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(obs (A, D), pos, vel, fresh) from the latest telemetry."""
+        """(obs (A, D), pos, vel, fresh) of the flown vehicles from the latest telemetry; the others (not flown)
+        are in every observation as neighbours."""
         now = self.sim_now()
-        pos = np.array([v.state.pos_enu_m for v in self.vehicles])
-        vel = np.array([v.state.vel_enu_m_s for v in self.vehicles])
+        n = len(self.vehicles)
+        seen = self.vehicles + self.others
+        pos = np.array([v.state.pos_enu_m for v in seen])
+        vel = np.array([v.state.vel_enu_m_s for v in seen])
         fresh = np.array([v.sysid not in self.failed and now - v.state.position_sim_s <= self.safety.stale_after_s
                           and np.all(np.isfinite(v.state.pos_enu_m)) for v in self.vehicles])
-        alive = np.array([v.sysid not in self.failed for v in self.vehicles])
+        alive = np.array([v.sysid not in self.failed for v in self.vehicles]
+                         + [v.state.has_position and v.state.armed for v in self.others], dtype=bool)
         pos_clean = np.where(np.isfinite(pos), pos, 0.0)
         vel_clean = np.where(np.isfinite(vel), vel, 0.0)
+        self._pos_all, self._vel_all, self._alive_all = pos_clean, vel_clean, alive
         ranges = extra = None
         if self.uses_ranges:
             raw = np.array([v.state.ranges_m for v in self.vehicles])
             fresh &= np.array([np.all(np.isfinite(v.state.ranges_m))
                                and now - v.state.ranges_sim_s <= self.safety.stale_after_s for v in self.vehicles])
             ranges = np.where(np.isfinite(raw), raw, self.policy.spec.config.range_max_m)
-        self._ctx = self._context(pos_clean, vel_clean, alive, ranges)
-        extra = self.features.extra_obs(self._ctx) if self.uses_extra else None
-        obs = build_observations(self.policy.spec, pos_clean[None], vel_clean[None], goal=self.goals[None],
-                                 alive=alive[None], ranges=None if ranges is None else ranges[None], extra=extra,
+            ranges = np.concatenate([ranges, np.full((len(self.others), ranges.shape[1]),
+                                                     self.policy.spec.config.range_max_m)])
+        self._ctx = self._context(pos_clean[:n], vel_clean[:n], alive[:n],
+                                  None if ranges is None else ranges[:n])
+        if self.uses_extra:
+            extra = self.features.extra_obs(self._ctx)
+            if extra is not None and self.others:
+                extra = np.concatenate([extra, np.zeros((1, len(self.others), extra.shape[-1]))], axis=1)
+        goals = np.concatenate([self.goals, pos_clean[n:]])          # the others' goals are never used
+        goal_vel = np.concatenate([self.goal_vel, vel_clean[n:]])
+        obs = build_observations(self.policy.spec, pos_clean[None], vel_clean[None], goal=goals[None],
+                                 goal_vel=goal_vel[None], alive=alive[None],
+                                 ranges=None if ranges is None else ranges[None], extra=extra,
                                  obstacles=None if self.obstacle_rows is None else self.obstacle_rows[None])[0]
-        return obs, pos_clean, vel_clean, fresh
+        return obs[:n], pos_clean[:n], vel_clean[:n], fresh
 
     def _context(self, pos: np.ndarray, vel: np.ndarray, alive: np.ndarray, ranges: np.ndarray | None) -> StepContext:
         """The task's view of one step (one env slot) from telemetry: attitude from ATTITUDE, ranges from
@@ -153,19 +187,23 @@ class Planner:
         """Separation guard and geofence clamp on vehicle i's velocity command."""
         s, sysid = self.safety, self.vehicles[i].sysid
         out = v_cmd.copy()
-        for j in range(len(self.vehicles)):
-            if j == i or self.vehicles[j].sysid in self.failed:
+        n = len(self.vehicles)
+        pos_all = np.concatenate([pos, self._pos_all[n:]]) if self.others else pos
+        vel_all = np.concatenate([vel, self._vel_all[n:]]) if self.others else vel
+        seen = self.vehicles + self.others
+        for j in range(len(seen)):
+            if j == i or seen[j].sysid in self.failed or not self._alive_all[j]:
                 continue
-            rel = pos[j] - pos[i]
+            rel = pos_all[j] - pos[i]
             d = float(np.linalg.norm(rel))
             if d < 1e-6:
                 continue
             u = rel / d
-            if d < s.guard_distance_m or self._on_collision_course(rel, vel[j] - vel[i]):
+            if d < s.guard_distance_m or self._on_collision_course(rel, vel_all[j] - vel[i]):
                 closing = float(out @ u)
                 if closing > 0:
                     out = out - closing * u - 0.3 * u         # stop closing, and ease apart
-                    self._count("separation", sysid, {"other": self.vehicles[j].sysid, "distance_m": d})
+                    self._count("separation", sysid, {"other": seen[j].sysid, "distance_m": d})
         vmax, vz_max = self.meta.max_speed_m_s, self.meta.max_climb_m_s
         h = float(np.linalg.norm(out[:2]))
         if h > vmax:                                        # the same limits the autopilot applies in training
@@ -179,7 +217,18 @@ class Planner:
             self._count("fence", sysid, {"axes": np.flatnonzero(outside).tolist()})
         return out
 
+    def update_goals(self) -> None:
+        """This tick's goals and goal velocities from the goal source (logged at 2 Hz when they move)."""
+        now = self.sim_now()
+        goals, goal_vel = self.source.update(now)
+        self.goals, self.goal_vel = np.asarray(goals, dtype=float), np.asarray(goal_vel, dtype=float)
+        if self.source.moving and now >= self._next_goal_event:
+            self._next_goal_event = now + 0.5
+            self.gs.event("planner/goals", {"goals": self.goals.round(3).tolist(),
+                                            "goal_vel": self.goal_vel.round(3).tolist()})
+
     def tick(self) -> None:
+        self.update_goals()
         obs, pos, vel, fresh = self.observe()
         actions = np.asarray(self.act(obs), dtype=float)
         if actions.shape != (len(self.vehicles), self.policy.act_dim):
@@ -189,12 +238,12 @@ class Planner:
         alt = self.meta.fixed_altitude_m
         if alt is not None:
             cmd[:, 2] = self.safety.altitude_gain * (alt - pos[:, 2])
-        active = [v for v in self.vehicles if v.sysid not in self.failed]
-        if len(active) > 1:
-            d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
-            idx = [self.vehicles.index(v) for v in active]
-            sub = d[np.ix_(idx, idx)] + np.eye(len(idx)) * 1e9
-            self.min_sep = min(self.min_sep, float(sub.min()))
+        seen = self.vehicles + self.others
+        idx = [k for k, v in enumerate(seen) if v.sysid not in self.failed and self._alive_all[k]]
+        if len(idx) > 1:
+            p = self._pos_all[idx]
+            d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(idx)) * 1e9
+            self.min_sep = min(self.min_sep, float(d.min()))
         safe = np.zeros_like(cmd)
         flying = []
         for i, v in enumerate(self.vehicles):
@@ -256,8 +305,11 @@ class Planner:
         next_tick, ticks = start, 0
         goal_since: float | None = None
         hold = self.meta.hold_s
+        self.source.start(start)
         self.gs.event("planner/start", {"task": self.policy.task, "checkpoint": str(self.policy.path),
-                                        "goals": self.goals.tolist(), "policy_hz": self.policy.policy_hz},
+                                        "vehicles": [v.sysid for v in self.vehicles],
+                                        "others": [v.sysid for v in self.others], "goals": self.goals.tolist(),
+                                        "moving_goals": self.source.moving, "policy_hz": self.policy.policy_hz},
                       level="info")
         if self.uses_ranges:
             for v in self.vehicles:
@@ -278,7 +330,7 @@ class Planner:
                 break
             self.tick()
             ticks += 1
-            if self.at_goal():
+            if self.at_goal() and self.source.finished(now):
                 goal_since = now if goal_since is None else goal_since
                 if until_success and now - goal_since >= hold:
                     reason = "success"
@@ -287,6 +339,7 @@ class Planner:
                 goal_since = None
             if now - start >= duration_sim_s:
                 break
+        self.source.stop()
         for v in self.vehicles:
             if v.sysid not in self.failed and v.state.has_position:
                 v.send_position(v.state.pos_enu_m)          # hold where it is

@@ -18,6 +18,7 @@ from ground_station.state import VehicleState
 mavlink = mavutil.mavlink
 VEL_ONLY_MASK = 0x0DC7          # velocity only, yaw ignored
 YAW_IGNORE_BIT = 0x0400
+POS_VEL_MASK = 0x0DC0           # position and velocity (feed-forward), yaw ignored
 POS_ONLY_MASK = 0x0DF8          # position only; add 0x0400 to ignore yaw
 STALE_LINK_S = 3.0
 
@@ -184,6 +185,14 @@ class Vehicle:
         yaw = 0.0 if yaw_enu_rad is None else float(yaw_enu_to_ned(yaw_enu_rad))
         self.link.mav.set_position_target_local_ned_send(0, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED,
                                                          mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, 0)
+        self.setpoints_sent += 1
+
+    def send_position_velocity(self, pos_enu_m: Sequence[float], vel_enu_m_s: Sequence[float]) -> None:
+        """A GUIDED position target with a velocity feed-forward (a moving setpoint, as a path follower sends)."""
+        n, e, d = enu_to_ned(np.asarray(pos_enu_m, dtype=float))
+        vn, ve, vd = enu_to_ned(np.asarray(vel_enu_m_s, dtype=float))
+        self.link.mav.set_position_target_local_ned_send(0, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED,
+                                                         POS_VEL_MASK, n, e, d, vn, ve, vd, 0, 0, 0, 0, 0)
         self.setpoints_sent += 1
 
     def goto(self, pos_enu_m: Sequence[float], tolerance_m: float = 0.2, timeout_sim_s: float = 60.0,

@@ -59,8 +59,15 @@ def urls_from_ports_file(path: str | Path, sysids: list[int]) -> dict[int, str]:
     return {s: f"tcp:{'127.0.0.1' if listed[s][0] == '0.0.0.0' else listed[s][0]}:{listed[s][1]}" for s in sysids}
 
 
+def scenario_obstacles(name: str) -> list[dict]:
+    """A scenario's obstacles as scene dicts, for mission files (the ground station reads no scenario itself);
+    ConfigError (a ValueError) names the file and the reason."""
+    from sitl.scenario import load_scenario
+    return [o.as_dict() for o in load_scenario(name).obstacles]
+
+
 def run(args: argparse.Namespace) -> int:
-    mission = load_mission_file(args.mission)            # refused here, before anything is sent
+    mission = load_mission_file(args.mission, scenario_obstacles)   # refused here, before anything is sent
     if args.ports_file is not None:
         mission.urls = urls_from_ports_file(args.ports_file, list(mission.urls))
     elif args.udp_base is not None:
@@ -71,8 +78,7 @@ def run(args: argparse.Namespace) -> int:
             "vehicles": ",".join(map(str, mission.urls)), "scenario": mission.scenario or ""}
     with live_view(args.foxglove) as view, GroundStation(mission.urls, log_path, meta, live=view) as gs:
         if mission.scenario:
-            from sitl.scenario import load_scenario  # obstacles for the log's scene only
-            gs.add_scene([o.as_dict() for o in load_scenario(mission.scenario).obstacles])
+            gs.add_scene(mission.obstacles)
         result = MissionRunner(gs, mission).run()
     result.log_incomplete = gs.log_incomplete          # closing the log may have failed too
     print(result.summary())
