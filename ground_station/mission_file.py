@@ -57,6 +57,7 @@ STEP_OPTIONS: dict[str, dict[str, tuple[str, bool]]] = {
                    "until_success": ("bool", False), "seed": ("number", False),
                    "max_speed": ("number", False)},
 }
+NO_MAP_SCENARIOS = ("random",)      # task option values that name no scenario file (swarm_goto's training mix)
 COMMON_OPTIONS = {"vehicles": ("int_list", False), "timeout": ("number", False)}
 DEFAULT_TIMEOUT_S = {"wait_ready": 60, "takeoff": 60, "goto": 90, "land": 120, "rtl": 180, "auto_mission": 600,
                      "run_policy": 300}
@@ -307,6 +308,8 @@ def _check_run_policy(path: Path, where: str, step: Step, urls: dict[int, str], 
     except StepError as exc:
         raise _fail(path, where, str(exc)) from None
     name = opts.get("scenario") or mission_scenario or meta.task_options.get("scenario")
+    if name in NO_MAP_SCENARIOS:          # a policy trained on random obstacle maps has no map of its own
+        name = None
     if name:
         if scenario_loader is None:
             raise _fail(path, where, f"scenario {name!r}: no scenario loader was given to read its obstacles "

@@ -30,7 +30,7 @@ from ground_station.station import GroundStation
 from ground_station.vehicle import Vehicle
 from rl_agents.runtime.features import StepContext, TaskFeatures
 from rl_agents.runtime.meta import PolicyError
-from rl_agents.runtime.observations import build_observations, obstacle_array
+from rl_agents.runtime.observations import OBSTACLE_COLS, build_observations, obstacle_array
 from rl_agents.runtime.policy import Policy
 from rl_agents.runtime.tasks import task_features
 
@@ -84,7 +84,7 @@ class Planner:
         if self.goals.shape != (len(vehicles), 3):
             raise ValueError(f"goals must be shape ({len(vehicles)}, 3), got {self.goals.shape}")
         if obstacles is None or len(obstacles) == 0:
-            self.obstacle_rows = None
+            self.obstacle_rows = np.zeros((0, OBSTACLE_COLS))     # no obstacles: every obstacle slot masked
         elif isinstance(obstacles, np.ndarray):
             self.obstacle_rows = np.asarray(obstacles, dtype=float)
         else:
@@ -157,7 +157,7 @@ class Planner:
         obs = build_observations(self.policy.spec, pos_clean[None], vel_clean[None], goal=goals[None],
                                  goal_vel=goal_vel[None], alive=alive[None],
                                  ranges=None if ranges is None else ranges[None], extra=extra,
-                                 obstacles=None if self.obstacle_rows is None else self.obstacle_rows[None])[0]
+                                 obstacles=self.obstacle_rows[None])[0]
         return obs[:n], pos_clean[:n], vel_clean[:n], fresh
 
     def _context(self, pos: np.ndarray, vel: np.ndarray, alive: np.ndarray, ranges: np.ndarray | None) -> StepContext:
