@@ -22,6 +22,17 @@ from swarm_cli.errors import UserError
 from swarm_cli.live_view import add_foxglove_argument, live_view
 
 POLICIES_DIR = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
+DEMO_TASKS = ["swap", "swarm_goto"]
+
+
+def default_task() -> str:
+    """swarm_goto (one policy for any swarm size) once its policy is shipped, else swap."""
+    return "swarm_goto" if (POLICIES_DIR / "swarm_goto.pt").is_file() else "swap"
+
+
+def default_speedup(vehicles: int) -> float:
+    """4x up to 8 vehicles, then 32 / vehicles (at least 1): the ground station's telemetry budget."""
+    return 4.0 if vehicles <= 8 else max(1.0, 32.0 / vehicles)
 
 
 class DemoError(Exception):
@@ -32,10 +43,14 @@ class DemoError(Exception):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicles", type=int, default=4)
-    p.add_argument("--task", default="swap", choices=["swap"], help="cooperative task the demo flies")
+    p.add_argument("--task", default=None, choices=DEMO_TASKS,
+                   help="cooperative task the demo flies (default: swarm_goto, random starts and goals of its mixed "
+                        "layouts, when its policy is shipped; else swap)")
     p.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one for --task)")
     p.add_argument("--baseline", action="store_true", help="fly the scripted potential-field baseline instead")
-    p.add_argument("--speedup", type=float, default=4.0, help="sim speed; 1 = real time, to watch in QGC")
+    p.add_argument("--speedup", type=float, default=None,
+                   help="sim speed; 1 = real time, to watch in QGC (default 4, and 32 / vehicles above 8: the ground "
+                        "station decodes and logs every vehicle's telemetry in one Python process)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--udp-base", type=int, default=14650, help="GCS ports of the vehicles (+10 each)")
     p.add_argument("--tcp-base", type=int, default=5860)
@@ -83,6 +98,8 @@ def _stop_sim(proc: subprocess.Popen) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.vehicles < 2:
         raise UserError("--vehicles must be at least 2 for a cooperative task")
+    args.task = args.task or default_task()
+    args.speedup = default_speedup(args.vehicles) if args.speedup is None else args.speedup
     if args.baseline:
         policy = scripted_baseline(args.task, args.vehicles, args.seed)
     else:
