@@ -80,7 +80,8 @@ class Planner:
         if isinstance(goals, np.ndarray) or isinstance(goals, (list, tuple)):
             goals = StaticGoals(np.asarray(goals, dtype=float))
         self.source: GoalSource = goals
-        self.goals, self.goal_vel = (np.asarray(g, dtype=float) for g in self.source.update(self.sim_now()))
+        # the goals before the start (a moving source's leader is not commanded until `run` starts it)
+        self.goals, self.goal_vel = (np.asarray(g, dtype=float) for g in self.source.update(0.0))
         if self.goals.shape != (len(vehicles), 3):
             raise ValueError(f"goals must be shape ({len(vehicles)}, 3), got {self.goals.shape}")
         if obstacles is None or len(obstacles) == 0:
@@ -117,7 +118,7 @@ class Planner:
 
     # ---- one tick -------------------------------------------------------------------------------
     def sim_now(self) -> float:
-        return max(v.state.sim_time_s for v in self.vehicles + getattr(self, "others", []))
+        return max(v.state.sim_time_s for v in self.vehicles + self.others)
 
     def _count(self, kind: str, sysid: int, detail: dict) -> None:
         self.overrides[kind] += 1

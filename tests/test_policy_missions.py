@@ -142,6 +142,34 @@ def test_followers_track_a_leader_flying_a_path(sim_process, tmp_path: Path) -> 
     assert info(log)["collisions"] == 0
 
 
+def test_followers_track_a_leader_flying_its_own_auto_mission(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(3, speedup=4)
+    lat0, lon0 = 47.397742, 8.545594                  # the empty scenario's home
+    m_per_deg_lat, m_per_deg_lon = 111_320.0, 111_320.0 * np.cos(np.radians(lat0))
+    # vehicle 1 starts at (-0.5, -0.5) of the 2 x 2 start grid; two waypoints east, then north
+    points = [(1.5, -0.5), (1.5, 1.0)]
+    rows = ["QGC WPL 110", f"0\t1\t0\t16\t0\t0\t0\t0\t{lat0:.7f}\t{lon0:.7f}\t488.0\t1"]
+    for i, (x, y) in enumerate(points, start=1):
+        rows.append(f"{i}\t0\t3\t16\t0\t0.2\t0\t0\t{lat0 + y / m_per_deg_lat:.7f}\t{lon0 + x / m_per_deg_lon:.7f}"
+                    f"\t1.5\t1")
+    (tmp_path / "leader.waypoints").write_text("\n".join(rows) + "\n")
+    mission = _mission(tmp_path, _urls(sim.urls("udp")),
+                       f"{{task: swarm_goto, checkpoint: {CHECKPOINT}, timeout: 90, "
+                       "follow: {leader: 1, offset: [-1.2, 0.0, 0.0], formation: line, spacing: 1.2, "
+                       "mission: leader.waypoints}}")
+    log = tmp_path / "follow-auto.mcap"
+    code = swarm_main(["fly", str(mission), "--log", str(log)])
+    result = _events(log, "/planner/result")[-1]
+    assert code == 0 and result["success"], result
+    assert _events(log, "/mission/upload")[-1] == {"sysid": 1, "items": 3}
+    goal_events = _events(log, "/planner/goals")
+    final = np.array(goal_events[-1]["goals"])
+    offsets = sorted((final - (final.mean(axis=0) - [-1.2, 0.0, 0.0]))[:, 1].round(2).tolist())
+    assert offsets == [-0.6, 0.6]                     # two followers in a line 1.2 m apart, centred on the offset
+    assert max(np.linalg.norm(np.array(g["goal_vel"])[0]) for g in goal_events) > 0.2
+    assert info(log)["collisions"] == 0
+
+
 # ---- refused before anything is sent -----------------------------------------------------------------------------
 BAD_STEPS = [
     ("goals: {1: [0, 0, 1], 2: [1, 0, 1], 3: [2, 0, 1], 7: [3, 0, 1]}",
