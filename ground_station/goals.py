@@ -35,6 +35,9 @@ class GoalSource(Protocol):
     def stop(self) -> None:
         """The planner stopped: leave what the source commands (the leader) holding where it is."""
 
+    def log_fields(self) -> dict:
+        """What the planner's /planner/goals events add about the source (e.g. the leader's position)."""
+
 
 class StaticGoals:
     """Goals that do not move."""
@@ -56,6 +59,9 @@ class StaticGoals:
 
     def stop(self) -> None:
         pass
+
+    def log_fields(self) -> dict:
+        return {}
 
 
 class LeaderPath:
@@ -91,17 +97,36 @@ class LeaderPath:
         return self.points[k] + u * (s - self.cum[k]), u * self.speed_m_s
 
 
+TRAVEL_MIN_SPEED_M_S = 0.15      # slower than this, the direction of travel holds its last value
+TURN_RATE_RAD_S = 0.8             # how fast offsets in the travel frame swing round when the leader turns
+
+
+def rotate_z(v: np.ndarray, heading_rad: float) -> np.ndarray:
+    """Vectors (..., 3) rotated by `heading_rad` about z (ENU, counter-clockwise from east)."""
+    c, s = np.cos(heading_rad), np.sin(heading_rad)
+    out = np.array(v, dtype=float, copy=True)
+    out[..., 0], out[..., 1] = c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]
+    return out
+
+
 class FollowLeader:
     """Followers' goals = the leader's position (from its telemetry) + each follower's offset; goal velocity = the
-    leader's velocity. The leader flies `path` (streamed by `update`) or, with no path, its own AUTO mission, whose
-    end is its item `last_item` reached (see `mission_runner`)."""
+    leader's velocity. Offsets are ENU (`frame` "world", ArduPilot's FOLL_OFS_TYPE 0) or in the leader's
+    direction of travel ("travel": x ahead, y to its left; the direction swings round at TURN_RATE_RAD_S). The
+    leader flies `path` (streamed by `update`) or, with no path, its own AUTO mission, whose end is its item
+    `last_item` reached (see `mission_runner`)."""
 
     moving = True
 
     def __init__(self, leader: Vehicle, offsets: np.ndarray, path_points: Sequence[Sequence[float]] | None = None,
-                 speed_m_s: float = 0.5, last_item: int | None = None, end_radius_m: float = 0.3) -> None:
+                 speed_m_s: float = 0.5, last_item: int | None = None, end_radius_m: float = 0.3,
+                 frame: str = "world", heading_rad: float = 0.0) -> None:
+        if frame not in ("world", "travel"):
+            raise ValueError(f"frame must be world or travel, got {frame!r}")
         self.leader = leader
         self.end_radius_m = end_radius_m
+        self.frame, self.heading_rad = frame, float(heading_rad)
+        self._t_heading: float | None = None
         self.offsets = np.asarray(offsets, dtype=float)
         self.path_points, self.speed_m_s = path_points, speed_m_s
         self.path: LeaderPath | None = None
@@ -135,8 +160,22 @@ class FollowLeader:
             vel = np.asarray(s.vel_enu_m_s, dtype=float)
         else:                                  # no fresh leader telemetry: the goals stay where they were
             vel = np.zeros(3)
-        goals = self._last[None] + self.offsets
+        offsets = self.offsets
+        if self.frame == "travel":
+            self._turn(now_s, sp[1] if sp is not None else vel)
+            offsets = rotate_z(offsets, self.heading_rad)
+        goals = self._last[None] + offsets
         return goals, np.broadcast_to(vel, goals.shape).copy()
+
+    def _turn(self, now_s: float, vel: np.ndarray) -> None:
+        """Swing the heading toward the direction of `vel` (the path's, or the leader's measured velocity)."""
+        dt = 0.0 if self._t_heading is None else max(now_s - self._t_heading, 0.0)
+        self._t_heading = now_s
+        if float(np.hypot(vel[0], vel[1])) < TRAVEL_MIN_SPEED_M_S:
+            return
+        want = float(np.arctan2(vel[1], vel[0]))
+        err = (want - self.heading_rad + np.pi) % (2 * np.pi) - np.pi
+        self.heading_rad += float(np.clip(err, -TURN_RATE_RAD_S * dt, TURN_RATE_RAD_S * dt))
 
     def finished(self, now_s: float) -> bool:
         """The leader's path has run out and the leader is within `end_radius_m` of its end, or the leader
@@ -149,6 +188,10 @@ class FollowLeader:
         if self.last_item is None:
             return True
         return self.last_item in self.leader.state.items_reached[self.items_before:]
+
+    def log_fields(self) -> dict:
+        return {"leader": self.leader.sysid, "leader_pos": self._last.round(3).tolist(),
+                **({"heading_rad": round(self.heading_rad, 4)} if self.frame == "travel" else {})}
 
     def stop(self) -> None:
         if self.path is not None and self.leader.state.has_position:

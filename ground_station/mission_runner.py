@@ -15,7 +15,7 @@ from ground_station.goals import FollowLeader
 from ground_station.link import LinkError
 from ground_station.mission_file import MissionFile, Step, assign_targets, formation_positions
 from ground_station.missions import upload_mission
-from ground_station.policy_step import follow_offsets, formation_goals, obstacle_rows_input
+from ground_station.policy_step import follow_offsets, formation_goals, initial_heading, obstacle_rows_input
 from ground_station.station import GroundStation, request_streams
 from ground_station.vehicle import CommandError, Vehicle
 
@@ -321,15 +321,18 @@ def _follow_source(step: Step, runner: MissionRunner,
         raise CommandError(f"follow: leader {leader.sysid} has failed earlier in the mission")
     followers = [v for v in vehicles if v is not leader]
     starts = np.array([v.state.pos_enu_m for v in followers])
+    leader_pos = np.asarray(leader.state.pos_enu_m, dtype=float)
+    heading = initial_heading(spec, leader_pos, float(leader.state.rpy_rad[2]))
     offsets = follow_offsets(spec, [v.sysid for v in followers], np.where(np.isfinite(starts), starts, 0.0),
-                             np.asarray(leader.state.pos_enu_m, dtype=float))
+                             leader_pos, heading)
     last_item = None
     if "mission" in spec:
         items = step.wpl or []
         upload_mission(leader, items)
         runner.gs.event("mission/upload", {"sysid": leader.sysid, "items": len(items)})
         last_item = len(items) - 1
-    source = FollowLeader(leader, offsets, spec.get("path"), spec.get("speed", 0.5), last_item)
+    source = FollowLeader(leader, offsets, spec.get("path"), spec.get("speed", 0.5), last_item,
+                          frame=spec.get("offset_frame", "world"), heading_rad=heading)
     if "mission" in spec:
         leader.set_mode("AUTO")
     return source, followers, leader

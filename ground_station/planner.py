@@ -226,7 +226,7 @@ class Planner:
         if self.source.moving and now >= self._next_goal_event:
             self._next_goal_event = now + 0.5
             self.gs.event("planner/goals", {"goals": self.goals.round(3).tolist(),
-                                            "goal_vel": self.goal_vel.round(3).tolist()})
+                                            "goal_vel": self.goal_vel.round(3).tolist(), **self.source.log_fields()})
 
     def tick(self) -> None:
         self.update_goals()
@@ -344,8 +344,12 @@ class Planner:
         for v in self.vehicles:
             if v.sysid not in self.failed and v.state.has_position:
                 v.send_position(v.state.pos_enu_m)          # hold where it is
-        success = reason == "success" and not self.failed and self.min_sep >= self.meta.min_separation_m
-        ttg = (goal_since - start) if reason == "success" and goal_since is not None else None
+        if reason == "success" and self.min_sep < self.meta.min_separation_m:
+            reason = (f"goals reached, but the closest approach {self.min_sep:.2f} m was below the policy's minimum "
+                      f"separation {self.meta.min_separation_m:g} m")
+        success = reason == "success" and not self.failed
+        ttg = (goal_since - start) if reason.startswith(("success", "goals reached")) and goal_since is not None \
+            else None
         result = PlannerResult(success, reason, self.sim_now() - start, ttg, float(self.min_sep), ticks,
                                dict(self.overrides), dict(self.failed))
         self.gs.event("planner/result", {"success": success, "reason": reason, "ticks": ticks,

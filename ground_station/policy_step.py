@@ -12,10 +12,11 @@ planner's goals when the step runs.
 Formation slots go to the vehicles with the least total distance (`ground_station.assignment`, the Hungarian
 method). With `follow`, the policy flies every step vehicle but the leader; each follower's goal is the leader's
 position plus its own offset (`offsets`, or slots of `formation` (default line) with `spacing` around `offset`),
-and the goal velocity is the leader's velocity. The leader flies `path` (the ground station streams a position
-setpoint moving along it at `speed`, with the velocity as feed-forward) or its own WPL `mission` in AUTO. The
-obstacles come from `scenario` (a shipped name or a YAML file), else the mission's `scenario`, else the policy's
-own task option `scenario`.
+and the goal velocity is the leader's velocity; offsets are ENU (`offset_frame: world`, the default) or turn
+with the leader's direction of travel (`offset_frame: travel`: x ahead, y to its left). The leader flies `path`
+(the ground station streams a position setpoint moving along it at `speed`, with the velocity as feed-forward)
+or its own WPL `mission` in AUTO. The obstacles come from `scenario` (a shipped name or a YAML file), else the
+mission's `scenario`, else the policy's own task option `scenario`.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ from ground_station.missions import MissionFileError, load_wpl
 
 POLICY_FORMATIONS = ("line", "column", "circle", "grid")
 GOAL_FORMATION_KEYS = {"formation", "spacing", "center"}
-FOLLOW_KEYS = {"leader", "offset", "offsets", "formation", "spacing", "path", "speed", "mission"}
+FOLLOW_KEYS = {"leader", "offset", "offsets", "formation", "spacing", "path", "speed", "mission", "offset_frame"}
+OFFSET_FRAMES = ("world", "travel")
 DEFAULT_SPACING_M = 1.5
 DEFAULT_CENTER_M = [0.0, 0.0, 2.0]
 DEFAULT_LEADER_SPEED_M_S = 0.5
@@ -139,6 +141,10 @@ def check_follow(follow: Any, step_vehicles: list[int], mission_vehicles: list[i
     if not followers:
         raise StepError(f"follow: no vehicle to follow leader {leader} (the step flies only the leader)")
     out: dict[str, Any] = {"leader": leader, "followers": followers}
+    frame = follow.get("offset_frame", "world")
+    if frame not in OFFSET_FRAMES:
+        raise StepError(f"follow.offset_frame: must be one of {', '.join(OFFSET_FRAMES)}, got {frame!r}")
+    out["offset_frame"] = frame
     if "offsets" in follow:
         if "offset" in follow or "formation" in follow or "spacing" in follow:
             raise StepError("follow: give `offsets` (one per follower) or `offset` with `formation`/`spacing`, "
@@ -219,12 +225,27 @@ def formation_goals(spec: dict[str, Any], starts: np.ndarray) -> np.ndarray:
 
 
 def follow_offsets(spec: dict[str, Any], follower_sysids: list[int], starts: np.ndarray,
-                   leader_pos: np.ndarray) -> np.ndarray:
-    """Offsets (F, 3) from the leader of each follower (in `follower_sysids` order): the given `offsets`, or slots
-    of `formation` around `offset`, assigned by least total distance from where the followers are now."""
+                   leader_pos: np.ndarray, heading_rad: float = 0.0) -> np.ndarray:
+    """Offsets (F, 3) from the leader of each follower (in `follower_sysids` order), in the step's offset frame:
+    the given `offsets`, or slots of `formation` around `offset`, assigned by least total distance from where the
+    followers are now (seen in that frame: `heading_rad` is the travel frame's heading at the start)."""
     if "offsets" in spec:
         return np.array([spec["offsets"][s] for s in follower_sysids], dtype=float)
+    from ground_station.goals import rotate_z
     from ground_station.mission_file import formation_positions
     slots = np.array(formation_positions(spec["formation"], len(follower_sysids), spec["spacing"], spec["offset"]))
-    order = assign_slots((starts - leader_pos).tolist(), slots.tolist())
+    rel = starts - leader_pos
+    if spec.get("offset_frame", "world") == "travel":
+        rel = rotate_z(rel, -heading_rad)
+    order = assign_slots(rel.tolist(), slots.tolist())
     return slots[order]
+
+
+def initial_heading(spec: dict[str, Any], leader_pos: np.ndarray, leader_yaw_rad: float) -> float:
+    """The travel frame's heading at the start: toward the path's first point that is not where the leader is,
+    else the leader's yaw (from ATTITUDE; 0 if unknown)."""
+    for p in spec.get("path") or []:
+        d = np.asarray(p, dtype=float) - leader_pos
+        if float(np.hypot(d[0], d[1])) > 0.05:
+            return float(np.arctan2(d[1], d[0]))
+    return float(leader_yaw_rad) if np.isfinite(leader_yaw_rad) else 0.0

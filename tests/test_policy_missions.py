@@ -170,6 +170,24 @@ def test_followers_track_a_leader_flying_its_own_auto_mission(sim_process, tmp_p
     assert info(log)["collisions"] == 0
 
 
+def test_offsets_in_the_travel_frame_turn_with_the_leader(sim_process, tmp_path: Path) -> None:
+    sim = sim_process(2, speedup=4)
+    path = [[2.5, 0.0, 1.5], [2.5, 2.5, 1.5]]           # east, then north
+    mission = _mission(tmp_path, _urls(sim.urls("udp")),
+                       f"{{task: swarm_goto, checkpoint: {CHECKPOINT}, timeout: 90, "
+                       f"follow: {{leader: 1, offset: [-1.2, 0.0, 0.0], offset_frame: travel, path: {path}, "
+                       "speed: 0.5}}")
+    log = tmp_path / "travel.mcap"
+    code = swarm_main(["fly", str(mission), "--log", str(log)])
+    result = _events(log, "/planner/result")[-1]
+    assert code == 0 and result["success"], result
+    rel = [np.array(g["goals"][0]) - np.array(g["leader_pos"]) for g in _events(log, "/planner/goals")]
+    assert np.allclose(rel[0], [-1.2, 0.0, 0.0], atol=0.05)      # behind a leader heading east ...
+    assert np.allclose(rel[-1], [0.0, -1.2, 0.0], atol=0.05)     # ... and behind it once it heads north
+    assert all(abs(np.linalg.norm(r) - 1.2) < 3e-3 for r in rel)          # turned, never stretched (logged to 1 mm)
+    assert info(log)["collisions"] == 0
+
+
 # ---- refused before anything is sent -----------------------------------------------------------------------------
 BAD_STEPS = [
     ("goals: {1: [0, 0, 1], 2: [1, 0, 1], 3: [2, 0, 1], 7: [3, 0, 1]}",
@@ -195,6 +213,8 @@ BAD_STEPS = [
     ("follow: {leader: 1, offset: [-1, 0, 0]}", r"follow: give the leader's `path`"),
     ("follow: {leader: 1, path: [[1, 0, 1]], speed: 9}", r"follow.speed: must be in \(0, "),
     ("follow: {leader: 1, path: []}", r"follow.path: must be a non-empty list"),
+    ("follow: {leader: 1, path: [[1, 0, 1]], offset_frame: body}",
+     r"follow.offset_frame: must be one of world, travel"),
     ("follow: {leader: 1, mission: nowhere.waypoints}", r"follow.mission: .*nowhere.waypoints: file not found"),
     ("follow: {leader: 1, path: [[1, 0, 1]]}, goals: {1: [0, 0, 1], 2: [1, 0, 1], 3: [2, 0, 1]}",
      r"give `goals` or `follow`, not both"),
