@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import signal
 import subprocess
@@ -34,7 +35,7 @@ sys.path.insert(0, str(REPO))
 
 from ground_station.cooperative import fly_swap  # noqa: E402
 from ground_station.station import GroundStation  # noqa: E402
-from rl_agents.policy import load_policy  # noqa: E402
+from rl_agents.policy import load_policy, scripted_baseline  # noqa: E402
 from rl_agents.runtime.tasks import start_layout  # noqa: E402
 
 TASK = "swarm_goto"
@@ -46,7 +47,8 @@ def eval_options(policy, n: int, physics_hz: float) -> dict[str, Any]:
     from rl_agents.registry import option_names, option_values, resolve_task
     cls = resolve_task(TASK)
     names = set(option_names(cls)) - set(cls.training_only_options)
-    opts = {k: v for k, v in checkpoint_options(policy.path).items() if k in names}
+    given = {} if str(policy.path).startswith("<") else checkpoint_options(policy.path)   # "<scripted ...>"
+    opts = {k: v for k, v in given.items() if k in names}
     opts.update(n_agents=n, physics_hz=physics_hz)
     return option_values(cls, opts)
 
@@ -154,6 +156,7 @@ def summary(rows: list[dict]) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=str(REPO / "rl_agents" / "policies" / "swarm_goto.pt"))
+    ap.add_argument("--baseline", action="store_true", help="fly the scripted baseline (a check of the bench)")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--vehicles", type=int, nargs="+", default=[8, 16])
     ap.add_argument("--seed", type=int, default=5000)
@@ -161,12 +164,13 @@ def main() -> None:
     ap.add_argument("--speedup", type=float, default=None, help="sim speed (default 4, 32 / N above 8 vehicles)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    policy = load_policy(args.checkpoint, task=TASK)
-    print(f"planner parity: {TASK}, policy {policy.path}, {args.episodes} episodes per side per N from seed "
-          f"{args.seed}; {platform.node()}, {platform.processor() or platform.machine()}, "
-          f"python {platform.python_version()}")
-    out: dict[str, Any] = {"checkpoint": str(policy.path), "episodes": args.episodes, "seed": args.seed, "runs": {}}
+    label = "the scripted baseline" if args.baseline else args.checkpoint
+    print(f"planner parity: {TASK}, policy {label}, {args.episodes} episodes per side per N from seed {args.seed}; "
+          f"{platform.node()}, {os.cpu_count()} cores, python {platform.python_version()}, load average "
+          f"{os.getloadavg()[0]:.1f}")
+    out: dict[str, Any] = {"policy": label, "episodes": args.episodes, "seed": args.seed, "runs": {}}
     for n in args.vehicles:
+        policy = scripted_baseline(TASK, n) if args.baseline else load_policy(args.checkpoint, task=TASK)
         speedup = args.speedup or (4.0 if n <= 8 else max(1.0, 32.0 / n))
         eps = layouts(policy, n, args.seed, args.episodes)
         t0 = time.monotonic()
