@@ -115,6 +115,32 @@ def test_formation_goals_are_flown_to_their_assigned_slots(sim_process, tmp_path
     assert info(log)["collisions"] == 0
 
 
+def test_vehicles_the_step_does_not_fly_are_neighbours(sim_process, tmp_path: Path) -> None:
+    """Vehicle 1 hovers between vehicles 2 and 3 and their goals: the policy sees it and flies round it."""
+    sim = sim_process(3, speedup=2)
+    path = tmp_path / "around.yaml"
+    path.write_text(f"""name: around
+urls: {_urls(sim.urls("udp"))}
+steps:
+  - wait_ready: {{timeout: 30}}
+  - arm: {{}}
+  - takeoff: {{alt: 1.5}}
+  - goto: {{positions: {{1: [0.0, 0.0, 1.5], 2: [-2.0, 0.3, 1.5], 3: [-2.0, -0.8, 1.5]}}, tolerance: 0.15}}
+  - run_policy: {{task: swarm_goto, checkpoint: {CHECKPOINT}, vehicles: [2, 3], timeout: 60,
+                 goals: {{2: [2.0, 0.3, 1.5], 3: [2.0, -0.8, 1.5]}}}}
+  - land: {{}}
+""")
+    log = tmp_path / "around.mcap"
+    code = swarm_main(["fly", str(path), "--log", str(log)])
+    result = _events(log, "/planner/result")[-1]
+    assert code == 0 and result["success"], result
+    start = _events(log, "/planner/start")[-1]
+    assert start["vehicles"] == [2, 3] and start["others"] == [1]
+    assert result["min_separation_m"] >= 0.25           # counted against vehicle 1 too
+    assert {s["sysid"] for s in _events(log, "/planner/setpoint")} == {2, 3}
+    assert info(log)["collisions"] == 0
+
+
 def test_followers_track_a_leader_flying_a_path(sim_process, tmp_path: Path) -> None:
     sim = sim_process(3, speedup=4)
     path = [[2.0, 0.0, 1.5], [2.0, 2.0, 1.5]]
