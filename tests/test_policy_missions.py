@@ -23,7 +23,7 @@ from swarm_cli.main import main as swarm_main
 
 REPO = Path(__file__).resolve().parents[1]
 # the swarm_goto policy these tests fly: a placeholder until rl_agents/policies/swarm_goto.pt ships (swap this line)
-CHECKPOINT = Path("/tmp/gcsgoto_ckpt/final.pt")
+CHECKPOINT = Path("/tmp/gcsgoto_ckpt2/run3_final.pt")
 
 
 def _events(log: Path, topic: str) -> list[dict]:
@@ -90,7 +90,7 @@ def test_six_vehicles_fly_random_goals_to_success_with_no_collisions(sim_process
     assert summary["collisions"] == 0
     assert _events(log, "/mission/result")[-1]["success"]
     start = _events(log, "/planner/start")[-1]
-    assert np.allclose(start["goals"], [goals[s] for s in start["vehicles"]])
+    assert np.allclose(start["goals"], [goals[s] for s in start["vehicles"]], atol=1e-3)   # written to 1 mm
     setpoints = _events(log, "/planner/setpoint")
     assert {s["sysid"] for s in setpoints} == set(goals)
 
