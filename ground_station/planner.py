@@ -211,7 +211,9 @@ class Planner:
             out[:2] *= vmax / h
         out[2] = float(np.clip(out[2], -vz_max, vz_max))
         lo, hi = np.asarray(s.fence_lo_m), np.asarray(s.fence_hi_m)
-        ahead = pos[i] + out * 1.0
+        # where the vehicle would stop if it braked after the latency: the fence stops motion that would end
+        # beyond it (1 s of travel, as before, kept the policies' dives to pass each other 0.5 m too high)
+        ahead = pos[i] + out * s.latency_s + np.sign(out) * out * out / (2 * s.brake_accel_m_s2)
         outside = ((ahead < lo) & (out < 0)) | ((ahead > hi) & (out > 0))
         if outside.any():
             out[outside] = 0.0

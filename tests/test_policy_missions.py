@@ -320,6 +320,22 @@ def test_follow_offsets_spread_followers_around_the_offset() -> None:
     assert given.tolist() == [[0, 1, 0], [1, 0, 0]]
 
 
+def test_fence_stops_only_motion_that_would_end_beyond_it() -> None:
+    """The planner's geofence (floor 0.3 m) looks ahead by the stopping distance: latency + v^2 / 2a."""
+    from types import SimpleNamespace
+
+    from ground_station.planner import Planner
+    from rl_agents.policy import load_policy
+
+    policy = load_policy(CHECKPOINT)
+    planner = Planner(None, [SimpleNamespace(sysid=1)], policy, np.zeros((1, 3)))   # type: ignore[arg-type]
+    planner.gs = SimpleNamespace(event=lambda *a, **k: None)
+    down = np.array([0.0, 0.0, -0.8])                  # stops 0.8 * 0.2 + 0.64 / 4 = 0.32 m lower
+    assert planner.safe_velocity(0, down, np.array([[0.0, 0.0, 0.7]]), np.zeros((1, 3)))[2] == -0.8
+    assert planner.safe_velocity(0, down, np.array([[0.0, 0.0, 0.55]]), np.zeros((1, 3)))[2] == 0.0
+    assert planner.overrides["fence"] == 1
+
+
 def test_leader_path_moves_at_its_speed_and_stops_at_the_end() -> None:
     path = LeaderPath([0.0, 0.0, 1.0], [[2.0, 0.0, 1.0], [2.0, 2.0, 1.0]], speed_m_s=0.5)
     assert path.length_m == pytest.approx(4.0) and path.duration_s == pytest.approx(8.0)
