@@ -25,9 +25,12 @@ POLICIES_DIR = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
 DEMO_TASKS = ["swap", "swarm_goto"]
 
 
-def default_task() -> str:
-    """swarm_goto (one policy for any swarm size) once its policy is shipped, else swap."""
-    return "swarm_goto" if (POLICIES_DIR / "swarm_goto.pt").is_file() else "swap"
+def default_task(vehicles: int) -> str:
+    """swap where a swap policy is shipped for that many vehicles (swap_4, swap_8: the most reliable at their
+    size), else swarm_goto (one policy for any swarm size) once its policy is shipped, else swap."""
+    if (POLICIES_DIR / f"swap_{vehicles}.pt").is_file() or not (POLICIES_DIR / "swarm_goto.pt").is_file():
+        return "swap"
+    return "swarm_goto"
 
 
 def default_speedup(vehicles: int) -> float:
@@ -44,8 +47,8 @@ class DemoError(Exception):
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicles", type=int, default=4)
     p.add_argument("--task", default=None, choices=DEMO_TASKS,
-                   help="cooperative task the demo flies (default: swarm_goto, random starts and goals of its mixed "
-                        "layouts, when its policy is shipped; else swap)")
+                   help="cooperative task the demo flies (default: swap where a swap policy is shipped for that "
+                        "many vehicles (4, 8), else swarm_goto: random starts and goals of its mixed layouts)")
     p.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one for --task)")
     p.add_argument("--baseline", action="store_true", help="fly the scripted potential-field baseline instead")
     p.add_argument("--speedup", type=float, default=None,
@@ -98,7 +101,7 @@ def _stop_sim(proc: subprocess.Popen) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.vehicles < 2:
         raise UserError("--vehicles must be at least 2 for a cooperative task")
-    args.task = args.task or default_task()
+    args.task = args.task or default_task(args.vehicles)
     args.speedup = default_speedup(args.vehicles) if args.speedup is None else args.speedup
     if args.baseline:
         policy = scripted_baseline(args.task, args.vehicles, args.seed)
