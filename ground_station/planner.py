@@ -43,7 +43,8 @@ ActFn = Callable[[np.ndarray], np.ndarray]
 @dataclass
 class SafetyConfig:
     stale_after_s: float = 0.5          # sim seconds without a position sample: that vehicle holds
-    lost_after_s: float = 3.0           # sim seconds without a position sample: that vehicle has failed
+    lost_after_s: float = 3.0           # sim seconds without a position sample: that vehicle has failed ...
+    lost_after_wall_s: float = 1.0      # ... if none arrived in this many wall seconds either
     guard_distance_m: float = 0.3       # closer than this (plus braking distance) to another vehicle: no closing
     brake_accel_m_s2: float = 2.0       # the vehicles' horizontal braking (WPNAV_ACCEL)
     latency_s: float = 0.2              # telemetry age + one planner tick
@@ -293,7 +294,10 @@ class Planner:
                 v.check_alive()
             except LinkError as exc:
                 reason = str(exc)
-            if reason is None and now - v.state.position_sim_s > self.safety.lost_after_s:
+            # lost: no position for lost_after_s of sim time, and none received for lost_after_wall_s either (a
+            # vehicle whose positions keep arriving, only late, is behind in this process's queue: it holds, stale)
+            if (reason is None and now - v.state.position_sim_s > self.safety.lost_after_s
+                    and time.monotonic() - v.state.position_wall_s > self.safety.lost_after_wall_s):
                 reason = f"vehicle {v.sysid} at {v.link.url}: no position for {now - v.state.position_sim_s:.1f} s"
             if reason is None and (not v.state.armed or v.state.mode != "GUIDED"):
                 reason = f"vehicle {v.sysid}: left GUIDED/armed (mode {v.state.mode}, armed {v.state.armed})"

@@ -336,6 +336,32 @@ def test_fence_stops_only_motion_that_would_end_beyond_it() -> None:
     assert planner.overrides["fence"] == 1
 
 
+def test_a_vehicle_whose_late_positions_keep_arriving_is_held_not_lost() -> None:
+    """The ground station can fall behind one vehicle's telemetry (one Python process decodes every link): its
+    positions lag the swarm's clock by more than lost_after_s while still arriving. That vehicle holds (stale);
+    it is lost only when no position has arrived for lost_after_wall_s as well."""
+    import time
+    from types import SimpleNamespace
+
+    from ground_station.planner import Planner
+    from rl_agents.policy import load_policy
+
+    def vehicle(sysid: int, position_sim_s: float, position_wall_s: float) -> SimpleNamespace:
+        state = SimpleNamespace(sim_time_s=position_sim_s, position_sim_s=position_sim_s,
+                                position_wall_s=position_wall_s, armed=True, mode="GUIDED")
+        return SimpleNamespace(sysid=sysid, state=state, check_alive=lambda: None,
+                               link=SimpleNamespace(url=f"udpin:127.0.0.1:{14550 + sysid}"))
+    now = time.monotonic()
+    ahead, behind = vehicle(1, 20.0, now), vehicle(2, 16.5, now - 0.1)      # 3.5 s of sim behind, 0.1 s wall
+    planner = Planner(None, [ahead, behind], load_policy(CHECKPOINT), np.zeros((2, 3)))   # type: ignore[arg-type]
+    planner.gs = SimpleNamespace(event=lambda *a, **k: None)
+    planner._check_links()
+    assert planner.failed == {}
+    behind.state.position_wall_s = now - 1.5                                  # and nothing for 1.5 s wall
+    planner._check_links()
+    assert list(planner.failed) == [2] and "no position for 3.5 s" in planner.failed[2]
+
+
 def test_leader_path_moves_at_its_speed_and_stops_at_the_end() -> None:
     path = LeaderPath([0.0, 0.0, 1.0], [[2.0, 0.0, 1.0], [2.0, 2.0, 1.0]], speed_m_s=0.5)
     assert path.length_m == pytest.approx(4.0) and path.duration_s == pytest.approx(8.0)
