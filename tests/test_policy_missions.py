@@ -1,6 +1,10 @@
 """`swarm fly` run_policy steps with the general swarm_goto policy, over real MAVLink against `swarm sim`: goals per
 vehicle, goals in a formation, followers of a leader that flies a path; and every malformed form refused before
-anything is sent, naming the file and the step."""
+anything is sent, naming the file and the step.
+
+The sims run at 2x: the ground station decodes every link in one Python process, and on a loaded 2-core machine
+(load average 8) its view of a vehicle fell over a second of sim time behind at 4x, enough for a policy to fly a
+vehicle into the floor before the planner saw it go."""
 
 from __future__ import annotations
 
@@ -96,7 +100,7 @@ def test_six_vehicles_fly_random_goals_to_success_with_no_collisions(sim_process
 
 
 def test_formation_goals_are_flown_to_their_assigned_slots(sim_process, tmp_path: Path) -> None:
-    sim = sim_process(4, speedup=4)
+    sim = sim_process(4, speedup=2)
     mission = _mission(tmp_path, _urls(sim.urls("udp")),
                        f"{{task: swarm_goto, checkpoint: {CHECKPOINT}, "
                        "goals: {formation: circle, spacing: 1.6, center: [0.5, 0.0, 1.5]}, timeout: 60}")
@@ -142,7 +146,7 @@ steps:
 
 
 def test_followers_track_a_leader_flying_a_path(sim_process, tmp_path: Path) -> None:
-    sim = sim_process(3, speedup=4)
+    sim = sim_process(3, speedup=2)
     path = [[2.0, 0.0, 1.5], [2.0, 2.0, 1.5]]
     mission = _mission(tmp_path, _urls(sim.urls("udp")),
                        f"{{task: swarm_goto, checkpoint: {CHECKPOINT}, timeout: 90, "
@@ -169,7 +173,7 @@ def test_followers_track_a_leader_flying_a_path(sim_process, tmp_path: Path) -> 
 
 
 def test_followers_track_a_leader_flying_its_own_auto_mission(sim_process, tmp_path: Path) -> None:
-    sim = sim_process(3, speedup=4)
+    sim = sim_process(3, speedup=2)
     lat0, lon0 = 47.397742, 8.545594                  # the empty scenario's home
     m_per_deg_lat, m_per_deg_lon = 111_320.0, 111_320.0 * np.cos(np.radians(lat0))
     # vehicle 1 starts at (-0.5, -0.5) of the 2 x 2 start grid; two waypoints east, then north
@@ -197,7 +201,7 @@ def test_followers_track_a_leader_flying_its_own_auto_mission(sim_process, tmp_p
 
 
 def test_offsets_in_the_travel_frame_turn_with_the_leader(sim_process, tmp_path: Path) -> None:
-    sim = sim_process(2, speedup=4)
+    sim = sim_process(2, speedup=2)
     path = [[2.5, 0.0, 1.5], [2.5, 2.5, 1.5]]           # east, then north
     mission = _mission(tmp_path, _urls(sim.urls("udp")),
                        f"{{task: swarm_goto, checkpoint: {CHECKPOINT}, timeout: 90, "
