@@ -26,8 +26,8 @@ from swarm_cli.fly_cmd import scenario_obstacles
 from swarm_cli.main import main as swarm_main
 
 REPO = Path(__file__).resolve().parents[1]
-# the swarm_goto policy these tests fly: a placeholder until rl_agents/policies/swarm_goto.pt ships (swap this line)
-CHECKPOINT = Path("/tmp/gcsgoto_ckpt2/run3_final.pt")
+# the swarm_goto policy these tests fly: the shipped one
+CHECKPOINT = REPO / "rl_agents" / "policies" / "swarm_goto.pt"
 
 
 def _events(log: Path, topic: str) -> list[dict]:
