@@ -92,7 +92,10 @@ def test_lossy_link_ends_in_success_or_a_clean_logged_abort(sim_process, tmp_pat
         for r in relays:
             r.close()
     assert sum(r.dropped for r in relays) > 20          # the radio really lost packets
-    assert result.reason in ("success", "vehicle failure", "duration elapsed")
+    # a clean end: success, a failed vehicle, the duration, or the goals reached too close together (the planner says
+    # so since run_policy checks the closest approach; 10 % loss makes the separation guard's job harder)
+    assert (result.reason in ("success", "vehicle failure", "duration elapsed")
+            or result.reason.startswith("goals reached, but the closest approach")), result.reason
     assert landed
     planner_result = _events(log, "/planner/result")[-1]
     assert planner_result["success"] == result.success
