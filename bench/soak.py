@@ -61,6 +61,7 @@ READY_PREFIX = "swarm sim: ready "
 DROPS_RE = re.compile(r"vehicle (\d+): dropped packets so far: (\{.*\})")
 STOPPED_RE = re.compile(r"swarm sim: stopped after ([\d.]+) sim s in ([\d.]+) wall s \(([\d.]+)x\), "
                         r"deadline misses (\d+)/(\d+)")
+SIM_SETTLE_S = 5.0          # seconds after the sim is ready before its quiet baseline is measured
 SIM_STALL_S = 30.0          # the sim's clock standing still this long (wall) is a hang
 STEP_SLACK_S = 60.0         # a mission step taking 2 x its timeout + this (wall) is a hang
 
@@ -132,14 +133,18 @@ class Control:
         self.sock.close()
 
 
-def proc_status(pid: int) -> dict[str, int] | None:
-    """VmRSS (kB), threads and open descriptors of `pid`, or None if it is gone."""
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def proc_status(pid: int) -> dict[str, float] | None:
+    """VmRSS (kB), threads, open descriptors and CPU seconds (user + system) of `pid`, or None if it is gone."""
     try:
         text = Path(f"/proc/{pid}/status").read_text()
         fds = len(os.listdir(f"/proc/{pid}/fd"))
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
         return None
-    out = {"fds": fds}
+    out: dict[str, float] = {"fds": fds, "cpu_s": (int(stat[11]) + int(stat[12])) / CLOCK_TICKS}
     for line in text.splitlines():
         key, _, value = line.partition(":")
         if key == "VmRSS":
@@ -152,14 +157,14 @@ def proc_status(pid: int) -> dict[str, int] | None:
 # ---- bookkeeping ---------------------------------------------------------------------------------------
 @dataclass
 class Series:
-    """Samples of one process: (seconds since the start, rss_kb, threads, fds)."""
-    samples: list[tuple[float, int, int, int]] = field(default_factory=list)
+    """Samples of one process: (seconds since the start, rss_kb, threads, fds, cpu_s)."""
+    samples: list[tuple[float, int, int, int, float]] = field(default_factory=list)
 
-    def add(self, t: float, st: dict[str, int] | None) -> None:
+    def add(self, t: float, st: dict[str, float] | None) -> None:
         if st is not None:
-            self.samples.append((t, st["rss_kb"], st.get("threads", 0), st["fds"]))
+            self.samples.append((t, int(st["rss_kb"]), int(st.get("threads", 0)), int(st["fds"]), st["cpu_s"]))
 
-    def window(self, t0: float, t1: float, col: int = 1) -> list[int]:
+    def window(self, t0: float, t1: float, col: int = 1) -> list:
         return [s[col] for s in self.samples if t0 <= s[0] <= t1]
 
     def growth(self, warmup_s: float, end_s: float, window_s: float) -> dict[str, float]:
@@ -174,7 +179,9 @@ class Series:
         tm, rm = statistics.fmean(ts), statistics.fmean(rs)
         var = sum((t - tm) ** 2 for t in ts)
         slope_kb_s = sum((t - tm) * (r - rm) for t, r in zip(ts, rs, strict=True)) / var if var else 0.0
+        cpu_pct = 100 * (after[-1][4] - after[0][4]) / (after[-1][0] - after[0][0])
         return {"base_mb": b / 1024, "end_mb": e / 1024, "peak_mb": max(rs) / 1024, "growth_pct": 100 * (e - b) / b,
+                "cpu_pct": cpu_pct,
                 "slope_mb_h": slope_kb_s * 3600 / 1024,
                 "threads": (min(self.window(warmup_s, end_s, 2)), max(self.window(warmup_s, end_s, 2))),
                 "fds": (min(self.window(warmup_s, end_s, 3)), max(self.window(warmup_s, end_s, 3)))}
@@ -202,13 +209,14 @@ def loadavg() -> str:
 
 
 # ---- the run -------------------------------------------------------------------------------------------
-def run(args: argparse.Namespace) -> int:
+def soak(args: argparse.Namespace, workdir: Path) -> bool:
+    """Run everything, stop everything, print the report; True if every goal was met."""
     ctx = mp.get_context("spawn")
-    workdir = Path(tempfile.mkdtemp(prefix="swarm-soak-"))
     load_start, t_wall_start = loadavg(), time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     print(f"soak: {args.vehicles} vehicles at 1x for {args.duration_s:g} s, loss {args.loss:.0%} each way, "
           f"seed {args.seed}; work dir {workdir}; load average {load_start}", flush=True)
     warmup_s = min(args.warmup_s, args.duration_s / 3)
+    quiet_s = min(args.quiet_s, args.duration_s / 4)
     window_s = min(60.0, args.duration_s / 6)
     sim: subprocess.Popen | None = None
     children: list = []
@@ -218,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
     series = {name: Series() for name in ("sim", "gcs", "fuzzer", "relay")}
     missions = Missions()
     problems: list[str] = []             # goals missed, in words
-    sim_clock: list[tuple[float, float, int]] = []    # (t, sim_time_s, ticks)
+    sim_clock: list[tuple[float, float, int, int]] = []    # (t, sim_time_s, ticks, deadline misses)
     out: SimOutput | None = None
     grace_s = 1200.0                      # every process's own bound beyond the run: a mission to finish, shutdown
     try:
@@ -238,7 +246,15 @@ def run(args: argparse.Namespace) -> int:
         vehicles = out.report["vehicles"]
         control = Control(out.report["control"])
         flown = vehicles[:-1]
-        t0 = time.monotonic()
+        # the quiet baseline: the same sim with no peer, after its first seconds (start-up, JIT)
+        t0 = time.monotonic() + SIM_SETTLE_S + quiet_s
+        while (t := time.monotonic() - t0) < 0:
+            st = control.ask("status")
+            if t >= -quiet_s and st is not None and st.get("ok"):
+                sim_clock.append((t, st["sim_time_s"], st["ticks"], st.get("deadline_misses", 0)))
+            if sim.poll() is not None:
+                raise RuntimeError("swarm sim exited before the soak began:\n" + "\n".join(out.tail))
+            time.sleep(min(args.sample_s, max(0.0, -t)))
 
         proxy = ctx.Process(target=proxy_main, name="soak-relay", daemon=True,
                             args=([("127.0.0.1", v["udp"]) for v in flown], args.loss, args.seed, relay_ports,
@@ -273,7 +289,7 @@ def run(args: argparse.Namespace) -> int:
                     series[name].add(t, proc_status(pid))
                 st = control.ask("status")
                 if st is not None and st.get("ok"):
-                    sim_clock.append((t, st["sim_time_s"], st["ticks"]))
+                    sim_clock.append((t, st["sim_time_s"], st["ticks"], st.get("deadline_misses", 0)))
             if sim.poll() is not None:
                 problems.append(f"the sim exited (status {sim.returncode}) at {t:.0f} s")
                 break
@@ -339,12 +355,21 @@ def run(args: argparse.Namespace) -> int:
                 sim.kill()
                 sim.wait(10)
     assert out is not None
-    ok = report(args, workdir, series, missions, out, sim_clock, relay_counts, fuzz_counts, sim_status, problems,
-                warmup_s, window_s, t_end, load_start, load_end, t_wall_start)
-    if ok and not args.keep:
-        shutil.rmtree(workdir, ignore_errors=True)
-    else:
-        print(f"work dir kept: {workdir} (gcs.log, mission files)")
+    return report(args, workdir, series, missions, out, sim_clock, relay_counts, fuzz_counts, sim_status, problems,
+                  warmup_s, window_s, t_end, load_start, load_end, t_wall_start)
+
+
+def run(args: argparse.Namespace) -> int:
+    """The soak in a work dir of its own, removed afterwards unless --keep or a goal was missed."""
+    workdir = Path(tempfile.mkdtemp(prefix="swarm-soak-"))
+    ok = False
+    try:
+        ok = soak(args, workdir)
+    finally:
+        if ok and not args.keep:
+            shutil.rmtree(workdir, ignore_errors=True)
+        else:
+            print(f"work dir kept: {workdir} (gcs.log, the mission files)")
     return 0 if ok else 1
 
 
@@ -373,10 +398,10 @@ def _drain_events(events, missions: Missions, now: float) -> None:
             missions.exited = True
 
 
-def _last_tick_change(clock: list[tuple[float, float, int]]) -> float:
+def _last_tick_change(clock: list[tuple[float, float, int, int]]) -> float:
     """When (s since the start) the sim's tick count last moved."""
     last_t, last_ticks = clock[-1][0], clock[-1][2]
-    for t, _, ticks in reversed(clock):
+    for t, _, ticks, _ in reversed(clock):
         if ticks != last_ticks:
             return last_t
         last_t = t
@@ -400,7 +425,7 @@ def report(args, workdir: Path, series: dict[str, Series], missions: Missions, o
           f"RSS from {warmup_s:.0f} s (after warm-up) to the end, medians of {window_s:.0f} s windows")
     print()
     print(f"{'process':<8} {'RSS base':>9} {'RSS end':>8} {'peak':>7} {'growth':>8} {'slope':>10} "
-          f"{'threads':>9} {'fds':>9}")
+          f"{'threads':>9} {'fds':>9} {'CPU':>5}")
     growth: dict[str, dict] = {}
     for name, s in series.items():
         g = s.growth(warmup_s, t_end, window_s)
@@ -410,17 +435,25 @@ def report(args, workdir: Path, series: dict[str, Series], missions: Missions, o
             continue
         print(f"{name:<8} {g['base_mb']:>6.1f} MB {g['end_mb']:>5.1f} MB {g['peak_mb']:>4.0f} MB "
               f"{g['growth_pct']:>+7.2f}% {g['slope_mb_h']:>+6.2f} MB/h {g['threads'][0]:>4}-{g['threads'][1]:<4} "
-              f"{g['fds'][0]:>4}-{g['fds'][1]:<4}")
+              f"{g['fds'][0]:>4}-{g['fds'][1]:<4} {g['cpu_pct']:>4.0f}%")
     print()
     stopped = out.stopped
     if stopped:
         print(f"sim loop: {stopped['sim_s']:.0f} sim s in {stopped['wall_s']:.0f} wall s ({stopped['speedup']:.2f}x), "
               f"deadline misses {stopped['misses']}/{stopped['ticks']} = "
               f"{100 * stopped['misses'] / max(stopped['ticks'], 1):.2f} %")
-    after = [c for c in sim_clock if c[0] >= warmup_s]
-    if len(after) >= 2:
-        speed = (after[-1][1] - after[0][1]) / (after[-1][0] - after[0][0])
-        print(f"sim speed after warm-up (control socket): {speed:.3f}x")
+    phases = {"quiet (no peers)": [c for c in sim_clock if c[0] < 0],
+              "soak after warm-up": [c for c in sim_clock if c[0] >= warmup_s]}
+    miss_pct: dict[str, float] = {}
+    for name, cs in phases.items():
+        if len(cs) >= 2 and cs[-1][2] > cs[0][2]:
+            ticks, misses = cs[-1][2] - cs[0][2], cs[-1][3] - cs[0][3]
+            miss_pct[name] = 100 * misses / ticks
+            print(f"  {name:<19} {cs[-1][0] - cs[0][0]:6.0f} s: {ticks / 240 / (cs[-1][0] - cs[0][0]):.3f}x, "
+                  f"deadline misses {misses}/{ticks} = {miss_pct[name]:.2f} %")
+    if len(miss_pct) == 2:
+        q, w = miss_pct.values()
+        print(f"  deadline misses soak / quiet: {w / q:.2f}" if q > 0 else "  quiet run missed no deadline")
     ended = missions.ended
     n_ok = sum(1 for m in ended if m.get("success"))
     unclean = [m for m in ended if not m.get("clean", False)]
@@ -506,6 +539,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seeds the sim, the relay's losses and the fuzzer")
     ap.add_argument("--fuzz-hz", type=float, default=100.0, help="fuzzer sends per second")
     ap.add_argument("--sample-s", type=float, default=5.0, help="seconds between RSS samples")
+    ap.add_argument("--quiet-s", type=float, default=30.0,
+                    help="the sim alone first, for a deadline-miss baseline (at most a quarter of the run)")
     ap.add_argument("--warmup-s", type=float, default=180.0,
                     help="RSS growth is measured from here (at most a third of the run)")
     ap.add_argument("--keep", action="store_true", help="keep the work dir (gcs.log, mission files)")

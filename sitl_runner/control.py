@@ -3,7 +3,8 @@ resumes and steps the sim clock.
 
 One JSON object per line over TCP on 127.0.0.1 (a free port, reported in the ports file as "control"):
 
-    {"cmd": "status"}               -> {"ok": true, "sim_time_s": 1.25, "paused": true, "ticks": 300}
+    {"cmd": "status"}               -> {"ok": true, "sim_time_s": 1.25, "paused": true, "ticks": 300,
+                                        "deadline_misses": 0}
     {"cmd": "pause"}                -> {"ok": true, "sim_time_s": ...}     (sim time frozen from now)
     {"cmd": "resume"}               -> {"ok": true, "sim_time_s": ...}
     {"cmd": "run_for", "sim_s": 2}  -> {"ok": true, "sim_time_s": ...}     (sent once the 2 s have run)
@@ -102,7 +103,8 @@ class ControlServer:
 
     def _status(self, sim_time_s: float) -> dict:
         srv = self.server
-        return {"ok": True, "sim_time_s": sim_time_s, "paused": srv.paused, "ticks": srv.stats.ticks}
+        return {"ok": True, "sim_time_s": sim_time_s, "paused": srv.paused, "ticks": srv.stats.ticks,
+                "deadline_misses": srv.stats.deadline_misses}
 
     def _reply(self, client: socket.socket, obj: dict) -> None:
         if client not in self.clients:

@@ -248,7 +248,8 @@ def test_cli_ports_file_ready_line_and_control_socket(tmp_path: Path) -> None:
             ctl.write((req if isinstance(req, str) else json.dumps(req)) + "\n")
             ctl.flush()
             return json.loads(ctl.readline())
-        assert call({"cmd": "status"}) == {"ok": True, "sim_time_s": 0.0, "paused": True, "ticks": 0}
+        assert call({"cmd": "status"}) == {"ok": True, "sim_time_s": 0.0, "paused": True, "ticks": 0,
+                                           "deadline_misses": 0}
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{ready['vehicles'][1]['tcp']}", source_system=255)
         assert call({"cmd": "run_for", "sim_s": 0.5})["sim_time_s"] == pytest.approx(0.5)
         hb = conn.wait_heartbeat(timeout=10)
