@@ -57,6 +57,7 @@ from soak_peers import fuzz_main, gcs_main, proxy_main, write_mission  # noqa: E
 from ground_station.mission_file import load_mission_file  # noqa: E402
 
 GOAL_RSS_GROWTH_PCT = 5.0
+MIN_SUCCESS_SHARE = 0.5     # fewer successful missions than this means the soak flew nothing worth measuring
 READY_PREFIX = "swarm sim: ready "
 DROPS_RE = re.compile(r"vehicle (\d+): dropped packets so far: (\{.*\})")
 STOPPED_RE = re.compile(r"swarm sim: stopped after ([\d.]+) sim s in ([\d.]+) wall s \(([\d.]+)x\), "
@@ -514,6 +515,8 @@ def report(args, workdir: Path, series: dict[str, Series], missions: Missions, o
         problems.append("the ground station did not finish its last mission and exit")
     if not ended:
         problems.append("no mission ended")
+    elif n_ok < MIN_SUCCESS_SHARE * len(ended):
+        problems.append(f"only {n_ok} of {len(ended)} missions succeeded: the soak did not exercise what it should")
     if log_incomplete:
         problems.append(f"flight logs incomplete in missions {log_incomplete[:5]}")
     if out.tracebacks:

@@ -415,6 +415,7 @@ on_failure: land_that_one
 steps:
   - wait_ready: {{timeout: 60}}
   - set_param: {{name: GUID_TIMEOUT, value: 3}}
+  - set_mode: {{mode: GUIDED}}               # the last mission left them in LAND, where arming is refused
   - arm: {{}}
   - takeoff: {{alt: 1.5}}
   - goto: {{formation: grid, spacing: 1.5, center: [-8, 0, 1.5], tolerance: 0.3}}
