@@ -231,10 +231,15 @@ def soak(args: argparse.Namespace, workdir: Path) -> bool:
     out: SimOutput | None = None
     grace_s = 1200.0                      # every process's own bound beyond the run: a mission to finish, shutdown
     try:
+        params = workdir / "soak.parm"
+        params.write_text("# half an hour of missions would empty a Crazyflie's battery (low-battery RTL, then\n"
+                          "# PreArm refuses): the soak is about the software, so the battery does not drain\n"
+                          "SIM_BATT_DRAIN 0\n")
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
         cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--vehicles", str(args.vehicles), "--speedup", "1",
-               "--udp-base", "0", "--tcp-base", "0", "--param-dir", "", "--seed", str(args.seed), "--control",
-               "--ports-file", str(workdir / "ports.json"), "--duration", str(args.duration_s + grace_s)]
+               "--udp-base", "0", "--tcp-base", "0", "--param-dir", "", "--params", str(params),
+               "--seed", str(args.seed), "--control", "--ports-file", str(workdir / "ports.json"),
+               "--duration", str(args.duration_s + grace_s)]
         sim = subprocess.Popen(cmd, cwd=workdir, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                text=True, bufsize=1, start_new_session=True)    # stopped by us, also on Ctrl-C
         out = SimOutput(sim)
