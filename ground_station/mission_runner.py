@@ -22,6 +22,7 @@ from ground_station.vehicle import CommandError, Vehicle
 log = logging.getLogger("swarm.fly")
 VehicleStep = Callable[[Vehicle, Step, "MissionRunner"], None]
 FAILURES = (LinkError, CommandError, TimeoutError)
+MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE = 3, 5       # MAVLink MISSION_STATE
 
 
 @dataclass
@@ -231,8 +232,16 @@ def _auto_mission(v: Vehicle, step: Step, runner: MissionRunner) -> None:
     else:
         v.set_mode("AUTO")
 
+    active = False
+
     def finished(s) -> bool:
-        return (not s.armed) or last in s.items_reached[reached_before:]
+        """Disarmed, the last item's MISSION_ITEM_REACHED (sent once: a lossy link can drop it), or the streamed
+        MISSION_CURRENT's mission_state saying COMPLETE after it said ACTIVE (so a state from before this upload
+        does not count)."""
+        nonlocal active
+        active = active or s.mission_state == MISSION_STATE_ACTIVE
+        return (not s.armed) or last in s.items_reached[reached_before:] or \
+            (active and s.mission_state == MISSION_STATE_COMPLETE)
     v.wait_until(finished, step.timeout_s, f"the end of the {last}-item mission")
 
 

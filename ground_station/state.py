@@ -44,6 +44,7 @@ class VehicleState:
     prearm_ok: bool = False
     mission_seq: int = 0
     mission_total: int = 0
+    mission_state: int = 0               # MISSION_CURRENT.mission_state (MAVLink 2 extension; 0 = unknown)
     items_reached: list[int] = field(default_factory=list)
     heartbeat_wall_s: float = 0.0
     position_wall_s: float = 0.0
@@ -115,6 +116,7 @@ def update_state(state: VehicleState, msg, now_wall_s: float) -> None:
             state.ranges_sim_s = msg.time_boot_ms / 1000.0
     elif kind == "MISSION_CURRENT":
         state.mission_seq, state.mission_total = msg.seq, msg.total
+        state.mission_state = getattr(msg, "mission_state", 0)
     elif kind == "MISSION_ITEM_REACHED":
         state.items_reached.append(msg.seq)
     elif kind == "STATUSTEXT":

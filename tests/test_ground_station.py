@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -156,6 +157,50 @@ steps:
         assert np.min(np.linalg.norm(poses[:, :2] - corner, axis=1)) < 0.35, f"corner {corner} not visited"
     assert poses[:, 2].max() == pytest.approx(1.5, abs=0.15)
     assert poses[-1, 2] < 0.1
+
+
+def _without(msg_id: int) -> Callable[[bytes, bool], bytes]:
+    """A relay rewrite that takes every frame of `msg_id` out of what the vehicle sends."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+
+    def rewrite(data: bytes, from_vehicle: bool) -> bytes:
+        if not from_vehicle:
+            return data
+        return b"".join(bytes(m.get_msgbuf()) for m in parser.parse_buffer(data) or [] if m.get_msgId() != msg_id)
+    return rewrite
+
+
+def test_auto_mission_ends_when_its_last_item_reached_message_is_lost(sim_process, tmp_path: Path) -> None:
+    """MISSION_ITEM_REACHED is sent once per item; the soak (bench/soak.py, 5 % loss) lost the last one about once in
+    twenty missions and the step timed out with the vehicle hovering at its last waypoint. Before the fix this test
+    timed out the same way; the streamed MISSION_CURRENT (mission_state COMPLETE) ends it now."""
+    sim = sim_process(1, speedup=5)
+    relay = UdpRelay(("127.0.0.1", sim.ports[0]["udp"]))
+    relay.rewrite = _without(mavutil.mavlink.MAVLINK_MSG_ID_MISSION_ITEM_REACHED)
+    (tmp_path / "hover_end.waypoints").write_text(      # ends over a waypoint in AUTO: no LAND, no disarm
+        "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.397742\t8.545594\t488.0\t1\n"
+        "1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t1.5\t1\n2\t0\t3\t16\t0\t0\t0\t0\t47.3977510\t8.5455940\t1.5\t1\n")
+    mission = _write_mission(tmp_path, f"""
+name: lost-reached
+urls: {_urls({1: relay.url})}
+steps:
+  - wait_ready: {{}}
+  - set_mode: {{mode: GUIDED}}
+  - arm: {{}}
+  - auto_mission: {{file: {tmp_path / 'hover_end.waypoints'}, timeout: 40}}
+  - land: {{}}
+""")
+    log = tmp_path / "lost-reached.mcap"
+    try:
+        assert swarm_main(["fly", str(mission), "--log", str(log)]) == 0
+    finally:
+        relay.close()
+    msgs = _raw_types(log, 1)
+    assert not [m for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"]       # the relay did take them out
+    assert [m for m in msgs if m.get_type() == "MISSION_CURRENT" and m.mission_state == 5]
+    assert _poses(log, 1)[-1, 2] < 0.1                                            # and it landed
 
 
 def test_vehicle_that_stops_answering_is_landed_and_named(sim_process, tmp_path: Path) -> None:

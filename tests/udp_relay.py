@@ -9,6 +9,7 @@ from __future__ import annotations
 import random
 import socket
 import threading
+from collections.abc import Callable
 
 
 class UdpRelay:
@@ -22,6 +23,7 @@ class UdpRelay:
         self.url = f"udpout:127.0.0.1:{self.port}"
         self.gcs_addr: tuple[str, int] | None = None      # learnt from the ground station's first packet
         self.loss, self.rng = loss, random.Random(seed)
+        self.rewrite: Callable[[bytes, bool], bytes] | None = None   # (datagram, from_vehicle) -> what to forward
         self.cut = threading.Event()
         self.forwarded = self.dropped = 0
         self._lock = threading.Lock()
@@ -45,6 +47,8 @@ class UdpRelay:
             if lost:
                 self.dropped += 1
                 continue
+            if self.rewrite is not None:
+                data = self.rewrite(data, from_vehicle)
             target = self.gcs_addr if from_vehicle else self.vehicle_addr
             if target is None:
                 continue
