@@ -3,8 +3,10 @@
     PYTHONPATH=. .venv/bin/python bench/soak.py [--duration-s 1800] [--vehicles 16] [--loss 0.05] [--seed 0]
 
 Runs, all on loopback, every socket bound before it is used:
-- `swarm sim --vehicles N --speedup 1 --udp-base 0 --tcp-base 0 --control` (a subprocess, as a user starts it);
-- a ground station (its own process) flying a scripted mission (bench/soak_peers.py: set_param, arm, takeoff,
+- `swarm sim --vehicles N --speedup 1 --udp-base 0 --tcp-base 0 --control` (a subprocess, as a user starts it;
+  SIM_BATT_DRAIN 0, since half an hour of missions would empty the batteries), alone for --quiet-s first: the
+  deadline-miss baseline of the same run;
+- a ground station (its own process) flying a scripted mission (bench/soak_peers.py: set_param, GUIDED, arm, takeoff,
   two formations, a velocity leg, a hold, an uploaded AUTO mission on one vehicle, land) with vehicles 1..N-1,
   one mission after another for the whole run, each with its own GroundStation and MCAP log, as `swarm fly`;
 - a lossy UDP relay between that ground station and every vehicle it flies, dropping --loss of the datagrams in
