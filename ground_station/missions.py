@@ -106,8 +106,14 @@ def _mission_result_name(result: int) -> str:
     return entry.name if entry is not None else str(result)
 
 
-def upload_mission(vehicle: Vehicle, items: list[WireItem], mission_type: int = 0, timeout_s: float = 5.0) -> None:
-    """MISSION_COUNT, then answer each MISSION_REQUEST_INT / MISSION_REQUEST until MISSION_ACK."""
+def upload_mission(vehicle: Vehicle, items: list[WireItem], mission_type: int = 0, timeout_s: float = 5.0,
+                   count_retry_s: float = 1.0, count_retries: int = 5) -> None:
+    """MISSION_COUNT, then answer each MISSION_REQUEST_INT / MISSION_REQUEST until MISSION_ACK.
+
+    On a lossy link: MISSION_COUNT is sent again every `count_retry_s` until the first request comes (as MAVSDK
+    does; the vehicle restarts the upload on each); a lost item is re-requested by the vehicle. If the last item
+    went out and the vehicle then stops asking for `timeout_s` without an ACK (the ACK was lost), the mission is
+    read back and compared, instead of failing an upload that worked."""
     mav, sysid = vehicle.link.mav, vehicle.sysid
     kinds = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
     pending: list = []
@@ -120,28 +126,59 @@ def upload_mission(vehicle: Vehicle, items: list[WireItem], mission_type: int = 
         link.listeners.append(listener)
     try:
         mav.mission_count_send(sysid, 1, len(items), mission_type)
-        deadline = time.monotonic() + timeout_s
+        counts_sent, requested, sent_last = 1, False, False
+        idle_since = time.monotonic()
         while True:
-            with link.cond:
-                while not pending:
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        raise CommandError(f"vehicle {sysid}: mission upload timed out")
-                    link.cond.wait(remaining)
-                msg = pending.pop(0)
+            msg = _next_pending(link, pending, count_retry_s)
+            if msg is None:
+                if time.monotonic() - idle_since >= timeout_s:
+                    if sent_last and _stored_matches(vehicle, items, mission_type):
+                        return
+                    raise CommandError(f"vehicle {sysid}: mission upload timed out")
+                if not requested and counts_sent <= count_retries:
+                    mav.mission_count_send(sysid, 1, len(items), mission_type)
+                    counts_sent += 1
+                continue
+            idle_since = time.monotonic()
             if msg.get_type() == "MISSION_ACK":
                 if msg.type != mavlink.MAV_MISSION_ACCEPTED:
                     raise CommandError(f"vehicle {sysid}: mission refused: {_mission_result_name(msg.type)}")
                 return
             if not 0 <= msg.seq < len(items):
                 raise CommandError(f"vehicle {sysid}: vehicle asked for item {msg.seq} of {len(items)}")
+            requested = True
             it = items[msg.seq]
             mav.mission_item_int_send(sysid, 1, it.seq, it.frame, it.command, it.current, it.autocontinue,
                                       *it.params, it.x_int(), it.y_int(), it.z, mission_type)
-            deadline = time.monotonic() + timeout_s
+            sent_last = sent_last or msg.seq == len(items) - 1
     finally:
         with link.cond:
             link.listeners.remove(listener)
+
+
+def _next_pending(link, pending: list, timeout_s: float):
+    """The next message a listener put on `pending`, or None after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    with link.cond:
+        while not pending:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            link.cond.wait(remaining)
+        return pending.pop(0)
+
+
+def _stored_matches(vehicle: Vehicle, items: list[WireItem], mission_type: int) -> bool:
+    """Does the vehicle hold `items` (item 0 of a mission is the vehicle's home, not compared)?"""
+    try:
+        stored = download_mission(vehicle, mission_type)
+    except CommandError:
+        return False
+    if len(stored) != len(items):
+        return False
+    first = 1 if mission_type == mavlink.MAV_MISSION_TYPE_MISSION else 0
+    return all((a.frame, a.command, a.x_int(), a.y_int()) == (b.frame, b.command, b.x_int(), b.y_int())
+               and abs(a.z - b.z) < 1e-3 for a, b in zip(stored[first:], items[first:], strict=True))
 
 
 def download_mission(vehicle: Vehicle, mission_type: int = 0, timeout_s: float = 2.0,

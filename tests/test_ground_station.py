@@ -203,6 +203,54 @@ steps:
     assert _poses(log, 1)[-1, 2] < 0.1                                            # and it landed
 
 
+def _dropping(msg_id: int, from_vehicle_side: bool, first_only: bool) -> Callable[[bytes, bool], bytes]:
+    """A relay rewrite that takes frames of `msg_id` (the first one only, or all) out of one direction."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    dropped: list[int] = []
+
+    def rewrite(data: bytes, from_vehicle: bool) -> bytes:
+        if from_vehicle != from_vehicle_side or (first_only and dropped):
+            return data
+        kept = []
+        for m in parser.parse_buffer(data) or []:
+            if m.get_msgId() == msg_id and not (first_only and dropped):
+                dropped.append(m.get_msgId())
+                continue
+            kept.append(bytes(m.get_msgbuf()))
+        return b"".join(kept)
+    rewrite.dropped = dropped        # type: ignore[attr-defined]
+    return rewrite
+
+
+@pytest.mark.parametrize("lost", ["first MISSION_COUNT", "every MISSION_ACK"])
+def test_mission_upload_survives_a_lost_count_or_ack(sim_process, lost: str) -> None:
+    """At 5 % loss the soak (bench/soak.py) failed 3 of 18 uploads with "mission upload timed out": a lost
+    MISSION_COUNT was never sent again, and a lost final MISSION_ACK failed an upload that had worked. Both fail
+    before the fix."""
+    from ground_station.missions import download_mission, upload_mission
+    sim = sim_process(1, speedup=5)
+    relay = UdpRelay(("127.0.0.1", sim.ports[0]["udp"]))
+    if lost == "first MISSION_COUNT":
+        relay.rewrite = _dropping(mavutil.mavlink.MAVLINK_MSG_ID_MISSION_COUNT, False, first_only=True)
+    else:
+        relay.rewrite = _dropping(mavutil.mavlink.MAVLINK_MSG_ID_MISSION_ACK, True, first_only=False)
+    items = load_wpl(REPO / "missions" / "square.waypoints")
+    try:
+        with GroundStation({1: relay.url}) as gs:
+            gs.wait_connected()
+            v = gs.vehicles[0]
+            assert len(download_mission(v)) == 1                  # nothing but home on a fresh vehicle
+            upload_mission(v, items)
+            got = download_mission(v)
+    finally:
+        relay.close()
+    assert relay.rewrite.dropped                                  # type: ignore[attr-defined]
+    assert [(g.command, g.x_int(), g.y_int()) for g in got[1:]] == [(i.command, i.x_int(), i.y_int())
+                                                                    for i in items[1:]]
+
+
 def test_vehicle_that_stops_answering_is_landed_and_named(sim_process, tmp_path: Path) -> None:
     sim = sim_process(2, speedup=4)
     relay = UdpRelay(("127.0.0.1", sim.ports[1]["udp"]))     # vehicle 2 reaches us only through the relay
