@@ -40,10 +40,11 @@ def test_flying_every_shipped_policy_needs_no_simulator() -> None:
         import numpy as np
         from ground_station.cooperative import swap_layout
         from rl_agents.runtime.features import StepContext
-        from rl_agents.runtime.observations import build_observations
+        from rl_agents.runtime.observations import build_observations, obstacle_array
         from rl_agents.runtime.policy import load_policy
         from rl_agents.runtime.tasks import task_features
 
+        PILLAR = obstacle_array([{"kind": "cylinder", "pos_m": (0.8, 0.2, 1.5), "radius_m": 0.25, "height_m": 3.0}])
         flown = {}
         for path in sorted(Path(sys.argv[1]).glob("*.pt")):
             policy = load_policy(path)
@@ -56,8 +57,13 @@ def test_flying_every_shipped_policy_needs_no_simulator() -> None:
                               dt=1 / policy.policy_hz, actions=np.zeros((1, n, policy.act_dim)),
                               ranges=np.full((1, n, 6), 2.0))
             extra = features.extra_obs(ctx)
+            if extra is None and policy.spec.config.extra_dim:
+                # episode-state extras (waypoints: the next waypoint and the progress) come from the mission,
+                # not from telemetry: the planner would fill them in; zeros here
+                extra = np.zeros((1, n, policy.spec.config.extra_dim))
             obs = build_observations(policy.spec, pos, vel, goal=np.zeros((1, n, 3)), goal_vel=vel, alive=ctx.alive,
-                                     ranges=ctx.ranges[..., :4], extra=extra, rot=ctx.rot, body_rates=ctx.rates)[0]
+                                     ranges=ctx.ranges[..., :4], extra=extra, rot=ctx.rot, body_rates=ctx.rates,
+                                     obstacles=PILLAR)[0]
             actions = policy.act(obs)
             assert actions.shape == (n, policy.act_dim) and np.all(np.abs(actions) <= 1)
             if policy.task == "swap":
