@@ -31,6 +31,7 @@ SHIPPED = {
     "source_seek.pt": ("source_seek", {}, 16, 0.9),
     "source_seek_ppo.pt": ("source_seek", {}, 16, 0.8),
     "formation_4.pt": ("formation", {"n_agents": 4}, 16, 0.85),
+    "moving_target.pt": ("moving_target", {}, 16, 0.8),
 }
 
 
