@@ -36,6 +36,7 @@ RUNS = (
     ("formation_4", "formation_4.pt", "formation", {}),
     ("formation_4@240Hz", "formation_4.pt", "formation", {"physics_hz": 240.0}),
     ("moving_target", "moving_target.pt", "moving_target", {}),
+    ("follow_leader", "follow_leader.pt", "follow_leader", {}),
 )
 
 

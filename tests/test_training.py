@@ -32,7 +32,10 @@ SHIPPED = {
     "source_seek_ppo.pt": ("source_seek", {}, 16, 0.8),
     "formation_4.pt": ("formation", {"n_agents": 4}, 16, 0.85),
     "moving_target.pt": ("moving_target", {}, 16, 0.8),
+    "follow_leader.pt": ("follow_leader", {}, 16, 0.8),
 }
+# tasks whose shipped policy touches an obstacle in some episodes (README: 1-5 % of them); the rest must not
+CONTACTS_ALLOWED = ("source_seek", "follow_leader")
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +144,7 @@ def test_shipped_policy_flies(name: str) -> None:
     torch.set_num_threads(1)
     report = evaluate_checkpoint(task, path, episodes=episodes, seed=424_242, options=options, baseline=False)
     assert report["policy"]["success_rate"] >= minimum, report["policy"]
-    assert report["policy"]["collisions"] == 0 or task == "source_seek"
+    assert report["policy"]["collisions"] == 0 or task in CONTACTS_ALLOWED
     assert policy.meta.train_command.startswith(f"swarm train {task}")
 
 
