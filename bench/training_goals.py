@@ -37,6 +37,7 @@ RUNS = (
     ("formation_4@240Hz", "formation_4.pt", "formation", {"physics_hz": 240.0}),
     ("moving_target", "moving_target.pt", "moving_target", {}),
     ("follow_leader", "follow_leader.pt", "follow_leader", {}),
+    ("obstacle_pair", "obstacle_pair.pt", "obstacle_pair", {}),
 )
 
 

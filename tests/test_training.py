@@ -33,9 +33,10 @@ SHIPPED = {
     "formation_4.pt": ("formation", {"n_agents": 4}, 16, 0.85),
     "moving_target.pt": ("moving_target", {}, 16, 0.8),
     "follow_leader.pt": ("follow_leader", {}, 16, 0.8),
+    "obstacle_pair.pt": ("obstacle_pair", {}, 16, 0.75),
 }
-# tasks whose shipped policy touches an obstacle in some episodes (README: 1-5 % of them); the rest must not
-CONTACTS_ALLOWED = ("source_seek", "follow_leader")
+# tasks whose shipped policy touches an obstacle in some episodes (README: 1-11 % of them); the rest must not
+CONTACTS_ALLOWED = ("source_seek", "follow_leader", "obstacle_pair")
 
 
 @pytest.fixture(scope="module")
