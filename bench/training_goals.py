@@ -35,6 +35,9 @@ RUNS = (
     ("source_seek_ppo@240Hz", "source_seek_ppo.pt", "source_seek", {"physics_hz": 240.0}),
     ("formation_4", "formation_4.pt", "formation", {}),
     ("formation_4@240Hz", "formation_4.pt", "formation", {"physics_hz": 240.0}),
+    ("moving_target", "moving_target.pt", "moving_target", {}),
+    ("follow_leader", "follow_leader.pt", "follow_leader", {}),
+    ("obstacle_pair", "obstacle_pair.pt", "obstacle_pair", {}),
 )
 
 
