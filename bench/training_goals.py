@@ -38,6 +38,7 @@ RUNS = (
     ("moving_target", "moving_target.pt", "moving_target", {}),
     ("follow_leader", "follow_leader.pt", "follow_leader", {}),
     ("obstacle_pair", "obstacle_pair.pt", "obstacle_pair", {}),
+    ("waypoints", "waypoints.pt", "waypoints", {}),
 )
 
 

@@ -34,6 +34,7 @@ SHIPPED = {
     "moving_target.pt": ("moving_target", {}, 16, 0.8),
     "follow_leader.pt": ("follow_leader", {}, 16, 0.8),
     "obstacle_pair.pt": ("obstacle_pair", {}, 16, 0.75),
+    "waypoints.pt": ("waypoints", {}, 16, 0.7),
 }
 # tasks whose shipped policy touches an obstacle in some episodes (README: 1-11 % of them); the rest must not
 CONTACTS_ALLOWED = ("source_seek", "follow_leader", "obstacle_pair")
