@@ -175,8 +175,9 @@ class SwarmGoto(ReachTask[SwarmGotoOptions]):
         self.goal[e] = 0.0
         self.goal[e, :n] = goals
         self.goal_vel[e] = 0.0
-        static = o.scenario == "random" and bool(rows[:, 3].max(initial=BURIED_Z_M) > BURIED_Z_M / 2)
-        if o.goal_speed_m_s > 0 and not static and rng.random() < o.moving_share:
+        # random maps: goals drift only in episodes without obstacles (a drifting goal could enter one)
+        placed_obstacles = o.scenario == "random" and bool(rows[:, 3].max(initial=BURIED_Z_M) > BURIED_Z_M / 2)
+        if o.goal_speed_m_s > 0 and not placed_obstacles and rng.random() < o.moving_share:
             heading = rng.uniform(-math.pi, math.pi)
             speed = o.goal_speed_m_s * rng.uniform(0.3, 1.0)
             self.goal_vel[e, :n, :2] = speed * np.array([math.cos(heading), math.sin(heading)])
