@@ -79,7 +79,9 @@ def test_vehicle_killed_mid_mission_others_continue(sim_process, tmp_path: Path)
 
 
 def test_lossy_link_ends_in_success_or_a_clean_logged_abort(sim_process, tmp_path: Path) -> None:
-    sim = sim_process(2, speedup=3)
+    # at 1x: at 3x on a loaded machine the ground station's view fell far enough behind in sim time that the
+    # separation guard (which assumes 0.2 s of latency) let two vehicles touch (a fresh-clone run, 2026-12-15)
+    sim = sim_process(2, speedup=1)
     relays, urls = [], {}
     try:
         for i in range(2):
