@@ -47,7 +47,9 @@ class SafetyConfig:
     lost_after_wall_s: float = 1.0      # ... if none arrived in this many wall seconds either
     guard_distance_m: float = 0.3       # closer than this (plus braking distance) to another vehicle: no closing
     brake_accel_m_s2: float = 2.0       # the vehicles' horizontal braking (WPNAV_ACCEL)
-    latency_s: float = 0.2              # telemetry age + one planner tick
+    latency_s: float = 0.2              # telemetry age + one planner tick (the measured age is added to it)
+    response_s: float = 0.3             # a stop command to the vehicle braking: measured, a vehicle at 1 m/s told
+    #                                     to stop covers 0.55 m (0.3 s at speed, then 2 m/s^2)
     fence_lo_m: tuple[float, float, float] = (-20.0, -20.0, 0.3)
     fence_hi_m: tuple[float, float, float] = (20.0, 20.0, 6.0)
     altitude_gain: float = 1.0          # fixed-altitude tasks: vz = gain * (altitude - z)
@@ -174,16 +176,22 @@ class Planner:
                            actions=np.zeros((1, n, self.policy.act_dim)),
                            ranges=np.zeros((1, n, 6)) if ranges is None else ranges[None])
 
-    def _on_collision_course(self, rel: np.ndarray, rel_vel: np.ndarray) -> bool:
-        """Closest approach (constant velocities) nearer than the guard distance, within the time the
-        vehicles need to brake plus the telemetry latency."""
+    def _on_collision_course(self, rel: np.ndarray, rel_vel: np.ndarray, age_s: float, both_brake: bool) -> bool:
+        """Closest approach (constant velocities) nearer than the guard distance, and close enough in distance
+        that the pair must start braking now to stop short of it: the distance they close while this tick's
+        command reaches them (latency + `age_s` of the older position + the vehicles' response) and while braking
+        (both, or only this one when the other is not flown), plus the guard distance."""
         s = self.safety
         w2 = float(rel_vel @ rel_vel)
         if w2 < 1e-6:
             return False
         t_cpa = -float(rel @ rel_vel) / w2
-        horizon = np.sqrt(w2) / (2 * s.brake_accel_m_s2) + s.latency_s
-        return 0.0 < t_cpa < horizon and float(np.linalg.norm(rel + rel_vel * t_cpa)) < s.guard_distance_m
+        if t_cpa <= 0.0 or float(np.linalg.norm(rel + rel_vel * t_cpa)) >= s.guard_distance_m:
+            return False
+        w = float(np.sqrt(w2))
+        delay_s = s.latency_s + max(age_s, 0.0) + s.response_s
+        braking_m = w2 / ((4.0 if both_brake else 2.0) * s.brake_accel_m_s2)
+        return t_cpa * w < w * delay_s + braking_m + s.guard_distance_m
 
     def safe_velocity(self, i: int, v_cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
         """Separation guard and geofence clamp on vehicle i's velocity command."""
@@ -193,6 +201,7 @@ class Planner:
         pos_all = np.concatenate([pos, self._pos_all[n:]]) if self.others else pos
         vel_all = np.concatenate([vel, self._vel_all[n:]]) if self.others else vel
         seen = self.vehicles + self.others
+        now: float | None = None
         for j in range(len(seen)):
             if j == i or seen[j].sysid in self.failed or not self._alive_all[j]:
                 continue
@@ -201,7 +210,9 @@ class Planner:
             if d < 1e-6:
                 continue
             u = rel / d
-            if d < s.guard_distance_m or self._on_collision_course(rel, vel_all[j] - vel[i]):
+            now = self.sim_now() if now is None else now
+            age_s = now - min(seen[i].state.position_sim_s, seen[j].state.position_sim_s)
+            if d < s.guard_distance_m or self._on_collision_course(rel, vel_all[j] - vel[i], age_s, j < n):
                 closing = float(out @ u)
                 if closing > 0:
                     out = out - closing * u - 0.3 * u         # stop closing, and ease apart

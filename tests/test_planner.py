@@ -79,9 +79,9 @@ def test_vehicle_killed_mid_mission_others_continue(sim_process, tmp_path: Path)
 
 
 def test_lossy_link_ends_in_success_or_a_clean_logged_abort(sim_process, tmp_path: Path) -> None:
-    # at 1x: at 3x on a loaded machine the ground station's view fell far enough behind in sim time that the
-    # separation guard (which assumes 0.2 s of latency) let two vehicles touch (a fresh-clone run, 2026-12-15)
-    sim = sim_process(2, speedup=1)
+    # 3x: the separation guard counts the vehicles' response to a stop (0.3 s) and each position's measured age
+    # (before, it allowed 0.2 s in all: closest approaches of 0.17-0.22 m at 1x, and a contact on a loaded CI run)
+    sim = sim_process(2, speedup=3)
     relays, urls = [], {}
     try:
         for i in range(2):
@@ -94,10 +94,9 @@ def test_lossy_link_ends_in_success_or_a_clean_logged_abort(sim_process, tmp_pat
         for r in relays:
             r.close()
     assert sum(r.dropped for r in relays) > 20          # the radio really lost packets
-    # a clean end: success, a failed vehicle, the duration, or the goals reached too close together (the planner says
-    # so since run_policy checks the closest approach; 10 % loss makes the separation guard's job harder)
-    assert (result.reason in ("success", "vehicle failure", "duration elapsed")
-            or result.reason.startswith("goals reached, but the closest approach")), result.reason
+    # a clean end: success, a failed vehicle or the duration
+    assert result.reason in ("success", "vehicle failure", "duration elapsed"), result.reason
+    assert result.min_separation_m >= 0.25, result    # the guard keeps the policy's minimum separation
     assert landed
     planner_result = _events(log, "/planner/result")[-1]
     assert planner_result["success"] == result.success
