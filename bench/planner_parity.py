@@ -21,7 +21,6 @@ import argparse
 import json
 import os
 import platform
-import signal
 import subprocess
 import sys
 import time
@@ -37,6 +36,7 @@ from ground_station.cooperative import fly_swap  # noqa: E402
 from ground_station.station import GroundStation  # noqa: E402
 from rl_agents.policy import load_policy, scripted_baseline  # noqa: E402
 from rl_agents.runtime.tasks import start_layout  # noqa: E402
+from swarm_cli.processes import stop_process  # noqa: E402
 
 TASK = "swarm_goto"
 
@@ -131,12 +131,7 @@ def over_mavlink(policy, n: int, seed: int, episodes: int, speedup: float) -> li
                 print(f"  N={n} mavlink episode {k}: success {ok}, ttg {result.time_to_goal_s}, "
                       f"min sep {result.min_separation_m:.2f}, {result.reason}", flush=True)
     finally:
-        sim.send_signal(signal.SIGTERM)
-        try:
-            sim.wait(20)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait(5)
+        stop_process(sim, grace_s=20)
     return results
 
 

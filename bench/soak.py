@@ -57,6 +57,7 @@ for p in (ROOT, ROOT / "bench"):
 from soak_peers import fuzz_main, gcs_main, proxy_main, write_mission  # noqa: E402
 
 from ground_station.mission_file import load_mission_file  # noqa: E402
+from swarm_cli.processes import stop_process  # noqa: E402
 
 GOAL_RSS_GROWTH_PCT = 5.0
 MIN_SUCCESS_SHARE = 0.5     # fewer successful missions than this means the soak flew nothing worth measuring
@@ -355,13 +356,8 @@ def soak(args: argparse.Namespace, workdir: Path) -> bool:
             if proc.is_alive():
                 proc.terminate()
                 proc.join(5)
-        if sim is not None and sim.poll() is None:
-            sim.send_signal(signal.SIGTERM)
-            try:
-                sim.wait(30)
-            except subprocess.TimeoutExpired:
-                sim.kill()
-                sim.wait(10)
+        if sim is not None:
+            stop_process(sim, grace_s=30)
     assert out is not None
     return report(args, workdir, series, missions, out, sim_clock, relay_counts, fuzz_counts, sim_status, problems,
                   warmup_s, window_s, t_end, load_start, load_end, t_wall_start)

@@ -8,7 +8,6 @@ task succeeds, lands, disarms, stops the simulator, and prints a summary with th
 from __future__ import annotations
 
 import argparse
-import signal
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ from ground_station.station import GroundStation, sitl_urls
 from rl_agents.policy import PolicyError, load_policy, scripted_baseline
 from swarm_cli.errors import UserError
 from swarm_cli.live_view import add_foxglove_argument, live_view
+from swarm_cli.processes import stop_process
 
 POLICIES_DIR = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
 DEMO_TASKS = ["swap", "swarm_goto"]
@@ -89,13 +89,7 @@ def _start_sim(args: argparse.Namespace) -> subprocess.Popen:
 
 
 def _stop_sim(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    stop_process(proc, grace_s=15)
 
 
 def run(args: argparse.Namespace) -> int:
