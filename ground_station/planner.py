@@ -217,6 +217,8 @@ class Planner:
                 if closing > 0:
                     out = out - closing * u - 0.3 * u         # stop closing, and ease apart
                     self._count("separation", sysid, {"other": seen[j].sysid, "distance_m": d})
+                if j >= n:
+                    out = self._off_the_path(out, pos[i] - pos_all[j], vel_all[j], sysid, seen[j].sysid, d)
         vmax, vz_max = self.meta.max_speed_m_s, self.meta.max_climb_m_s
         h = float(np.linalg.norm(out[:2]))
         if h > vmax:                                        # the same limits the autopilot applies in training
@@ -230,6 +232,26 @@ class Planner:
         if outside.any():
             out[outside] = 0.0
             self._count("fence", sysid, {"axes": np.flatnonzero(outside).tolist()})
+        return out
+
+    def _off_the_path(self, out: np.ndarray, away: np.ndarray, other_vel: np.ndarray, sysid: int, other: int,
+                      d: float) -> np.ndarray:
+        """A vehicle the planner does not fly (a leader on its own mission) will not give way: move off its
+        path, sideways to its horizontal velocity at full speed (a follower on a leader's track only eased
+        apart at 0.3 m/s and came within 0.19 m)."""
+        v = np.array([other_vel[0], other_vel[1], 0.0])
+        speed = float(np.linalg.norm(v))
+        if speed < 0.2:
+            return out
+        side = np.array([away[0], away[1], 0.0])
+        side -= (side @ v) / (speed * speed) * v
+        norm = float(np.linalg.norm(side))
+        side = side / norm if norm > 1e-3 else np.array([-v[1], v[0], 0.0]) / speed
+        along = float(out @ side)
+        vmax = self.meta.max_speed_m_s
+        if along < vmax:
+            out = out + (vmax - along) * side
+            self._count("separation", sysid, {"other": other, "distance_m": d, "off_path": True})
         return out
 
     def update_goals(self) -> None:

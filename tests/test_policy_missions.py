@@ -176,8 +176,10 @@ def test_followers_track_a_leader_flying_its_own_auto_mission(sim_process, tmp_p
     sim = sim_process(3, speedup=2)
     lat0, lon0 = 47.397742, 8.545594                  # the empty scenario's home
     m_per_deg_lat, m_per_deg_lon = 111_320.0, 111_320.0 * np.cos(np.radians(lat0))
-    # vehicle 1 starts at (-0.5, -0.5) of the 2 x 2 start grid; two waypoints east, then north
-    points = [(1.5, -0.5), (1.5, 1.0)]
+    # the leader, vehicle 2, starts at (0.5, -0.5) of the 2 x 2 start grid, east of its followers; two waypoints
+    # east, then north (with vehicle 1 leading east from (-0.5, -0.5), its path ran through vehicle 2's start 1 m
+    # ahead, leaving vehicle 2 no time to get out of the way from a standing start)
+    points = [(2.5, -0.5), (2.5, 1.0)]
     rows = ["QGC WPL 110", f"0\t1\t0\t16\t0\t0\t0\t0\t{lat0:.7f}\t{lon0:.7f}\t488.0\t1"]
     for i, (x, y) in enumerate(points, start=1):
         rows.append(f"{i}\t0\t3\t16\t0\t0.2\t0\t0\t{lat0 + y / m_per_deg_lat:.7f}\t{lon0 + x / m_per_deg_lon:.7f}"
@@ -185,13 +187,13 @@ def test_followers_track_a_leader_flying_its_own_auto_mission(sim_process, tmp_p
     (tmp_path / "leader.waypoints").write_text("\n".join(rows) + "\n")
     mission = _mission(tmp_path, _urls(sim.urls("udp")),
                        f"{{task: swarm_goto, checkpoint: {CHECKPOINT}, timeout: 90, "
-                       "follow: {leader: 1, offset: [-1.2, 0.0, 0.0], formation: line, spacing: 1.2, "
+                       "follow: {leader: 2, offset: [-1.2, 0.0, 0.0], formation: line, spacing: 1.2, "
                        "mission: leader.waypoints}}")
     log = tmp_path / "follow-auto.mcap"
     code = swarm_main(["fly", str(mission), "--log", str(log)])
     result = _events(log, "/planner/result")[-1]
     assert code == 0 and result["success"], result
-    assert _events(log, "/mission/upload")[-1] == {"sysid": 1, "items": 3}
+    assert _events(log, "/mission/upload")[-1] == {"sysid": 2, "items": 3}
     goal_events = _events(log, "/planner/goals")
     final = np.array(goal_events[-1]["goals"])
     offsets = sorted((final - (final.mean(axis=0) - [-1.2, 0.0, 0.0]))[:, 1].round(2).tolist())
@@ -375,3 +377,28 @@ def test_leader_path_moves_at_its_speed_and_stops_at_the_end() -> None:
     assert np.allclose(p, [2.0, 1.0, 1.0]) and np.allclose(v, [0.0, 0.5, 0.0])
     p, v = path.at(20.0)
     assert np.allclose(p, [2.0, 2.0, 1.0]) and np.allclose(v, 0.0)
+
+
+def test_a_vehicle_on_a_leaders_path_moves_off_it() -> None:
+    """A vehicle the planner does not fly (a leader on its own mission) does not give way: the separation guard
+    moves the follower sideways off its path at full speed, not only stops it closing."""
+    from types import SimpleNamespace
+
+    from ground_station.planner import Planner
+    from rl_agents.policy import load_policy
+
+    def vehicle(sysid: int) -> SimpleNamespace:
+        return SimpleNamespace(sysid=sysid, state=SimpleNamespace(sim_time_s=10.0, position_sim_s=10.0))
+
+    policy = load_policy(CHECKPOINT)
+    follower, leader = vehicle(1), vehicle(2)
+    planner = Planner(None, [follower], policy, np.zeros((1, 3)), others=[leader])   # type: ignore[arg-type]
+    planner.gs = SimpleNamespace(event=lambda *a, **k: None)
+    pos = np.array([[0.0, 0.1, 1.5]])                  # 0.1 m left of the leader's track, 1 m ahead of it
+    planner._pos_all = np.array([pos[0], [-1.0, 0.0, 1.5]])
+    planner._vel_all = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    planner._alive_all = np.ones(2, dtype=bool)
+    out = planner.safe_velocity(0, np.array([-0.5, 0.0, 0.0]), pos, np.zeros((1, 3)))
+    assert out[0] >= 0.0                               # no longer closing on the leader
+    assert out[1] > 0.5                                # off the track, on the side it already is
+    assert planner.overrides["separation"] >= 2
