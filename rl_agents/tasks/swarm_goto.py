@@ -25,8 +25,10 @@ The general cooperative task: one policy for any swarm size, layout, obstacle ma
 * Reward per agent: progress toward the goal (0.1 per 0.1 s at full speed), +0.1 per step within the goal
   radius, ``-smooth_penalty |a_t - a_(t-1)|^2`` (smooth setpoints), ``-separation_penalty`` per step while the
   nearest vehicle is within ``min_separation_m + separation_margin_m`` (a run without it failed mostly on
-  closest approaches under 0.25 m: 7 of 12 failures at N = 8), the common proximity and collision terms, +5 to
-  all on success.
+  closest approaches under 0.25 m: 7 of 12 failures at N = 8), ``-obstacle_penalty`` per step ramping from 0 at
+  ``obstacle_safe_m`` from the nearest obstacle surface to full at 0.1 m (the first shipped policy, without it,
+  hit obstacles in 20 of 20 obstacle-course episodes), the common proximity and collision terms, +5 to all on
+  success.
 * Termination: every vehicle within ``goal_radius_m`` (0.2 m) of its (possibly moving) goal for 0.5 s, or all
   out; truncation at ``episode_s`` (0: 10 s + the time to cross the arena at full speed).
 * Success: that, with zero collisions (obstacles included), nobody out, a closest approach >= 0.25 m.
@@ -73,6 +75,8 @@ class SwarmGotoOptions(TaskOptions):
     smooth_penalty: float = 0.05
     separation_penalty: float = 2.0       # per step while the nearest vehicle is closer than min_separation_m + margin
     separation_margin_m: float = 0.05
+    obstacle_penalty: float = 0.0         # per step, ramping up as the nearest obstacle surface comes within ...
+    obstacle_safe_m: float = 0.4          # ... this distance (full at 0.1 m)
 
 
 ARENA_Z_M = (0.2, 4.0)      # open arenas: out below / above these altitudes
@@ -119,7 +123,8 @@ class SwarmGoto(ReachTask[SwarmGotoOptions]):
     baseline_gains = FieldGains()
     preset = TrainingPreset(
         task={"n_agents": 16, "min_agents": 2, "scenario": "random", "goal_speed_m_s": 0.6, "moving_share": 0.3,
-              "physics_hz": 120.0, "proximity_penalty": 1.0, "safe_distance_m": 0.5},
+              "physics_hz": 120.0, "proximity_penalty": 1.0, "safe_distance_m": 0.5, "obstacle_penalty": 0.3,
+              "separation_margin_m": 0.1},
         config={"critic": "pooled", "rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 3e-4,
                 "lr_critic": 5e-4, "ent_coef_start": 0.001, "gamma": 0.99, "hidden_sizes": (128, 128),
                 "log_std_init": -1.2, "imitation_steps": 400_000, "imitation_rounds": 4,
@@ -234,6 +239,10 @@ class SwarmGoto(ReachTask[SwarmGotoOptions]):
         if self.o.separation_penalty > 0 and self.A > 1:
             r = r - self.o.separation_penalty * (self._nearest(ctx) < self.o.min_separation_m
                                                  + self.o.separation_margin_m) * (ctx.dt / 0.1)
+        if self.o.obstacle_penalty > 0 and self.obstacle_rows.shape[1] > 0:
+            _, dist = nearest_obstacle_points(ctx.pos[:, :self.A], self.obstacle_rows)
+            near_obstacle = np.clip((self.o.obstacle_safe_m - dist.min(-1)) / (self.o.obstacle_safe_m - 0.1), 0, 1)
+            r = r - self.o.obstacle_penalty * near_obstacle * (ctx.dt / 0.1)
         return r, near
 
     def _nearest(self, ctx: StepContext) -> np.ndarray:
