@@ -122,6 +122,9 @@ class World:
         self.crash_speed = np.array([m.crash_speed_m_s for m in self.models])
         self.range_max = np.array([m.rangefinder_max_m for m in self.models])
         self.range_offset = np.array([m.collision_radius_m for m in self.models])
+        # off: no ray casts, every reading at max range (training envs whose task never reads the range finders;
+        # the casts were 13 % of a `goto` env step)
+        self.range_finders = True
         self.effect_flags = self.effects.flags()
 
     def set_vehicle_models(self, models: list[VehicleModel]) -> None:
@@ -161,7 +164,7 @@ class World:
         self.force, self.torque = np.zeros((self.n, 3)), np.zeros((self.n, 3))
         self._read_state()
         self.vel_prev = self.state.vel_m_s.copy()
-        self.sensor_sample = self.sensors.update(0, 0.0, self.state, self.vel_prev, self.cast_ranges)
+        self.sensor_sample = self.sensors.update(0, 0.0, self.state, self.vel_prev, self._ranges)
 
     def teleport(self, i: int, pos_m: np.ndarray, quat_xyzw: np.ndarray, vel_m_s: np.ndarray | None = None) -> None:
         """Move vehicle i to a pose and velocity (no rotation), rotors at hover speed, no longer crashed.
@@ -186,7 +189,7 @@ class World:
         self._read_state()
         self.vel_prev = self.state.vel_m_s.copy()
         self.sensors.sample = None
-        self.sensor_sample = self.sensors.update(self.tick, self.time_s, self.state, self.vel_prev, self.cast_ranges)
+        self.sensor_sample = self.sensors.update(self.tick, self.time_s, self.state, self.vel_prev, self._ranges)
 
     @property
     def time_s(self) -> float:
@@ -216,7 +219,7 @@ class World:
         contacts = p.getContactPoints(-1, -1, -1, -1, c)
         if contacts or self.collisions_tracker.active:
             self._record_contacts(contacts)
-        self.sensor_sample = self.sensors.update(self.tick, self.time_s, self.state, self.vel_prev, self.cast_ranges)
+        self.sensor_sample = self.sensors.update(self.tick, self.time_s, self.state, self.vel_prev, self._ranges)
         return self.sensor_sample
 
     def _record_contacts(self, contacts) -> None:
@@ -250,6 +253,12 @@ class World:
         rot, ang_body = np.empty((n, 3, 3)), np.empty((n, 3))
         state_from_raw(np.array(flat), pos_m, quat, vel, rot, ang_body)
         self.state = TrueState(pos_m, quat, vel, ang_body, rot)
+
+    def _ranges(self) -> np.ndarray:
+        """What the range finders read: ray casts, or max range everywhere when `range_finders` is off."""
+        if self.range_finders:
+            return self.cast_ranges()
+        return np.repeat(np.asarray(self.range_max, dtype=float)[:, None], 6, axis=1)
 
     def cast_ranges(self) -> np.ndarray:
         """(N, 6) true distances along the body's range-finder axes; max range where nothing is hit."""

@@ -282,3 +282,23 @@ def test_source_seek_baseline_reads_turning_rays_in_the_world_frame() -> None:
     r = evaluate("source_seek", "baseline", episodes=32, seed=77, num_envs=32, physics_hz=120.0,
                  max_speed_m_s=0.5, yaw_to_travel=True)
     assert r["success_rate"] >= 0.9, r      # 99.6 % over 500 episodes (rl_agents/policies/README.md)
+
+
+def test_range_finders_are_cast_only_for_tasks_that_read_them() -> None:
+    """goto never reads its range finders: its env skips the ray casts (13 % of a step) and reads max range;
+    source_seek observes them and keeps them, seeing its room's walls."""
+    goto = make_vec_env("goto", num_envs=2, seed=0)
+    seek = make_vec_env("source_seek", num_envs=1, seed=0)
+    try:
+        goto.reset()
+        seek.reset()
+        for _ in range(3):
+            goto.step(np.zeros((2, goto.num_agents, goto.act_dim)))
+            seek.step(np.zeros((1, seek.num_agents, seek.act_dim)))
+        w = goto.core.sim.world
+        assert not w.range_finders and seek.core.sim.world.range_finders
+        assert np.allclose(w.sensor_sample.ranges_m, w.range_max[:, None])      # the down ray does not see the floor
+        assert (seek.core.sim.world.sensor_sample.ranges_m < seek.core.sim.world.range_max[:, None]).any()
+    finally:
+        goto.close()
+        seek.close()

@@ -54,7 +54,8 @@ class SwarmCore:
         self.sim = PackedSim(SimConfig(
             n_slots=n_slots, n_agents=self.A, n_npcs=task.n_npcs, physics_hz=o.physics_hz, policy_hz=policy_hz,
             level=o.action_level, model=o.model, sensor_preset=o.sensor_noise, obstacles=task.obstacles(),
-            slot_spacing_m=spacing, max_speed_m_s=o.max_speed_m_s, max_climb_m_s=o.max_climb_m_s, seed=seed))
+            slot_spacing_m=spacing, max_speed_m_s=o.max_speed_m_s, max_climb_m_s=o.max_climb_m_s, seed=seed,
+            range_finders=task.reads_ranges or task.obs_config().n_ranges > 0))
         self.dt = 1.0 / policy_hz
         self.max_steps = int(round(o.episode_s * policy_hz))
         cfg = task.obs_config()

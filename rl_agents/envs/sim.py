@@ -59,6 +59,8 @@ class SimConfig:
     max_yaw_rate_rad_s: float = math.radians(90.0)
     max_thrust_ratio: float = 2.0            # attitude level: action +1 = this thrust / weight
     seed: int = 0
+    range_finders: bool = True               # False: no ray casts, readings at max range (tasks that never
+    #                                          read them: 13 % of a `goto` step)
 
     def __post_init__(self) -> None:
         if self.level not in ACTION_LEVELS:
@@ -93,6 +95,7 @@ class PackedSim:
         self.swarm = SimSwarm(self.N, scenario, self.model, c.seed, c.physics_hz, c.effects, c.sensor_preset,
                               params=params, mode_hz=c.policy_hz)
         self.world, self.fc = self.swarm.world, self.swarm.fc
+        self.world.range_finders = c.range_finders
         self.rng = np.random.default_rng([c.seed, 7])
         self.motor_noise = np.zeros(self.E)           # 1-sigma multiplicative noise on motor commands, per slot
         self.active = np.zeros(self.N, dtype=bool)    # flying in its slot (not parked)

@@ -164,6 +164,9 @@ class Task(Generic[OptionsT]):
     hold_s: ClassVar[float] = 0.0                          # at-goal time before an agent counts as done
     goal_radius_m: float = 0.1                             # "at its goal" within this (goal tasks)
     n_npcs: ClassVar[int] = 0
+    # the task reads the range finders outside its observation (its reward or features); otherwise the env
+    # casts rays only when the observation has ranges
+    reads_ranges: ClassVar[bool] = False
     # the critic's input: "global" (the core's global state) or "agents" (per agent row: its observation and
     # alive flag, for the size-independent `PooledCritic`; MAPPOConfig.critic = "pooled")
     critic_state: ClassVar[str] = "global"

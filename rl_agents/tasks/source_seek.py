@@ -90,6 +90,7 @@ class SourceSeek(ReachTask[SourceSeekOptions]):
     name = "source_seek"
     Options = SourceSeekOptions
     Features = SourceSeekFeatures
+    reads_ranges = True            # its reward and extras read the range finders
     preset = TrainingPreset(task={"physics_hz": 120.0},
                             config={"rollout_steps": 64, "num_minibatches": 4, "epochs": 5, "lr_actor": 5e-4,
                                     "lr_critic": 5e-4, "ent_coef_start": 0.003, "gamma": 0.99,
