@@ -34,8 +34,11 @@ def default_task(vehicles: int) -> str:
 
 
 def default_speedup(vehicles: int) -> float:
-    """4x up to 8 vehicles, then 32 / vehicles (at least 1): the ground station's telemetry budget."""
-    return 4.0 if vehicles <= 8 else max(1.0, 32.0 / vehicles)
+    """4x up to 4 vehicles, then 16 / vehicles (at least 1): the ground station's telemetry budget. With its MCAP
+    log it decodes about 340 messages per vehicle per sim second in one Python process; 16 vehicles at 2x (32
+    vehicle-x) left it seconds behind on a quiet machine, where the sim really runs at 2x (every vehicle but one
+    stale, the swarm holding), and 16 at 1x flew to success with no stale hold."""
+    return 4.0 if vehicles <= 4 else max(1.0, 16.0 / vehicles)
 
 
 class DemoError(Exception):
@@ -52,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one for --task)")
     p.add_argument("--baseline", action="store_true", help="fly the scripted potential-field baseline instead")
     p.add_argument("--speedup", type=float, default=None,
-                   help="sim speed; 1 = real time, to watch in QGC (default 4, and 32 / vehicles above 8: the ground "
+                   help="sim speed; 1 = real time, to watch in QGC (default 4, and 16 / vehicles above 4: the ground "
                         "station decodes and logs every vehicle's telemetry in one Python process)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--udp-base", type=int, default=14650, help="GCS ports of the vehicles (+10 each)")
