@@ -117,6 +117,7 @@ class Planner:
         self._pos_all = np.zeros((len(vehicles) + len(self.others), 3))
         self._vel_all = np.zeros_like(self._pos_all)
         self._alive_all = np.ones(len(self._pos_all), dtype=bool)
+        self._age_all = np.zeros(len(self._pos_all))    # sim seconds since each vehicle's position sample
         self._next_goal_event = -np.inf
 
     # ---- one tick -------------------------------------------------------------------------------
@@ -142,6 +143,7 @@ class Planner:
         pos_clean = np.where(np.isfinite(pos), pos, 0.0)
         vel_clean = np.where(np.isfinite(vel), vel, 0.0)
         self._pos_all, self._vel_all, self._alive_all = pos_clean, vel_clean, alive
+        self._age_all = np.array([now - v.state.position_sim_s for v in seen])
         ranges = extra = None
         if self.uses_ranges:
             raw = np.array([v.state.ranges_m for v in self.vehicles])
@@ -201,7 +203,6 @@ class Planner:
         pos_all = np.concatenate([pos, self._pos_all[n:]]) if self.others else pos
         vel_all = np.concatenate([vel, self._vel_all[n:]]) if self.others else vel
         seen = self.vehicles + self.others
-        now: float | None = None
         for j in range(len(seen)):
             if j == i or seen[j].sysid in self.failed or not self._alive_all[j]:
                 continue
@@ -210,8 +211,7 @@ class Planner:
             if d < 1e-6:
                 continue
             u = rel / d
-            now = self.sim_now() if now is None else now
-            age_s = now - min(seen[i].state.position_sim_s, seen[j].state.position_sim_s)
+            age_s = float(max(self._age_all[i], self._age_all[j]))
             if d < s.guard_distance_m or self._on_collision_course(rel, vel_all[j] - vel[i], age_s, j < n):
                 closing = float(out @ u)
                 if closing > 0:

@@ -91,10 +91,6 @@ def _start_sim(args: argparse.Namespace) -> subprocess.Popen:
     return proc
 
 
-def _stop_sim(proc: subprocess.Popen) -> None:
-    stop_process(proc, grace_s=15)
-
-
 def run(args: argparse.Namespace) -> int:
     if args.vehicles < 2:
         raise UserError("--vehicles must be at least 2 for a cooperative task")
@@ -121,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             with GroundStation(sitl_urls(args.vehicles, args.udp_base), log_path, meta, live=view) as gs:
                 result, landed = fly_swap(gs, policy, args.seed, args.timeout)
         finally:
-            _stop_sim(sim)
+            stop_process(sim, grace_s=15)
     wall = time.monotonic() - t0
     summary = info(log_path)
     plot(log_path, png_path)

@@ -50,15 +50,15 @@ class SwarmCore:
         self.task = task = task_cls(o, n_slots)
         self.E, self.A, self.V = n_slots, task.A, task.V
         lo, hi = task.arena()
+        cfg = task.obs_config()
         spacing = float(np.max(hi - lo)) + 30.0
         self.sim = PackedSim(SimConfig(
             n_slots=n_slots, n_agents=self.A, n_npcs=task.n_npcs, physics_hz=o.physics_hz, policy_hz=policy_hz,
             level=o.action_level, model=o.model, sensor_preset=o.sensor_noise, obstacles=task.obstacles(),
             slot_spacing_m=spacing, max_speed_m_s=o.max_speed_m_s, max_climb_m_s=o.max_climb_m_s, seed=seed,
-            range_finders=task.reads_ranges or task.obs_config().n_ranges > 0))
+            range_finders=task.reads_ranges or cfg.n_ranges > 0))
         self.dt = 1.0 / policy_hz
         self.max_steps = int(round(o.episode_s * policy_hz))
-        cfg = task.obs_config()
         if o.action_level != "velocity":
             cfg = dataclasses.replace(cfg, attitude=True, body_rates=True)
         self.obs_spec = ObservationSpec.from_config(cfg)
