@@ -4,7 +4,8 @@ Runs ``swarm eval swarm_goto`` (`rl_agents.evaluation.evaluate_checkpoint`, dete
 potential field on the same episodes) for N = 2, 4, 8, 16 and 32 in the open arena, N = 8 in the obstacle course
 and N = 4 with goals drifting at 0.5 m/s, each from a seed training never used (training resets from seed 0).
 Prints each report, then one table of the goals with the ratios (time to goal and setpoint jerk against the
-baseline), and writes ``rl_agents/policies/eval/swarm_goto_<label>.eval.json``.
+baseline), and writes ``rl_agents/policies/eval/swarm_goto_<label>.eval.json``. The task's ``safety_guard`` is on
+(its default); ``--option safety_guard=false --out-dir DIR`` scores the bare policy.
 """
 
 from __future__ import annotations
@@ -39,7 +40,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7000)
     ap.add_argument("--only", nargs="*", default=None, help="labels to run (default: all)")
     ap.add_argument("--out-dir", default=str(POLICIES / "eval"))
+    ap.add_argument("--option", action="append", default=[], metavar="K=V",
+                    help="a task option for every run, e.g. safety_guard=false (the policy without the guard)")
     args = ap.parse_args()
+    extra = dict(kv.split("=", 1) for kv in args.option)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -47,7 +51,7 @@ def main() -> None:
         if args.only and label not in args.only:
             continue
         rep = evaluate_checkpoint("swarm_goto", args.checkpoint, episodes=args.episodes, seed=args.seed + k,
-                                  agents=n, options=opts)
+                                  agents=n, options={**opts, **extra})
         print(f"== {label}\n{format_table(rep)}\n", flush=True)
         (out / f"swarm_goto_{label}.eval.json").write_text(json.dumps(_jsonable(rep), indent=2) + "\n")
         p, b = rep["policy"], rep["baseline"]

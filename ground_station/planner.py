@@ -3,8 +3,9 @@
 At every control tick (the policy's rate, on the vehicles' sim clock) it reads each vehicle's latest
 `VehicleState`, builds every agent's observation with the same function the training environment uses
 (`rl_agents.observations.build_observations`), runs the actor, and streams velocity setpoints. Between
-policy and link sits a safety layer: stale telemetry makes that vehicle hold, a separation guard and a
-geofence clamp override actions (counted and logged), and NaN or out-of-range actions never reach the wire.
+policy and link sits a safety layer: stale telemetry makes that vehicle hold; the safety guard the training env
+flies (`rl_agents.runtime.safety`: separation, the map's obstacles, the geofence) changes commands (counted and
+logged), and NaN or out-of-range actions never reach the wire.
 
 Policies that see range finders get them from DISTANCE_SENSOR (asked for at 20 Hz; a vehicle without fresh
 readings holds), and task-specific features and setpoint headings (source_seek's ``yaw_to_travel``) come from
@@ -32,6 +33,7 @@ from rl_agents.runtime.features import StepContext, TaskFeatures
 from rl_agents.runtime.meta import PolicyError
 from rl_agents.runtime.observations import OBSTACLE_COLS, build_observations, obstacle_array
 from rl_agents.runtime.policy import Policy
+from rl_agents.runtime.safety import GuardConfig, guard_velocities
 from rl_agents.runtime.tasks import task_features
 
 RANGE_RATE_HZ = 20.0     # DISTANCE_SENSOR rate asked for when the policy sees range finders (the sim's rate)
@@ -45,11 +47,10 @@ class SafetyConfig:
     stale_after_s: float = 0.5          # sim seconds without a position sample: that vehicle holds
     lost_after_s: float = 3.0           # sim seconds without a position sample: that vehicle has failed ...
     lost_after_wall_s: float = 1.0      # ... if none arrived in this many wall seconds either
-    guard_distance_m: float = 0.3       # closer than this (plus braking distance) to another vehicle: no closing
-    brake_accel_m_s2: float = 2.0       # the vehicles' horizontal braking (WPNAV_ACCEL)
-    latency_s: float = 0.2              # telemetry age + one planner tick (the measured age is added to it)
-    response_s: float = 0.3             # a stop command to the vehicle braking: measured, a vehicle at 1 m/s told
-    #                                     to stop covers 0.55 m (0.3 s at speed, then 2 m/s^2)
+    latency_s: float = 0.2              # telemetry age + one planner tick (each position's measured age is added)
+    # separation, obstacle and geofence guard: the one the training env flies (`rl_agents.runtime.safety`);
+    # the geofence is the user's, so no margin inside it
+    guard: GuardConfig = field(default_factory=lambda: GuardConfig(fence_margin_m=0.0))
     fence_lo_m: tuple[float, float, float] = (-20.0, -20.0, 0.3)
     fence_hi_m: tuple[float, float, float] = (20.0, 20.0, 6.0)
     altitude_gain: float = 1.0          # fixed-altitude tasks: vz = gain * (altitude - z)
@@ -97,7 +98,8 @@ class Planner:
         self.on_failure = on_failure
         self.act = act_fn or policy.act
         self.meta = policy.meta
-        self.overrides: dict[str, int] = {"stale_hold": 0, "separation": 0, "fence": 0, "bad_action": 0}
+        self.overrides: dict[str, int] = {"stale_hold": 0, "separation": 0, "obstacle": 0, "fence": 0,
+                                          "bad_action": 0}
         self.failed: dict[int, str] = {}
         self.min_sep = np.inf
         fields = {name for name, _ in policy.spec.fields}
@@ -178,81 +180,29 @@ class Planner:
                            actions=np.zeros((1, n, self.policy.act_dim)),
                            ranges=np.zeros((1, n, 6)) if ranges is None else ranges[None])
 
-    def _on_collision_course(self, rel: np.ndarray, rel_vel: np.ndarray, age_s: float, both_brake: bool) -> bool:
-        """Closest approach (constant velocities) nearer than the guard distance, and close enough in distance
-        that the pair must start braking now to stop short of it: the distance they close while this tick's
-        command reaches them (latency + `age_s` of the older position + the vehicles' response) and while braking
-        (both, or only this one when the other is not flown), plus the guard distance."""
-        s = self.safety
-        w2 = float(rel_vel @ rel_vel)
-        if w2 < 1e-6:
-            return False
-        t_cpa = -float(rel @ rel_vel) / w2
-        if t_cpa <= 0.0 or float(np.linalg.norm(rel + rel_vel * t_cpa)) >= s.guard_distance_m:
-            return False
-        w = float(np.sqrt(w2))
-        delay_s = s.latency_s + max(age_s, 0.0) + s.response_s
-        braking_m = w2 / ((4.0 if both_brake else 2.0) * s.brake_accel_m_s2)
-        return t_cpa * w < w * delay_s + braking_m + s.guard_distance_m
-
-    def safe_velocity(self, i: int, v_cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
-        """Separation guard and geofence clamp on vehicle i's velocity command."""
-        s, sysid = self.safety, self.vehicles[i].sysid
-        out = v_cmd.copy()
-        n = len(self.vehicles)
-        pos_all = np.concatenate([pos, self._pos_all[n:]]) if self.others else pos
-        vel_all = np.concatenate([vel, self._vel_all[n:]]) if self.others else vel
+    def safe_velocities(self, cmd: np.ndarray, flying: np.ndarray) -> np.ndarray:
+        """The flown vehicles' commands (n, 3) through the safety guard (`rl_agents.runtime.safety`): separation
+        from every live vehicle (the others do not give way), the map's obstacles, the geofence; each change is
+        counted and logged. `flying` (n,) bool: the vehicles commanded this tick (the rest hold)."""
+        s, n = self.safety, len(self.vehicles)
+        g = guard_velocities(cmd[None], self._pos_all[None], self._vel_all[None], self._alive_all[None],
+                             max_speed_m_s=self.meta.max_speed_m_s, max_climb_m_s=self.meta.max_climb_m_s,
+                             latency_s=s.latency_s, age_s=self._age_all[None],
+                             obstacles=self.obstacle_rows[None] if len(self.obstacle_rows) else None,
+                             arena=(np.asarray(s.fence_lo_m), np.asarray(s.fence_hi_m)), config=s.guard)
         seen = self.vehicles + self.others
-        for j in range(len(seen)):
-            if j == i or seen[j].sysid in self.failed or not self._alive_all[j]:
-                continue
-            rel = pos_all[j] - pos[i]
-            d = float(np.linalg.norm(rel))
-            if d < 1e-6:
-                continue
-            u = rel / d
-            age_s = float(max(self._age_all[i], self._age_all[j]))
-            if d < s.guard_distance_m or self._on_collision_course(rel, vel_all[j] - vel[i], age_s, j < n):
-                closing = float(out @ u)
-                if closing > 0:
-                    out = out - closing * u - 0.3 * u         # stop closing, and ease apart
-                    self._count("separation", sysid, {"other": seen[j].sysid, "distance_m": d})
-                if j >= n:
-                    out = self._off_the_path(out, pos[i] - pos_all[j], vel_all[j], sysid, seen[j].sysid, d)
-        vmax, vz_max = self.meta.max_speed_m_s, self.meta.max_climb_m_s
-        h = float(np.linalg.norm(out[:2]))
-        if h > vmax:                                        # the same limits the autopilot applies in training
-            out[:2] *= vmax / h
-        out[2] = float(np.clip(out[2], -vz_max, vz_max))
-        lo, hi = np.asarray(s.fence_lo_m), np.asarray(s.fence_hi_m)
-        # where the vehicle would stop if it braked after the latency: the fence stops motion that would end
-        # beyond it (1 s of travel, as before, kept the policies' dives to pass each other 0.5 m too high)
-        ahead = pos[i] + out * s.latency_s + np.sign(out) * out * out / (2 * s.brake_accel_m_s2)
-        outside = ((ahead < lo) & (out < 0)) | ((ahead > hi) & (out > 0))
-        if outside.any():
-            out[outside] = 0.0
-            self._count("fence", sysid, {"axes": np.flatnonzero(outside).tolist()})
-        return out
-
-    def _off_the_path(self, out: np.ndarray, away: np.ndarray, other_vel: np.ndarray, sysid: int, other: int,
-                      d: float) -> np.ndarray:
-        """A vehicle the planner does not fly (a leader on its own mission) will not give way: move off its
-        path, sideways to its horizontal velocity at full speed (a follower on a leader's track only eased
-        apart at 0.3 m/s and came within 0.19 m)."""
-        v = np.array([other_vel[0], other_vel[1], 0.0])
-        speed = float(np.linalg.norm(v))
-        if speed < 0.2:
-            return out
-        side = np.array([away[0], away[1], 0.0])
-        side -= (side @ v) / (speed * speed) * v
-        norm = float(np.linalg.norm(side))
-        side = side / norm if norm > 1e-3 else np.array([-v[1], v[0], 0.0]) / speed
-        along = float(out @ side)
-        vmax = self.meta.max_speed_m_s
-        if along < vmax:
-            out = out + (vmax - along) * side
-            self._count("separation", sysid, {"other": other, "distance_m": d, "off_path": True})
-        return out
+        d = np.linalg.norm(self._pos_all[:n, None] - self._pos_all[None], axis=-1)
+        d = np.where(self._alive_all[None] & ~np.eye(n, len(seen), dtype=bool), d, np.inf)
+        for i in np.flatnonzero(flying):
+            sysid = self.vehicles[i].sysid
+            if g.separation[0, i]:
+                j = int(np.argmin(d[i]))
+                self._count("separation", sysid, {"other": seen[j].sysid, "distance_m": float(d[i, j])})
+            if g.obstacle[0, i]:
+                self._count("obstacle", sysid, {})
+            if g.fence[0, i]:
+                self._count("fence", sysid, {})
+        return g.vel[0]
 
     def update_goals(self) -> None:
         """This tick's goals and goal velocities from the goal source (logged at 2 Hz when they move)."""
@@ -281,8 +231,7 @@ class Planner:
             p = self._pos_all[idx]
             d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(idx)) * 1e9
             self.min_sep = min(self.min_sep, float(d.min()))
-        safe = np.zeros_like(cmd)
-        flying = []
+        flying = np.zeros(len(self.vehicles), dtype=bool)
         for i, v in enumerate(self.vehicles):
             if v.sysid in self.failed:
                 continue
@@ -292,10 +241,10 @@ class Planner:
                 self._count("stale_hold", v.sysid, {"age_s": self.sim_now() - v.state.position_sim_s})
                 v.send_velocity([0.0, 0.0, 0.0])
                 continue
-            safe[i] = self.safe_velocity(i, cmd[i], pos, vel)
-            flying.append(i)
+            flying[i] = True
+        safe = self.safe_velocities(cmd, flying)
         yaw = self.features.velocity_yaw(self._ctx, safe[None])
-        for i in flying:
+        for i in np.flatnonzero(flying):
             v = self.vehicles[i]
             heading = None if yaw is None else float(yaw[0, i])
             if heading is None:

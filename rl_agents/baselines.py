@@ -263,6 +263,8 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     jerk = [e["setpoint_jerk"] for e in episodes if math.isfinite(e.get("setpoint_jerk", math.nan))]
     if jerk:   # mean |change of the velocity setpoint| per policy tick (m/s), velocity-level tasks
         out["setpoint_jerk"] = float(np.mean(jerk))
+    if any(e.get("guard_steps", 0) for e in episodes):   # agent-steps whose command the safety guard changed
+        out["guard_steps_per_episode"] = float(np.mean([e.get("guard_steps", 0) for e in episodes]))
     if "tracking_error_m" in episodes[0]:
         out["tracking_error_m"] = float(np.mean([e["tracking_error_m"] for e in episodes]))
     return out

@@ -23,6 +23,7 @@ METRICS = (("success_rate", "success rate", "{:.3f}"), ("collision_episodes", "e
            ("min_separation_m", "min separation (m)", "{:.3f}"), ("mean_min_separation_m", "mean min sep. (m)",
                                                                   "{:.3f}"),
            ("time_to_goal_s", "time to goal (s)", "{:.2f}"), ("setpoint_jerk", "setpoint jerk (m/s/tick)", "{:.3f}"),
+           ("guard_steps_per_episode", "guard changes / episode", "{:.1f}"),
            ("mean_return", "mean return", "{:.2f}"),
            ("tracking_error_m", "tracking error (m)", "{:.3f}"), ("wall_time_s", "eval wall time (s)", "{:.1f}"))
 

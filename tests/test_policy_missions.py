@@ -326,20 +326,31 @@ def test_follow_offsets_spread_followers_around_the_offset() -> None:
     assert given.tolist() == [[0, 1, 0], [1, 0, 0]]
 
 
-def test_fence_stops_only_motion_that_would_end_beyond_it() -> None:
-    """The planner's geofence (floor 0.3 m) looks ahead by the stopping distance: latency + v^2 / 2a."""
+def test_fence_limits_the_speed_toward_it_to_what_stops_short_of_it() -> None:
+    """The planner's geofence (floor 0.3 m) goes through the shared safety guard: far above it a descent is
+    untouched, near it the descent is slowed to what stops at the floor after latency + response, below it the
+    vehicle climbs back."""
     from types import SimpleNamespace
 
     from ground_station.planner import Planner
     from rl_agents.policy import load_policy
+    from rl_agents.runtime.safety import approach_speed
 
     policy = load_policy(CHECKPOINT)
     planner = Planner(None, [SimpleNamespace(sysid=1)], policy, np.zeros((1, 3)))   # type: ignore[arg-type]
     planner.gs = SimpleNamespace(event=lambda *a, **k: None)
-    down = np.array([0.0, 0.0, -0.8])                  # stops 0.8 * 0.2 + 0.64 / 4 = 0.32 m lower
-    assert planner.safe_velocity(0, down, np.array([[0.0, 0.0, 0.7]]), np.zeros((1, 3)))[2] == -0.8
-    assert planner.safe_velocity(0, down, np.array([[0.0, 0.0, 0.55]]), np.zeros((1, 3)))[2] == 0.0
-    assert planner.overrides["fence"] == 1
+    s = planner.safety
+    down = np.array([[0.0, 0.0, -0.8]])
+    flying = np.ones(1, dtype=bool)
+
+    def at(z: float) -> float:
+        planner._pos_all = np.array([[0.0, 0.0, z]])
+        return float(planner.safe_velocities(down, flying)[0, 2])
+    assert at(2.0) == -0.8
+    assert at(0.7) == pytest.approx(-float(approach_speed(np.array(0.4), s.latency_s + s.guard.response_s,
+                                                          s.guard.climb_brake_m_s2)))
+    assert at(0.25) == pytest.approx(s.guard.ease_m_s)
+    assert planner.overrides["fence"] == 2
 
 
 def test_a_vehicle_whose_late_positions_keep_arriving_is_held_not_lost() -> None:
@@ -398,7 +409,8 @@ def test_a_vehicle_on_a_leaders_path_moves_off_it() -> None:
     planner._pos_all = np.array([pos[0], [-1.0, 0.0, 1.5]])
     planner._vel_all = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
     planner._alive_all = np.ones(2, dtype=bool)
-    out = planner.safe_velocity(0, np.array([-0.5, 0.0, 0.0]), pos, np.zeros((1, 3)))
+    planner._age_all = np.zeros(2)
+    out = planner.safe_velocities(np.array([[-0.5, 0.0, 0.0]]), np.ones(1, dtype=bool))[0]
     assert out[0] >= 0.0                               # no longer closing on the leader
     assert out[1] > 0.5                                # off the track, on the side it already is
-    assert planner.overrides["separation"] >= 2
+    assert planner.overrides["separation"] == 1

@@ -31,6 +31,7 @@ import numpy as np
 from rl_agents.envs.sim import PackedSim, SimConfig
 from rl_agents.errors import OptionError
 from rl_agents.runtime.observations import ObservationSpec, build_observations
+from rl_agents.runtime.safety import guard_velocities
 from rl_agents.tasks.base import LEVEL_POLICY_HZ, REFERENCE_DT, SENSOR_NOISE, StepContext, Task, TaskOptions
 from sitl.world import MAX_VEHICLES
 
@@ -84,8 +85,9 @@ class SwarmCore:
         self.time_to_goal = np.full(e, np.nan)
         self.jerk_sum = np.zeros(e)                 # velocity level: sum over live agents and steps of |dv setpoint|
         self.jerk_n = np.zeros(e)
+        self.guard_steps = np.zeros(e, dtype=np.int64)   # agent-steps whose command the safety guard changed
+        self._last_setpoint = np.zeros((e, a, 3))
         self._ctx: StepContext | None = None
-        self._last_actions = np.zeros((e, a, self.act_dim))
         self.sim.motor_noise[:] = o.motor_noise
         if o.wind_m_s > 0 or o.gust_m_s > 0:
             ang = np.random.default_rng([seed, 11]).uniform(-math.pi, math.pi)
@@ -141,7 +143,8 @@ class SwarmCore:
             self.collisions[e] = self.out_of_bounds[e] = self.flips[e] = 0
             self.time_to_goal[e] = np.nan
             self.jerk_sum[e] = self.jerk_n[e] = 0.0
-            self._last_actions[e] = 0.0
+            self.guard_steps[e] = 0
+            self._last_setpoint[e] = 0.0
         sim.refresh()
         self._ctx = self._context(np.zeros((self.E, self.A, self.act_dim)))
 
@@ -165,7 +168,6 @@ class SwarmCore:
         o, task, sim = self.o, self.task, self.sim
         a = np.clip(np.nan_to_num(np.asarray(actions, dtype=float).reshape(self.E, self.A, self.act_dim)), -1, 1)
         a = a * self.alive[..., None]
-        self._track_jerk(a)
         self._command(a)
         events = sim.run()
         self.t += self.dt
@@ -214,19 +216,17 @@ class SwarmCore:
         rewards = np.where(alive_before, rewards, 0.0).astype(np.float32)
         self.ep_return += rewards
         self._ctx = ctx
-        self._last_actions = a
         infos: list[dict[str, Any]] = [{} for _ in range(self.E)]
         for e in np.flatnonzero(done):
             infos[e] = {"episode": self._episode(int(e), bool(success[e]))}
         obs, state, alive = self.observe()
         return obs, state, rewards, terminated, truncated, alive, infos
 
-    def _track_jerk(self, a: np.ndarray) -> None:
-        """Accumulate |change of the velocity setpoint| (m/s) per policy step of live agents, from the second step."""
-        if self.o.action_level != "velocity":
-            return
-        scale = np.array([self.o.max_speed_m_s, self.o.max_speed_m_s, self.o.max_climb_m_s])[:self.task.dims]
-        step = np.linalg.norm((a - self._last_actions) * scale, axis=-1)
+    def _track_jerk(self, setpoint: np.ndarray) -> None:
+        """Accumulate |change of the flown velocity setpoint| (m/s, after the safety guard) per policy step of live
+        agents, from the second step."""
+        step = np.linalg.norm(setpoint - self._last_setpoint, axis=-1)
+        self._last_setpoint = setpoint.copy()
         counted = self.alive & (self.steps > 0)[:, None]
         self.jerk_sum += np.where(counted, step, 0.0).sum(1)
         self.jerk_n += counted.sum(1)
@@ -239,6 +239,9 @@ class SwarmCore:
             vel[:, :self.A, :task.dims] = a * scale
             if task.n_npcs and self._ctx is not None:
                 vel[:, self.A:] = task.npc_velocity(self._ctx)
+            if o.safety_guard and self._ctx is not None:
+                vel[:, :self.A] = self._guard(vel)
+            self._track_jerk(vel[:, :self.A])
             sim.command_velocity(vel, yaw=task.velocity_yaw(self._ctx, vel))
         elif o.action_level == "attitude":
             tilt, yaw_rate, tmax = sim.cfg.max_tilt_rad, sim.cfg.max_yaw_rate_rad_s, sim.cfg.max_thrust_ratio
@@ -247,6 +250,19 @@ class SwarmCore:
         else:
             h = self.hover_nominal
             sim.command_motors(np.where(a >= 0, h + a * (1.0 - h), h * (1.0 + a)))
+
+    def _guard(self, vel: np.ndarray) -> np.ndarray:
+        """The agents' velocity commands through the safety guard the planner applies over MAVLink
+        (`rl_agents.runtime.safety`), from the true state; counts the steps it changed a command."""
+        ctx, o = self._ctx, self.o
+        assert ctx is not None
+        alive = np.concatenate([self.alive, np.ones((self.E, self.V - self.A), dtype=bool)], axis=1)
+        rows = self.task.obstacle_rows
+        g = guard_velocities(vel[:, :self.A], ctx.pos, ctx.vel, alive, max_speed_m_s=o.max_speed_m_s,
+                             max_climb_m_s=o.max_climb_m_s, latency_s=self.dt,
+                             obstacles=rows if rows.shape[1] else None, arena=(self.arena_lo, self.arena_hi))
+        self.guard_steps += (g.separation | g.obstacle | g.fence).sum(1)
+        return g.vel
 
     def _context(self, actions: np.ndarray) -> StepContext:
         sim = self.sim
@@ -276,6 +292,7 @@ class SwarmCore:
             "min_separation_m": float(self.sim.min_sep[e]), "time_to_goal_s": float(self.time_to_goal[e]),
             "duration_s": float(self.t[e]),
             "setpoint_jerk": float(self.jerk_sum[e] / self.jerk_n[e]) if self.jerk_n[e] else math.nan,
+            "guard_steps": int(self.guard_steps[e]),
             **self.task.episode_metrics(e),
         }
 

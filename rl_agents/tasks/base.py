@@ -75,6 +75,7 @@ class TaskOptions:
     collision_penalty: float = 5.0
     proximity_penalty: float = 0.1
     success_bonus: float = 5.0
+    safety_guard: bool = False            # velocity level: commands pass the planner's safety guard (runtime.safety)
 
     def replace(self, **changes: Any) -> TaskOptions:
         return dataclasses.replace(self, **changes)

@@ -77,6 +77,7 @@ class SwarmGotoOptions(TaskOptions):
     separation_margin_m: float = 0.05
     obstacle_penalty: float = 0.0         # per step, ramping up as the nearest obstacle surface comes within ...
     obstacle_safe_m: float = 0.4          # ... this distance (full at 0.1 m)
+    safety_guard: bool = True             # fly through the planner's safety guard, in training and evaluation
 
 
 ARENA_Z_M = (0.2, 4.0)      # open arenas: out below / above these altitudes

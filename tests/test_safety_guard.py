@@ -1,0 +1,108 @@
+"""The safety guard between policy and autopilot (rl_agents.runtime.safety), alone and in the env."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rl_agents.runtime.observations import OBSTACLE_CYLINDER
+from rl_agents.runtime.safety import GuardConfig, approach_speed, guard_velocities
+
+LIMITS = {"max_speed_m_s": 1.0, "max_climb_m_s": 1.0, "latency_s": 0.1}
+
+
+def guard(cmd, pos, vel, alive=None, **kw):
+    cmd, pos, vel = (np.asarray(x, dtype=float)[None] for x in (cmd, pos, vel))
+    alive = np.ones(pos.shape[:2], dtype=bool) if alive is None else np.asarray(alive)[None]
+    return guard_velocities(cmd, pos, vel, alive, **{**LIMITS, **kw})
+
+
+def test_vehicles_closing_head_on_stop_closing_and_far_ones_fly_on() -> None:
+    pos = [[0.0, 0.0, 1.0], [1.2, 0.0, 1.0]]
+    vel = [[0.8, 0.0, 0.0], [-0.8, 0.0, 0.0]]
+    g = guard([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], pos, vel)
+    assert g.vel[0, 0, 0] < 0.0 and g.vel[0, 1, 0] > 0.0          # both stop closing, and ease apart
+    assert g.separation.all()
+    far = guard([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], [[0.0, 0.0, 1.0], [6.0, 0.0, 1.0]], vel)
+    assert np.allclose(far.vel[0], [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]) and not far.separation.any()
+
+
+def test_vehicles_passing_wide_of_each_other_are_left_alone() -> None:
+    pos = [[0.0, 0.0, 1.0], [1.2, 1.0, 1.0]]                        # miss by 1 m
+    vel = [[0.8, 0.0, 0.0], [-0.8, 0.0, 0.0]]
+    g = guard([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], pos, vel)
+    assert np.allclose(g.vel[0, :, 0], [1.0, -1.0]) and not g.separation.any()
+
+
+def test_a_dead_vehicle_is_not_guarded_against() -> None:
+    pos = [[0.0, 0.0, 1.0], [0.2, 0.0, 1.0]]
+    g = guard([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], pos, np.zeros((2, 3)), alive=[True, False])
+    assert g.vel[0, 0, 0] == 1.0 and not g.separation.any()
+
+
+def test_a_vehicle_that_does_not_give_way_is_avoided_sideways() -> None:
+    """Vehicle 1 is seen but not flown (a leader on its own mission): the flown one moves off its path."""
+    pos = np.array([[[0.0, 0.1, 1.5], [-0.8, 0.0, 1.5]]])       # 0.1 m off its track, 0.8 m ahead
+    vel = np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]])
+    g = guard_velocities(np.array([[[-0.5, 0.0, 0.0]]]), pos, vel, np.ones((1, 2), dtype=bool), **LIMITS)
+    assert g.vel[0, 0, 0] >= 0.0 and g.vel[0, 0, 1] > 0.5 and g.separation[0, 0]
+
+
+def test_approach_speed_stops_exactly_at_the_surface() -> None:
+    gap, delay, brake = np.array([0.0, 0.1, 0.4, 2.0]), 0.4, 2.0
+    v = approach_speed(gap, delay, brake)
+    assert v[0] == 0.0 and np.all(np.diff(v) > 0)
+    assert np.allclose(v * delay + v * v / (2 * brake), gap)
+
+
+def test_obstacle_ahead_slows_the_approach_and_keeps_the_sliding_part() -> None:
+    rows = np.array([[[OBSTACLE_CYLINDER, 0.0, 0.0, 2.0, 0.4, 0.4, 2.0]]])
+    cfg = GuardConfig()
+    delay = LIMITS["latency_s"] + cfg.response_s
+    for x in (-2.0, -1.0, -0.8):
+        g = guard([[0.6, 0.6, 0.0]], [[x, 0.0, 1.5]], [[0.5, 0.0, 0.0]], obstacles=rows)
+        gap = -x - 0.4 - cfg.obstacle_guard_m
+        assert g.vel[0, 0, 0] == pytest.approx(min(0.6, float(approach_speed(np.array(gap), delay, 2.0))))
+        assert g.vel[0, 0, 1] == pytest.approx(0.6)                 # along the surface: untouched
+        assert g.obstacle[0, 0] == (g.vel[0, 0, 0] < 0.6)
+    inside = guard([[0.6, 0.0, 0.0]], [[-0.55, 0.0, 1.5]], [[0.0, 0.0, 0.0]], obstacles=rows)
+    assert inside.vel[0, 0, 0] == pytest.approx(-cfg.ease_m_s)      # within the guard: eases away
+
+
+def test_fence_limits_motion_toward_the_arena_walls_and_brings_vehicles_back_in() -> None:
+    arena = (np.array([-3.0, -3.0, 0.2]), np.array([3.0, 3.0, 4.0]))
+    cfg = GuardConfig()
+    delay = LIMITS["latency_s"] + cfg.response_s
+    near = guard([[1.0, 0.0, -1.0]], [[2.7, 0.0, 0.6]], [[0.0, 0.0, 0.0]], arena=arena)
+    assert near.vel[0, 0, 0] == pytest.approx(float(approach_speed(np.array(0.15), delay, cfg.brake_accel_m_s2)))
+    assert near.vel[0, 0, 2] == pytest.approx(-float(approach_speed(np.array(0.25), delay, cfg.climb_brake_m_s2)))
+    assert near.fence[0, 0]
+    beyond = guard([[1.0, -1.0, -1.0]], [[2.9, 0.0, 0.3]], [[0.0, 0.0, 0.0]], arena=arena)   # past the margin
+    assert beyond.vel[0, 0, 0] == pytest.approx(-cfg.ease_m_s) and beyond.vel[0, 0, 2] == pytest.approx(cfg.ease_m_s)
+    assert beyond.vel[0, 0, 1] == pytest.approx(-1.0 / np.sqrt(2))    # the horizontal norm clip only
+    free = guard([[-0.5, 0.0, 0.5]], [[2.0, 0.0, 1.0]], [[0.0, 0.0, 0.0]], arena=arena)
+    assert np.allclose(free.vel[0, 0], [-0.5, 0.0, 0.5]) and not free.fence.any()
+
+
+@pytest.mark.parametrize("guarded", [False, True])
+def test_the_env_flies_its_commands_through_the_guard(guarded: bool) -> None:
+    """Eight vehicles in the obstacle course all told to fly east at full speed: without the guard some hit
+    a pillar or leave the arena; with it none does."""
+    from rl_agents.registry import make_vec_env
+    env = make_vec_env("swarm_goto", num_envs=2, seed=3, n_agents=8, scenario="obstacle_course", episode_s=9.0,
+                       physics_hz=120.0, safety_guard=guarded)
+    try:
+        obs, _, _ = env.reset(3)
+        east = np.zeros(obs.shape[:-1] + (3,))
+        east[..., 0] = 1.0
+        episodes = []
+        while len(episodes) < 2:
+            obs, _, _, dones, _, _, infos = env.step(east)
+            episodes += [infos[e]["episode"] for e in np.flatnonzero(dones)]
+    finally:
+        env.close()
+    lost = sum(ep["collisions"] + ep["out_of_bounds"] for ep in episodes)
+    if guarded:
+        assert lost == 0 and all(ep["guard_steps"] > 0 for ep in episodes)
+    else:
+        assert lost > 0 and all(ep["guard_steps"] == 0 for ep in episodes)
