@@ -43,6 +43,7 @@ PATH_X = (-4.0, 4.0)
 @dataclass
 class FollowLeaderOptions(TrackingOptions):
     n_agents: int = 2
+    safety_guard: bool = True             # fly through the planner's safety guard (runtime.safety)
     episode_s: float = 22.0
     altitude_m: float = 1.5
     leader_speed_m_s: float = 0.5

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 @dataclass
 class ObstaclePairOptions(TaskOptions):
     n_agents: int = 2
+    safety_guard: bool = True             # fly through the planner's safety guard (runtime.safety)
     episode_s: float = 25.0
     altitude_m: float = 1.5
     n_obstacles: int = 6

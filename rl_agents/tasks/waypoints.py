@@ -34,6 +34,7 @@ from rl_agents.tasks.base import (
 @dataclass
 class WaypointsOptions(TaskOptions):
     n_agents: int = 2
+    safety_guard: bool = True             # fly through the planner's safety guard (runtime.safety)
     episode_s: float = 25.0
     n_waypoints: int = 3
     area_m: float = 4.0
