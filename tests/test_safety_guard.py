@@ -106,3 +106,13 @@ def test_the_env_flies_its_commands_through_the_guard(guarded: bool) -> None:
         assert lost == 0 and all(ep["guard_steps"] > 0 for ep in episodes)
     else:
         assert lost > 0 and all(ep["guard_steps"] == 0 for ep in episodes)
+
+
+def test_a_fast_collision_course_is_caught_beyond_the_closing_limit_range() -> None:
+    """Head on at 1 m/s each, 1.4 m apart (beyond guard + 1 m): the pair must start braking now (the planner's
+    lossy-link swap came within 0.11 m when this was missed)."""
+    pos = [[-0.07, 0.70, 1.0], [0.07, -0.69, 1.0]]
+    vel = [[0.09, -1.0, 0.0], [-0.09, 1.0, 0.0]]
+    g = guard([[0.1, -1.0, 0.0], [-0.1, 1.0, 0.0]], pos, vel, latency_s=0.2)
+    assert g.separation.all()
+    assert g.vel[0, 0, 1] > 0.0 and g.vel[0, 1, 1] < 0.0           # both ease apart

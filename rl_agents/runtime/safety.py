@@ -125,10 +125,10 @@ Constraint = tuple[np.ndarray, np.ndarray, np.ndarray]
 def _vehicle_constraints(pos: np.ndarray, vel: np.ndarray, alive: np.ndarray, a_n: int, age: np.ndarray,
                          latency_s: float, c: GuardConfig) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
     """(j, applies (E, A), unit vector i -> j (E, A, 3), allowed closing speed (E, A)) for every other vehicle j
-    within the guard distance + 1 m of some flown vehicle i. Nearer than the guard distance, or on a collision
-    course it must start braking for now: ease apart. Otherwise the closing command is limited to what stops at
-    the guard distance: half of the pair's when both are flown, and less the other's own closing speed when it
-    is not."""
+    within the guard distance + 1 m of some flown vehicle i, or on a collision course with it. Nearer than the
+    guard distance, or on a collision course (it must start braking now): ease apart. Otherwise the closing
+    command is limited to what stops at the guard distance: half of the pair's when both are flown, and less the
+    other's own closing speed when it is not."""
     out = []
     p_i, v_i = pos[:, :a_n], vel[:, :a_n]
     idx = np.arange(a_n)
@@ -149,7 +149,7 @@ def _vehicle_constraints(pos: np.ndarray, vel: np.ndarray, alive: np.ndarray, a_
         course = moving & (t_cpa > 0) & (miss < c.guard_distance_m) & (
             t_cpa * speed < speed * delay + braking + c.guard_distance_m)
         trig = ok & ((d < c.guard_distance_m) | course)
-        near = ok & (d < c.guard_distance_m + 1.0)
+        near = ok & ((d < c.guard_distance_m + 1.0) | trig)     # a fast collision course starts farther out
         if near.any():
             u = rel / np.where(d > 1e-6, d, 1.0)[..., None]
             # the pair's closing commands <= what stops at the guard distance (each flown one takes half)
