@@ -39,11 +39,11 @@ from rl_agents.runtime.observations import nearest_obstacle_points
 
 @dataclass(frozen=True)
 class GuardConfig:
-    guard_distance_m: float = 0.35      # between vehicle centres: closer than this (plus braking) means no closing
+    guard_distance_m: float = 0.35      # the closest the guard lets two vehicle centres come (0.25 m is a failure)
     brake_accel_m_s2: float = 2.0       # the vehicles' horizontal braking (WPNAV_ACCEL)
     response_s: float = 0.3             # a stop command to the vehicle braking: measured, a vehicle at 1 m/s told
     #                                     to stop covers 0.55 m (0.3 s at speed, then 2 m/s^2)
-    ease_m_s: float = 0.3               # speed to ease apart at once closing is stopped
+    ease_m_s: float = 0.3               # speed to ease apart (from a vehicle, obstacle or wall) inside its guard
     obstacle_guard_m: float = 0.25      # vehicle centre to obstacle surface
     fence_margin_m: float = 0.15        # stop this far inside the arena box
     climb_brake_m_s2: float = 1.0       # vertical braking toward the floor or ceiling (vehicles sank through a
