@@ -75,14 +75,16 @@ def test_killed_sim_on_tcp_fails_the_mission_naming_the_vehicle_without_spinning
     assert time.monotonic() - killed < 8.0
     assert cpu_s < 0.6, f"{cpu_s:.2f} s CPU in 2 s wall on a dead link"       # measured 0.01 s (0.74 before)
     out = capfd.readouterr().out
+    # a killed process's socket ends in a FIN (EOF) or, with unread data in its buffer, a RST: both are the
+    # vehicle closing the link, and the kernel picks which (a CI run saw the RST)
+    causes = ("EOF on TCP socket: the vehicle closed the connection", "TCP connection reset by the vehicle")
     assert "TCP socket" not in out.replace("(link lost: EOF on TCP socket", ""), out[:500]   # no pymavlink spam
     assert len(out.splitlines()) <= 4, out[:500]      # the summary and the log path
     assert "mission 'deadlink': FAILED (3/4 steps" in out
     assert f"vehicle 1: step 4 (hold, line 8): vehicle 1 at {url}: no telemetry for" in out
-    assert "link lost: EOF on TCP socket" in out
+    assert "link lost: EOF on TCP socket" in out or "connection reset by the vehicle" in out, out[:500]
     lost = _lines(caplog.records, "link lost")
-    assert lost == [f"vehicle 1 at {url}: link lost (EOF on TCP socket: the vehicle closed the connection); "
-                    "reconnecting"], lost
+    assert lost in [[f"vehicle 1 at {url}: link lost ({cause}); reconnecting"] for cause in causes], lost
     assert [e["sysid"] for e in _events(log, "/link/lost")] == [1]
     assert _events(log, "/mission/result")[-1]["success"] is False
 

@@ -33,7 +33,9 @@ def _events(log: Path, topic: str) -> list[dict]:
 
 
 def test_trained_swap_policy_flies_four_vehicles_over_mavlink(sim_process, tmp_path: Path) -> None:
-    sim = sim_process(4, speedup=4)
+    # 2x: at 4x a full-suite CI run left the ground station 0.125 s wall (0.5 s sim) behind: 598 stale holds and
+    # no arrival in 40 s sim (the test alone passes at 4x); the hold is the planner doing its job
+    sim = sim_process(4, speedup=2)
     policy = load_policy(SWAP_4, task="swap")
     log = tmp_path / "swap.mcap"
     with GroundStation(sim.urls("udp"), log, {"task": "swap"}) as gs:
