@@ -115,8 +115,8 @@ def test_fly_serves_the_ground_stations_view_on_the_logs_topics(sim_process, tmp
     got = {r.topic for r in client.received}
     assert {"/vehicle1/tf", "/vehicle1/pose", "/vehicle1/state", "/vehicle1/fix", "/log",
             "/planner/setpoint"} <= got, sorted(got)     # (/mission/result races the exit)
-    # the steps' events can all fire before the subscription lands (a CI run got none): the channel must be live
-    assert "/mission/step" in advertised, sorted(advertised)
+    # (/mission/step is not required: the steps' events can all fire before the subscription lands, and the
+    # client forgets channels when the server closes; a CI run got neither)
     tf = [r.message["translation"] for r in client.received if r.topic == "/vehicle1/tf"]
     assert max(t["z"] for t in tf) > 0.8 and max(t["x"] for t in tf) - tf[0]["x"] > 0.4   # up, then 0.5 m/s east
     setpoints = [r.message for r in client.received if r.topic == "/planner/setpoint"]
