@@ -184,20 +184,20 @@ class Planner:
         """The flown vehicles' commands (n, 3) through the safety guard (`rl_agents.runtime.safety`): separation
         from every live vehicle (the others do not give way), the map's obstacles, the geofence; each change is
         counted and logged. `flying` (n,) bool: the vehicles commanded this tick (the rest hold)."""
-        s, n = self.safety, len(self.vehicles)
+        s = self.safety
         g = guard_velocities(cmd[None], self._pos_all[None], self._vel_all[None], self._alive_all[None],
                              max_speed_m_s=self.meta.max_speed_m_s, max_climb_m_s=self.meta.max_climb_m_s,
                              latency_s=s.latency_s, age_s=self._age_all[None],
-                             obstacles=self.obstacle_rows[None] if len(self.obstacle_rows) else None,
+                             obstacles=self.obstacle_rows[None],
                              arena=(np.asarray(s.fence_lo_m), np.asarray(s.fence_hi_m)), config=s.guard)
         seen = self.vehicles + self.others
-        d = np.linalg.norm(self._pos_all[:n, None] - self._pos_all[None], axis=-1)
-        d = np.where(self._alive_all[None] & ~np.eye(n, len(seen), dtype=bool), d, np.inf)
         for i in np.flatnonzero(flying):
             sysid = self.vehicles[i].sysid
-            if g.separation[0, i]:
-                j = int(np.argmin(d[i]))
-                self._count("separation", sysid, {"other": seen[j].sysid, "distance_m": float(d[i, j])})
+            if g.separation[0, i]:          # logged with the nearest live vehicle
+                d = np.linalg.norm(self._pos_all - self._pos_all[i], axis=-1)
+                d = np.where(self._alive_all & (np.arange(len(seen)) != i), d, np.inf)
+                j = int(np.argmin(d))
+                self._count("separation", sysid, {"other": seen[j].sysid, "distance_m": float(d[j])})
             if g.obstacle[0, i]:
                 self._count("obstacle", sysid, {})
             if g.fence[0, i]:
@@ -216,7 +216,7 @@ class Planner:
 
     def tick(self) -> None:
         self.update_goals()
-        obs, pos, vel, fresh = self.observe()
+        obs, pos, _, fresh = self.observe()
         actions = np.asarray(self.act(obs), dtype=float)
         if actions.shape != (len(self.vehicles), self.policy.act_dim):
             raise ValueError(f"policy returned actions of shape {actions.shape}")

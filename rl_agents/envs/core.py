@@ -257,10 +257,9 @@ class SwarmCore:
         ctx, o = self._ctx, self.o
         assert ctx is not None
         alive = np.concatenate([self.alive, np.ones((self.E, self.V - self.A), dtype=bool)], axis=1)
-        rows = self.task.obstacle_rows
         g = guard_velocities(vel[:, :self.A], ctx.pos, ctx.vel, alive, max_speed_m_s=o.max_speed_m_s,
-                             max_climb_m_s=o.max_climb_m_s, latency_s=self.dt,
-                             obstacles=rows if rows.shape[1] else None, arena=(self.arena_lo, self.arena_hi))
+                             max_climb_m_s=o.max_climb_m_s, latency_s=self.dt, obstacles=self.task.obstacle_rows,
+                             arena=(self.arena_lo, self.arena_hi))
         self.guard_steps += (g.separation | g.obstacle | g.fence).sum(1)
         return g.vel
 
