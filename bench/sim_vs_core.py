@@ -207,18 +207,22 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
 
 
 # ---- the training path --------------------------------------------------------------------------
-TRAINING = (("goto", 64, {}), ("swap-8", 8, {"n_agents": 8}))
+TRAINING = (("goto", 64, {}), ("swap-8", 8, {"n_agents": 8}), ("swarm_goto-16", 8, "preset"))   # preset: swarm train's
 
 
-def training_path(label: str, seconds: float = 6.0) -> dict:
+def training_path(label: str, rounds: int = 4, seconds: float = 2.0) -> dict:
     """Agent-steps/s of the packed training env (random actions) against the PyBullet-only floor of
-    bench/speed_vs_pyflyt.py for the same vehicles, as vehicle-ticks per second, in one process."""
+    bench/speed_vs_pyflyt.py for the same vehicles, as vehicle-ticks per second, in one process: `rounds`
+    alternations of `seconds` of the env and half that of the floor, so both see the same machine load."""
     import numpy as np
 
     from rl_agents.registry import make_vec_env
     sys.path.insert(0, str(ROOT / "bench"))
     from speed_vs_pyflyt import pybullet_floor
     task, num_envs, opts = next((t.split("-")[0], e, o) for t, e, o in TRAINING if t == label)
+    if opts == "preset":                        # what `swarm train TASK` flies (16 slots, 2-16 flying, 120 Hz)
+        from rl_agents.registry import resolve_task
+        opts = dict(resolve_task(task).preset.task)
     env = make_vec_env(task, num_envs=num_envs, seed=0, **opts)
     vehicles = num_envs * (env.num_agents + env.core.task.n_npcs)
     ticks = env.core.sim.cfg.ticks_per_step
@@ -227,14 +231,16 @@ def training_path(label: str, seconds: float = 6.0) -> dict:
     act = lambda: rng.uniform(-1, 1, (num_envs, env.num_agents, env.act_dim))   # noqa: E731
     for _ in range(10):
         env.step(act())
-    steps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        env.step(act())
-        steps += 1
-    wall = time.perf_counter() - t0
-    floor = pybullet_floor(vehicles, 3.0)
+    steps, wall, floor_us = 0, 0.0, []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            env.step(act())
+            steps += 1
+        wall += time.perf_counter() - t0
+        floor_us.append(pybullet_floor(vehicles, seconds / 2)["us_per_vehicle_tick"])
     ours_vt = steps * ticks * vehicles / wall
-    floor_vt = 1e6 / floor["us_per_vehicle_tick"]
+    floor_vt = 1e6 / statistics.mean(floor_us)
     return {"label": label, "vehicles": vehicles, "agent_steps_per_s": steps * num_envs * env.num_agents / wall,
             "vehicle_ticks_per_s": ours_vt, "floor_vehicle_ticks_per_s": floor_vt, "ratio": ours_vt / floor_vt}
 

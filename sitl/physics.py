@@ -16,6 +16,10 @@ from frames import quat_to_matrix_into
 from sitl.vehicle_model import GRAVITY_M_S2, ROTOR_SPIN, VehicleModel
 
 RPM_TO_RAD_S = 2.0 * np.pi / 60.0
+# exp(x) is exactly 0.0 in float64 for x < -745.2; a horizontal offset d with 0.5 d^2 / sigma^2 > 746 gets no
+# downwash at all, so pairs that far apart (other slots of a packed training world, most pairs of a swarm
+# flying level) are skipped before the exp: 17 % of a 64-vehicle training step went to such pairs
+EXP_UNDERFLOW_SIGMAS2 = 2.0 * 746.0
 
 
 @dataclass(frozen=True)
@@ -89,8 +93,10 @@ def downwash_on(i: int, pos: np.ndarray, thrust_total: np.ndarray, mass: np.ndar
         if j == i or dz <= 1e-3 or dz >= 10.0:
             continue
         dx, dy = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
-        alpha = dw[j, 0] * (prop_r[j] / (4.0 * dz)) ** 2
         sigma = max(dw[j, 1] * dz + dw[j, 2], 0.5 * prop_r[j])
+        if dx * dx + dy * dy > EXP_UNDERFLOW_SIGMAS2 * sigma * sigma:
+            continue                      # the Gaussian below is exactly 0.0 in float64: skipping changes no bit
+        alpha = dw[j, 0] * (prop_r[j] / (4.0 * dz)) ** 2
         load = thrust_total[j] / (mass[j] * GRAVITY_M_S2)
         # the fit diverges as dz -> 0; the wake cannot push down harder than the upper vehicle's thrust
         f -= min(alpha * np.exp(-0.5 * (dx * dx + dy * dy) / (sigma * sigma)) * load, thrust_total[j])

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pybullet as p
 import pytest
+from numba import njit
 
 from autopilot.modes import Mode
 from sitl.physics import Effects
@@ -110,6 +111,46 @@ def test_downwash_pushes_lower_vehicle_down() -> None:
         assert w.state.vel_m_s[0, 2] < -0.05           # the lower one sinks
         assert abs(w.state.vel_m_s[1, 2]) < 1e-3       # the upper one does not feel it
 
+
+
+def test_downwash_skips_only_pairs_whose_force_is_exactly_zero() -> None:
+    """The kernel skips pairs too far apart sideways for the Gaussian to be anything but 0.0: its downwash must
+    equal, bit for bit, the fit summed over every pair (near pairs, pairs at the underflow edge, other slots)."""
+    from sitl.physics import GRAVITY_M_S2 as G
+    from sitl.physics import downwash_on
+    rng = np.random.default_rng(3)
+    model = load_vehicle_model("crazyflie2x")
+    n = 60
+    pos = np.concatenate([rng.uniform([-2, -2, 0.5], [2, 2, 3.0], (20, 3)),           # a swarm
+                          rng.uniform([-2, -2, 0.5], [2, 2, 3.0], (20, 3)) + [60.0, 0, 0],  # another slot
+                          np.zeros((20, 3))])
+    sigma = 0.16 * 2.0 - 0.11                                   # at dz = 2 m
+    for k in range(20):                                         # straddling 0.5 d^2 / sigma^2 = 745
+        d = sigma * math.sqrt(2 * (735 + k))
+        pos[40 + k] = [d, 0.0, 3.0 + 1e-3 * k]
+    pos[40:, 2] -= 2.0                                          # 2 m below vehicle 59's altitude band
+    pos[59] = [0.0, 0.0, 3.0]
+    thrust = rng.uniform(0.2, 0.4, n)
+    mass, prop_r = np.full(n, model.mass_kg), np.full(n, model.prop_radius_m)
+    dw = np.tile(np.array(model.downwash_coeffs, dtype=float), (n, 1))
+
+    @njit
+    def every_pair(i: int) -> float:                            # the kernel's fit with no pair skipped
+        f = 0.0
+        for j in range(n):
+            dz = pos[j, 2] - pos[i, 2]
+            if j == i or dz <= 1e-3 or dz >= 10.0:
+                continue
+            dx, dy = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
+            alpha = dw[j, 0] * (prop_r[j] / (4.0 * dz)) ** 2
+            s = max(dw[j, 1] * dz + dw[j, 2], 0.5 * prop_r[j])
+            f -= min(alpha * np.exp(-0.5 * (dx * dx + dy * dy) / (s * s)) * (thrust[j] / (mass[j] * G)), thrust[j])
+        return f
+
+    got = [downwash_on(i, pos, thrust, mass, prop_r, dw) for i in range(n)]
+    want = [every_pair(i) for i in range(n)]
+    assert got == want
+    assert sum(f < 0 for f in got) > 10                         # and some vehicles do feel a wake
 
 # ---- determinism ----------------------------------------------------------------------------------
 def fly_and_record(seed: int, scenario: str = "obstacle_course") -> np.ndarray:
