@@ -69,6 +69,38 @@ def test_obstacle_ahead_slows_the_approach_and_keeps_the_sliding_part() -> None:
     assert inside.vel[0, 0, 0] == pytest.approx(-cfg.ease_m_s)      # within the guard: eases away
 
 
+def test_a_goal_straight_behind_a_pillar_is_reached_round_it() -> None:
+    """A command pointing straight through a pillar: the speed the pillar takes off goes round it, so a vehicle
+    tracking its guarded command (first-order lag) gets past, never nearer the surface than the guard; without the
+    slide it stays pressed against the pillar."""
+    rows = np.array([[[OBSTACLE_CYLINDER, 0.0, 0.0, 2.0, 0.4, 0.4, 2.0]]])
+    goal = np.array([2.0, 0.0, 1.5])
+    for slide in (True, False):
+        pos, vel = np.array([-2.0, 0.0, 1.5]), np.zeros(3)
+        closest = np.inf
+        for _ in range(150):                                          # 15 s at 10 Hz
+            to_goal = goal - pos
+            cmd = to_goal / max(np.linalg.norm(to_goal), 1e-9) * min(1.0, np.linalg.norm(to_goal))
+            g = guard([cmd], [pos], [vel], obstacles=rows, config=GuardConfig(slide_around=slide))
+            for _ in range(10):                                       # 0.1 s: velocity lag of 0.3 s
+                vel = vel + (g.vel[0, 0] - vel) * (0.01 / 0.3)
+                pos = pos + vel * 0.01
+                closest = min(closest, np.hypot(pos[0], pos[1]) - 0.4)
+        if slide:
+            assert np.linalg.norm(goal - pos) < 0.2
+            assert closest > 0.15
+        else:
+            assert pos[0] < -0.4                                      # still in front of the pillar
+
+
+def test_no_sideways_speed_is_added_while_braking_toward_an_obstacle() -> None:
+    rows = np.array([[[OBSTACLE_CYLINDER, 0.0, 0.0, 2.0, 0.4, 0.4, 2.0]]])
+    fast = guard([[1.0, 0.0, 0.0]], [[-0.9, 0.0, 1.5]], [[1.0, 0.0, 0.0]], obstacles=rows)
+    assert fast.obstacle[0, 0] and fast.vel[0, 0, 1] == pytest.approx(0.0)
+    slow = guard([[1.0, 0.0, 0.0]], [[-0.9, 0.0, 1.5]], [[0.0, 0.0, 0.0]], obstacles=rows)
+    assert slow.vel[0, 0, 1] > 0.3                                    # braked: the cut speed goes round (left)
+
+
 def test_fence_limits_motion_toward_the_arena_walls_and_brings_vehicles_back_in() -> None:
     arena = (np.array([-3.0, -3.0, 0.2]), np.array([3.0, 3.0, 4.0]))
     cfg = GuardConfig()

@@ -19,7 +19,11 @@ Per flown vehicle, in order:
   collision-course rule had not flagged.)
 * **obstacles**: toward every obstacle's nearest surface point, the command's speed is limited to what stops
   ``obstacle_guard_m`` short of it after the delay and braking (the rest of the command, along the surface, is
-  kept: it slides round); nearer than that, it eases away.
+  kept: it slides round); nearer than that, it eases away. Once the vehicle has (nearly) stopped toward it, the
+  speed taken off goes sideways round the obstacle instead (on the side the vehicle already moves to): a goal
+  straight behind a pillar left vehicles pressed against it until the episode timed out (12 of 14 failures of
+  the obstacle course, N = 8). Not while it still brakes: sideways speed asked then takes the acceleration the
+  braking needs.
 * vehicles and obstacles three times over: keeping clear of one can close on another (a vehicle sliding round a pillar
   into its neighbour).
 * the autopilot's limits: horizontal speed <= max speed, |vz| <= max climb;
@@ -48,6 +52,10 @@ class GuardConfig:
     fence_margin_m: float = 0.15        # stop this far inside the arena box
     climb_brake_m_s2: float = 1.0       # vertical braking toward the floor or ceiling (vehicles sank through a
     #                                     0.35 m floor braking on the horizontal figure, in crowds' downwash)
+    slide_around: bool = True           # the speed an obstacle takes off a command goes round it instead (sideways,
+    #                                     on the side the command already leans to, else to the left): a goal
+    #                                     straight behind a pillar left the vehicle pressed against it
+    slide_below_m_s: float = 0.1        # ... once the vehicle moves toward the obstacle slower than this
 
 
 @dataclass
@@ -98,7 +106,13 @@ def guard_velocities(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: n
         for ok, u, allowed in walls:
             closing = np.einsum("eak,eak->ea", out, u)
             fix = ok & (closing > allowed)
-            out = np.where(fix[..., None], out - (closing - allowed)[..., None] * u, out)
+            cut = np.where(fix, closing - allowed, 0.0)
+            out = out - cut[..., None] * u
+            if sweep == 0 and c.slide_around:
+                # only once it has braked: sideways speed asked while still braking toward the surface takes the
+                # acceleration the braking needs (a vehicle at 1 m/s, told to turn, touched a pillar)
+                braked = np.einsum("eak,eak->ea", v_i, u) <= c.slide_below_m_s
+                out = out + (cut * braked)[..., None] * _round_the_side(out, v_i, u)
             obs_hit |= fix
     h = np.linalg.norm(out[..., :2], axis=-1)
     out[..., :2] *= np.where(h > max_speed_m_s, max_speed_m_s / np.maximum(h, 1e-12), 1.0)[..., None]
@@ -180,6 +194,19 @@ def _obstacle_constraints(p_i: np.ndarray, v_i: np.ndarray, live_i: np.ndarray, 
                            approach_speed(d - c.obstacle_guard_m, delay, c.brake_accel_m_s2))
         out.append((ok, u, allowed))
     return out
+
+
+def _round_the_side(cmd: np.ndarray, vel: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Unit horizontal tangent of a surface with normal `u` (toward it), on the side the vehicle already moves to
+    (by more than 5 cm/s), else the side `cmd` leans to, else left seen from above; zero where the surface is
+    above or below."""
+    h = np.linalg.norm(u[..., :2], axis=-1)
+    flat = h > 0.3
+    left = np.stack([-u[..., 1], u[..., 0], np.zeros_like(h)], axis=-1) / np.where(flat, h, 1.0)[..., None]
+    moving = np.einsum("eak,eak->ea", vel, left)
+    lean = np.where(np.abs(moving) > 0.05, moving, np.einsum("eak,eak->ea", cmd, left))
+    side = np.where(lean < -0.05, -1.0, 1.0) * flat
+    return left * side[..., None]
 
 
 def approach_speed(gap_m: np.ndarray, delay_s: np.ndarray | float, brake_m_s2: np.ndarray | float) -> np.ndarray:
