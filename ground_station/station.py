@@ -5,6 +5,7 @@ live view (any RecordSink, e.g. flightlog.FoxgloveLiveView) gets the same poses,
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -24,6 +25,10 @@ mavlink = mavutil.mavlink
 STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0, mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0,
                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
                    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 2.0}
+# frames waiting for the recorder thread (about 30 s of 16 vehicles' telemetry); beyond that new ones are dropped
+# and counted, as ArduPilot's logger drops what its buffer cannot take, rather than holding up the telemetry
+LOG_QUEUE_MAX = 100_000
+_STOP_RECORDING = object()
 
 
 def request_streams(vehicle: Vehicle) -> None:
@@ -47,6 +52,15 @@ class GroundStation:
         self.live = live
         self.vehicles: list[Vehicle] = []
         recording = self.writer is not None or live is not None
+        # the log is written by one recorder thread: each vehicle's receive thread only queues what it got, so a
+        # writer falling behind never ages the planner's telemetry (16 receive threads writing under the
+        # writer's lock themselves, before updating their vehicle's state, left positions up to 1 s old)
+        self.log_dropped = 0
+        self._log_queue: queue.Queue = queue.Queue(maxsize=LOG_QUEUE_MAX)
+        self._recorder: threading.Thread | None = None
+        if recording:
+            self._recorder = threading.Thread(target=self._recorder_loop, name="gcs-recorder", daemon=True)
+            self._recorder.start()
         try:
             for sysid, url in urls.items():
                 self.vehicles.append(Vehicle(VehicleLink(url, sysid, self._record if recording else None,
@@ -69,15 +83,37 @@ class GroundStation:
         return sinks
 
     def _record(self, sysid: int, direction: str, frame: bytes, msg) -> None:
+        """Queue a frame sent or received (any thread) for the recorder thread, stamped now."""
+        try:
+            self._log_queue.put_nowait((sysid, direction, frame, msg, time.time_ns()))
+        except queue.Full:
+            self.log_dropped += 1
+            if self.log_dropped == 1:
+                log.warning("flight log: the writer is %d frames behind; dropping frames (counted in log_dropped)",
+                            LOG_QUEUE_MAX)
+
+    def _recorder_loop(self) -> None:
+        while True:
+            item = self._log_queue.get()
+            if item is _STOP_RECORDING:
+                return
+            if item[1] == "flush":
+                item[3].set()
+                continue
+            try:
+                self._write_record(*item)
+            except Exception:
+                log.exception("recorder failed on a %s frame", item[1])
+
+    def _write_record(self, sysid: int, direction: str, frame: bytes, msg, now: int) -> None:
         w = self.writer
         if w is not None and not w.closed:
-            w.add_mavlink(sysid, direction, frame, msg)   # type: ignore[arg-type]
+            w.add_mavlink(sysid, direction, frame, msg, log_time_ns=now)   # type: ignore[arg-type]
         if direction != "in":
             return
         kind = msg.get_type()
         if kind not in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "STATUSTEXT"):
             return
-        now = time.time_ns()
         sinks = self._sinks()
         if kind == "LOCAL_POSITION_NED":
             state = self.by_sysid[sysid].state if hasattr(self, "by_sysid") else None
@@ -173,8 +209,24 @@ class GroundStation:
         for v in self.vehicles:
             v.close()
             v.link.close()
+        self.flush_log()
+        if self._recorder is not None:
+            self._log_queue.put(_STOP_RECORDING)
+            self._recorder.join(timeout=60.0)
+            self._recorder = None
         if self.writer is not None and not self.writer.closed:
             self.writer.close()
+
+    def flush_log(self, timeout_s: float = 60.0) -> None:
+        """Wait until the recorder thread has written every frame queued so far (or `timeout_s` passed)."""
+        if self._recorder is None or not self._recorder.is_alive():
+            return
+        done = threading.Event()
+        try:
+            self._log_queue.put((None, "flush", b"", done, 0), timeout=timeout_s)
+        except queue.Full:
+            return
+        done.wait(timeout_s)
 
     def __enter__(self) -> GroundStation:
         return self

@@ -399,3 +399,37 @@ def test_shipped_missions_load(path: Path) -> None:
     for step in mission.steps:
         if step.kind == "run_policy":
             assert (path.parent / step.options["checkpoint"]).resolve().is_file()
+
+
+def test_a_slow_log_writer_never_holds_up_the_receive_threads(tmp_path, monkeypatch) -> None:
+    """Frames are logged by one recorder thread: queueing one returns at once however slow the writer is, every
+    queued frame is written by flush_log, and beyond the queue's capacity frames are dropped and counted."""
+    import threading
+    import time
+
+    import ground_station.station as station
+    monkeypatch.setattr(station, "LOG_QUEUE_MAX", 10)
+    gs = station.GroundStation({}, log_path=tmp_path / "slow.mcap")
+    written: list[bytes] = []
+    entered, release = threading.Event(), threading.Event()
+
+    def slow_add_mavlink(sysid, direction, frame, msg=None, log_time_ns=None):
+        entered.set()
+        release.wait(10.0)                      # a disk that has stopped taking writes for now
+        written.append(frame)
+
+    monkeypatch.setattr(gs.writer, "add_mavlink", slow_add_mavlink)
+    try:
+        gs._record(1, "out", b"\xfd0", None)
+        assert entered.wait(5.0)                # the recorder thread is stuck inside the first write
+        t0 = time.perf_counter()
+        for k in range(15):
+            gs._record(1, "out", bytes([0xFD, k]), None)
+        assert time.perf_counter() - t0 < 0.5   # the callers did not wait for the writer
+        assert gs.log_dropped == 5              # 10 queued, 5 over the capacity
+        release.set()
+        gs.flush_log(10.0)
+        assert len(written) == 11 and written[1:] == [bytes([0xFD, k]) for k in range(10)]
+    finally:
+        release.set()
+        gs.close()
