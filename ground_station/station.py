@@ -31,6 +31,10 @@ LOG_QUEUE_MAX = 100_000
 _STOP_RECORDING = object()
 
 
+class _Flushed(threading.Event):
+    """Queued behind the frames `flush_log` waits for; set when the recorder thread reaches it."""
+
+
 def request_streams(vehicle: Vehicle) -> None:
     """Ask `vehicle` for the telemetry rates the ground station and the planner rely on (STREAM_RATES_HZ)."""
     for msg_id, rate in STREAM_RATES_HZ.items():
@@ -56,6 +60,7 @@ class GroundStation:
         # writer falling behind never ages the planner's telemetry (16 receive threads writing under the
         # writer's lock themselves, before updating their vehicle's state, left positions up to 1 s old)
         self.log_dropped = 0
+        self._dropped_lock = threading.Lock()        # receive threads of every vehicle count drops
         self._log_queue: queue.Queue = queue.Queue(maxsize=LOG_QUEUE_MAX)
         self._recorder: threading.Thread | None = None
         if recording:
@@ -87,8 +92,10 @@ class GroundStation:
         try:
             self._log_queue.put_nowait((sysid, direction, frame, msg, time.time_ns()))
         except queue.Full:
-            self.log_dropped += 1
-            if self.log_dropped == 1:
+            with self._dropped_lock:
+                self.log_dropped += 1
+                first = self.log_dropped == 1
+            if first:
                 log.warning("flight log: the writer is %d frames behind; dropping frames (counted in log_dropped)",
                             LOG_QUEUE_MAX)
 
@@ -97,8 +104,8 @@ class GroundStation:
             item = self._log_queue.get()
             if item is _STOP_RECORDING:
                 return
-            if item[1] == "flush":
-                item[3].set()
+            if isinstance(item, _Flushed):
+                item.set()
                 continue
             try:
                 self._write_record(*item)
@@ -209,9 +216,8 @@ class GroundStation:
         for v in self.vehicles:
             v.close()
             v.link.close()
-        self.flush_log()
         if self._recorder is not None:
-            self._log_queue.put(_STOP_RECORDING)
+            self._log_queue.put(_STOP_RECORDING)        # after every frame queued: they are written first
             self._recorder.join(timeout=60.0)
             self._recorder = None
         if self.writer is not None and not self.writer.closed:
@@ -221,9 +227,9 @@ class GroundStation:
         """Wait until the recorder thread has written every frame queued so far (or `timeout_s` passed)."""
         if self._recorder is None or not self._recorder.is_alive():
             return
-        done = threading.Event()
+        done = _Flushed()
         try:
-            self._log_queue.put((None, "flush", b"", done, 0), timeout=timeout_s)
+            self._log_queue.put(done, timeout=timeout_s)
         except queue.Full:
             return
         done.wait(timeout_s)

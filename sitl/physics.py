@@ -18,7 +18,7 @@ from sitl.vehicle_model import GRAVITY_M_S2, ROTOR_SPIN, VehicleModel
 RPM_TO_RAD_S = 2.0 * np.pi / 60.0
 # exp(x) is exactly 0.0 in float64 for x < -745.2; a horizontal offset d with 0.5 d^2 / sigma^2 > 746 gets no
 # downwash at all, so pairs that far apart (other slots of a packed training world, most pairs of a swarm
-# flying level) are skipped before the exp: 17 % of a 64-vehicle training step went to such pairs
+# flying level) are skipped before the exp: 16 % of a 64-vehicle training step went to such pairs
 EXP_UNDERFLOW_SIGMAS2 = 2.0 * 746.0
 
 

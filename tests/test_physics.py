@@ -112,7 +112,6 @@ def test_downwash_pushes_lower_vehicle_down() -> None:
         assert abs(w.state.vel_m_s[1, 2]) < 1e-3       # the upper one does not feel it
 
 
-
 def test_downwash_skips_only_pairs_whose_force_is_exactly_zero() -> None:
     """The kernel skips pairs too far apart sideways for the Gaussian to be anything but 0.0: its downwash must
     equal, bit for bit, the fit summed over every pair (near pairs, pairs at the underflow edge, other slots)."""
@@ -151,6 +150,7 @@ def test_downwash_skips_only_pairs_whose_force_is_exactly_zero() -> None:
     want = [every_pair(i) for i in range(n)]
     assert got == want
     assert sum(f < 0 for f in got) > 10                         # and some vehicles do feel a wake
+
 
 # ---- determinism ----------------------------------------------------------------------------------
 def fly_and_record(seed: int, scenario: str = "obstacle_course") -> np.ndarray:

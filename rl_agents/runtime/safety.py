@@ -52,8 +52,8 @@ class GuardConfig:
     fence_margin_m: float = 0.15        # stop this far inside the arena box
     climb_brake_m_s2: float = 1.0       # vertical braking toward the floor or ceiling (vehicles sank through a
     #                                     0.35 m floor braking on the horizontal figure, in crowds' downwash)
-    slide_around: bool = True           # the speed an obstacle takes off a command goes round it instead (sideways,
-    #                                     on the side the command already leans to, else to the left): a goal
+    slide_around: bool = True           # the speed an obstacle takes off a command goes round it instead (sideways:
+    #                                     the side the vehicle moves to, else the command's, else left): a goal
     #                                     straight behind a pillar left the vehicle pressed against it
     slide_below_m_s: float = 0.1        # ... once the vehicle moves toward the obstacle slower than this
 
