@@ -11,6 +11,10 @@ keeps, by wall clock and by this process's CPU time (the machine is shared).
 - "no client": nobody listens on the push ports (a plain `swarm sim`);
 - "GCS 50 Hz": another process binds every vehicle's push port, sends a 1 Hz HEARTBEAT and asks each vehicle for
   LOCAL_POSITION_NED and ATTITUDE at 50 Hz (SET_MESSAGE_INTERVAL), and counts what arrives (the planner's load).
+  That process keeps the machine's other core busy during the server's chunks only; on a 2-vCPU VM whose two
+  vCPUs share a core, that alone slows the physics. So each round also runs a third chunk, the core again while
+  the GCS process replays its measured CPU share (busy that fraction of every millisecond): "core RTF beside that
+  load", and the server's share of it.
 Then: 128 vehicles at speedup 0 (no client), 128 vehicles at 1x with bench/mavlink_loop.py's GCS (deadline misses),
 and the time from process start to the first HEARTBEAT of `swarm sim --vehicles 1` (5 runs) next to the time to
 import the libraries underneath (numpy, numba, pybullet, pymavlink).
@@ -59,9 +63,22 @@ def bound_block(n: int) -> tuple[int, list[socket.socket]]:
 
 
 # ---- the GCS process ----------------------------------------------------------------------------
-def gcs_main(base: int, n: int, ready, stop, start_ms, out) -> None:
+def busy_for(duty, stop) -> None:
+    """While duty.value > 0: keep this CPU busy that fraction of every millisecond (the GCS's load, replayed)."""
+    while duty.value > 0 and not stop.is_set():
+        t0 = time.perf_counter()
+        busy_until = t0 + duty.value * 1e-3
+        while time.perf_counter() < busy_until:
+            pass
+        rest = t0 + 1e-3 - time.perf_counter()
+        if rest > 0:
+            time.sleep(rest)
+
+
+def gcs_main(base: int, n: int, ready, stop, start_ms, out, duty) -> None:
     """Bind every push port, heartbeat at 1 Hz, ask for LOCAL_POSITION_NED and ATTITUDE at 50 Hz, count those
-    stamped (time_boot_ms) from `start_ms` on, by a header scan (no full decode, so this process stays light)."""
+    stamped (time_boot_ms) from `start_ms` on, by a header scan (no full decode, so this process stays light).
+    While `duty` is set, replay that CPU load instead (busy_for)."""
     import select
 
     from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -82,6 +99,8 @@ def gcs_main(base: int, n: int, ready, stop, start_ms, out) -> None:
     next_hb = 0.0
     ready.set()
     while not stop.is_set():
+        if duty.value > 0:
+            busy_for(duty, stop)
         now = time.monotonic()
         if now >= next_hb:
             next_hb = now + 1.0
@@ -117,6 +136,12 @@ def gcs_main(base: int, n: int, ready, stop, start_ms, out) -> None:
         s.close()
 
 
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process `pid` so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 # ---- one N: server chunks against core chunks ---------------------------------------------------
 def airborne_server(n: int, udp_base: int):
     from autopilot.modes import LandedState, Mode
@@ -149,7 +174,8 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
     if gcs:
         ctx = mp.get_context("spawn")
         ready, stop, out, start_ms = ctx.Event(), ctx.Event(), ctx.Queue(), ctx.Value("d", float("inf"))
-        proc = ctx.Process(target=gcs_main, args=(base, n, ready, stop, start_ms, out), daemon=True)
+        duty = ctx.Value("d", 0.0)
+        proc = ctx.Process(target=gcs_main, args=(base, n, ready, stop, start_ms, out, duty), daemon=True)
         proc.start()
         ready.wait(60)
     server = airborne_server(n, base)
@@ -160,9 +186,10 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
         if gcs:
             server.run(1.0, install_signals=False)      # requests answered, rates switched to 50 Hz
         sw = server.swarm
-        t_sim = {"server": 0.0, "core": 0.0}
-        wall = {"server": 0.0, "core": 0.0}
-        cpu = {"server": 0.0, "core": 0.0}
+        t_sim = {"server": 0.0, "core": 0.0, "core_loaded": 0.0}
+        wall = {"server": 0.0, "core": 0.0, "core_loaded": 0.0}
+        cpu = {"server": 0.0, "core": 0.0, "core_loaded": 0.0}
+        gcs_cpu_s = 0.0
         frames0 = sum(ep.tx_frames for ep in server.endpoints)
         if gcs:
             start_ms.value = sw.time_s * 1000 + 1      # the GCS counts what is stamped from here on
@@ -170,15 +197,25 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
             for v in [*sw.vehicles, *core.vehicles]:
                 v.guided_velocity(SETPOINT)
             s0, w0, c0 = sw.time_s, time.perf_counter(), time.process_time()
+            g0 = process_cpu_s(proc.pid) if proc is not None else 0.0
             server.run(CHUNK_S, install_signals=False)
             wall["server"] += time.perf_counter() - w0
             cpu["server"] += time.process_time() - c0
             t_sim["server"] += sw.time_s - s0
-            s0, w0, c0 = core.time_s, time.perf_counter(), time.process_time()
-            core.run_for(CHUNK_S)
-            wall["core"] += time.perf_counter() - w0
-            cpu["core"] += time.process_time() - c0
-            t_sim["core"] += core.time_s - s0
+            if proc is not None:
+                gcs_cpu_s += process_cpu_s(proc.pid) - g0
+            sides = [("core", 0.0)]
+            if proc is not None:       # the core again, the GCS's CPU load so far replayed on the other core
+                sides.append(("core_loaded", min(1.0, gcs_cpu_s / wall["server"])))
+            for side, load in sides:
+                duty.value = load if proc is not None else 0.0
+                s0, w0, c0 = core.time_s, time.perf_counter(), time.process_time()
+                core.run_for(CHUNK_S)
+                wall[side] += time.perf_counter() - w0
+                cpu[side] += time.process_time() - c0
+                t_sim[side] += core.time_s - s0
+            if proc is not None:
+                duty.value = 0.0
         frames = sum(ep.tx_frames for ep in server.endpoints) - frames0
         airborne = int((sw.world.state.pos_m[:, 2] > 0.5).sum() + (core.world.state.pos_m[:, 2] > 0.5).sum())
         got = None
@@ -192,14 +229,17 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
             proc.join(10)
             if proc.is_alive():
                 proc.terminate()
-    rtf = {k: t_sim[k] / wall[k] for k in wall}
-    cpu_rtf = {k: t_sim[k] / cpu[k] for k in cpu}
+    rtf = {k: t_sim[k] / wall[k] for k in wall if wall[k] > 0}
+    cpu_rtf = {k: t_sim[k] / cpu[k] for k in cpu if cpu[k] > 0}
     row = {"vehicles": n, "gcs": gcs, "rtf_server": rtf["server"], "rtf_core": rtf["core"],
            "ratio_wall": rtf["server"] / rtf["core"], "cpu_rtf_server": cpu_rtf["server"],
            "cpu_rtf_core": cpu_rtf["core"], "ratio_cpu": cpu_rtf["server"] / cpu_rtf["core"],
            "mavlink_ms_per_vehicle_sim_s": (cpu["server"] / t_sim["server"] - cpu["core"] / t_sim["core"]) / n * 1e3,
            "frames_per_vehicle_sim_s": frames / n / t_sim["server"], "airborne": airborne, "of": 2 * n}
     if got is not None:
+        row["gcs_cpu_share"] = gcs_cpu_s / wall["server"]
+        row["rtf_core_loaded"] = rtf["core_loaded"]
+        row["ratio_wall_loaded"] = rtf["server"] / rtf["core_loaded"]
         # per sim second of the server's chunks (the core chunks send nothing)
         row["gcs_hz_per_vehicle"] = {str(k): v / n / t_sim["server"] for k, v in got["counts"].items()}
         row["gcs_asked"] = got["asked"]
@@ -330,8 +370,9 @@ def main() -> int:
             rows.append(r)
             print(json.dumps(r), file=sys.stderr, flush=True)
     print("| vehicles | client | `swarm sim` RTF | in-process core RTF | share (wall) | share (CPU) | goal | "
-          "MAVLink CPU per vehicle per sim s | frames sent per vehicle per sim s | GCS got (Hz per vehicle) |")
-    print("|---:|---|---:|---:|---:|---:|---|---:|---:|---|")
+          "MAVLink CPU per vehicle per sim s | frames sent per vehicle per sim s | GCS got (Hz per vehicle) | "
+          "GCS CPU (of a core) | core RTF beside that load | share of it |")
+    print("|---:|---|---:|---:|---:|---:|---|---:|---:|---|---:|---:|---:|")
     for r in rows:
         goal = 0.6 if r["gcs"] else 0.8
         got = ", ".join(f"{v:.1f}" for v in r.get("gcs_hz_per_vehicle", {}).values()) or "–"
@@ -339,7 +380,9 @@ def main() -> int:
         print(f"| {r['vehicles']} | {'GCS 50 Hz LPN+ATT' if r['gcs'] else 'none'} | {r['rtf_server']:.2f}× | "
               f"{r['rtf_core']:.2f}× | {100 * r['ratio_wall']:.0f} % | {100 * r['ratio_cpu']:.0f} % | "
               f"≥ {100 * goal:.0f} %: {ok} | {r['mavlink_ms_per_vehicle_sim_s']:.2f} ms | "
-              f"{r['frames_per_vehicle_sim_s']:.0f} | {got} |")
+              f"{r['frames_per_vehicle_sim_s']:.0f} | {got} | " + (
+                  f"{100 * r['gcs_cpu_share']:.0f} % | {r['rtf_core_loaded']:.2f}× | "
+                  f"{100 * r['ratio_wall_loaded']:.0f} % |" if r["gcs"] else "– | – | – |"))
     if not args.no_128:
         rt = child(["--worker", "128", "--realtime"])
         print(f"128 vehicles at 1x with a GCS (bench/mavlink_loop.py's): deadline misses {rt['miss_pct']:.2f} % "

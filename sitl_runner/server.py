@@ -36,7 +36,8 @@ from pathlib import Path
 from autopilot.events import Severity
 from autopilot.mavlink.endpoint import VehicleEndpoint
 from autopilot.mavlink.links import TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S, TcpServerLink, UdpLink
-from autopilot.mavlink.telemetry import VehicleView
+from autopilot.mavlink.stream_kernel import warm as warm_stream_kernel
+from autopilot.mavlink.telemetry import SwarmSnapshot
 from autopilot.params import ParamError, ParamTable
 from sitl_runner.control import ControlServer
 from sitl_runner.link_poller import LinkPoller
@@ -183,6 +184,7 @@ class SwarmServer:
             self._close_links()
             self.swarm.close()
             raise
+        warm_stream_kernel()               # compiled or loaded from cache before the clock starts, not mid-flight
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
         self.stats = LoopStats()
         self.collisions = 0
@@ -367,25 +369,27 @@ class SwarmServer:
         while self._calls:
             self._calls.popleft()()
 
-    def _view(self, i: int) -> VehicleView:
+    def _snapshot(self) -> SwarmSnapshot:
         w, fc = self.swarm.world, self.swarm.fc
         s, st = w.sensor_sample, w.state
-        return VehicleView(
-            s.time_s, fc.pos_est[i], s.vel_m_s[i], s.att_quat[i], s.gyro_rad_s[i], s.accel_m_s2[i],
-            float(s.baro_alt_m[i]), s.ranges_m[i], float(w.range_max[i]), fc.motor_cmd[i],
-            float(fc.state.thrust_ratio[i]), st.pos_m[i], st.vel_m_s[i], st.quat[i], st.ang_vel_body_rad_s[i])
+        return SwarmSnapshot(s.time_s, fc.pos_est, s.vel_m_s, s.att_quat, s.gyro_rad_s, s.accel_m_s2, s.baro_alt_m,
+                             s.ranges_m, w.range_max, fc.motor_cmd, fc.state.thrust_ratio, st.pos_m, st.vel_m_s,
+                             st.quat, st.ang_vel_body_rad_s)
 
     def _update_endpoints(self, tick: int | None = None) -> None:
         """Endpoint updates at telemetry_hz; with `tick`, only the vehicles whose turn it is (vehicle i on ticks
         where (tick + i) % telemetry_every == 0), so a swarm's telemetry work is spread over the ticks."""
         now_s = self.swarm.time_s
         first, step = (0, 1) if tick is None else ((-tick) % self.telemetry_every, self.telemetry_every)
+        snapshot = None
         for i in range(first, len(self.endpoints), step):
             ep = self.endpoints[i]
             if ep.idle(now_s):
-                ep.now_s = now_s            # nothing due: only its clock moves, and no view is built
+                ep.now_s = now_s            # nothing due: only its clock moves
             else:
-                ep.update(self._view(i))
+                if snapshot is None:
+                    snapshot = self._snapshot()
+                ep.update(snapshot, i)
         self._save_changed_params()
 
     def _save_changed_params(self, force: bool = False) -> None:

@@ -46,6 +46,15 @@ REPO = Path(__file__).resolve().parents[1]
 READY_PREFIX = "swarm sim: ready "
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_stream_kernel() -> None:
+    """Compile the stream kernel now, or load it from numba's cache, so that a `swarm sim` process a test starts
+    finds it cached: after an edit of autopilot/mavlink/stream_kernel.py a first compile takes seconds, which a
+    test's start-up timeout would count."""
+    from autopilot.mavlink.stream_kernel import warm
+    warm()
+
+
 # ---- waiting ------------------------------------------------------------------------------------
 def wait_until(cond: Callable[[], Any], timeout: float, step: float = 0.02) -> Any:
     deadline = time.monotonic() + timeout

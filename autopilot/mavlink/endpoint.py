@@ -8,12 +8,14 @@ dropped (SYS_STATUS.errors_comm and a log line) and the vehicle flies on. Signin
 from __future__ import annotations
 
 import logging
+import math
 import struct
 import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.events import ArmingChanged, MissionCurrent, MissionItemReached, ModeChanged, Severity, StatusText
@@ -23,8 +25,9 @@ from autopilot.mavlink.mission_service import MissionService
 from autopilot.mavlink.param_service import ParamService
 from autopilot.mavlink.setpoints import apply_global_int, apply_local_ned
 from autopilot.mavlink.signing import SigningError, SigningKeyError, VehicleSigning, load_signing_key
+from autopilot.mavlink.stream_kernel import SLOT_OF, StreamEncoder
 from autopilot.mavlink.streams import GOLDEN, StreamScheduler
-from autopilot.mavlink.telemetry import TelemetryBuilder, VehicleView
+from autopilot.mavlink.telemetry import SwarmSnapshot, TelemetryBuilder, VehicleView
 from autopilot.modes import VehicleAutopilot
 
 log = logging.getLogger("swarm.mavlink")
@@ -69,6 +72,26 @@ class _Sink:
             for f in frames:
                 self.write(f)
 
+    def write_packed(self, packed: np.ndarray, lengths: np.ndarray, n_frames: int, n_bytes: int) -> None:
+        """`n_frames` frames back to back in packed[:n_bytes] (autopilot.mavlink.stream_kernel), the k-th
+        lengths[k] bytes long: kept as one piece per datagram's worth."""
+        self.endpoint.tx_frames += n_frames
+        if n_bytes <= MAX_DATAGRAM:
+            pieces = [packed[:n_bytes].tobytes()]
+        else:
+            pieces, start, end = [], 0, 0
+            for size in lengths[:n_frames].tolist():
+                if end + size - start > MAX_DATAGRAM:
+                    pieces.append(packed[start:end].tobytes())
+                    start = end
+                end += size
+            pieces.append(packed[start:end].tobytes())
+        if self.batching:
+            self.frames += pieces
+        else:
+            for piece in pieces:
+                self._deliver(piece)
+
     def flush(self) -> None:
         frames, self.frames = self.frames, []
         if sum(map(len, frames)) <= MAX_DATAGRAM:
@@ -112,12 +135,16 @@ class VehicleEndpoint:
         self.signing = VehicleSigning(self.m.signing, signing_key, signing_state)
         self.streams = StreamScheduler(phase=(sysid * GOLDEN) % 1.0)
         self.telemetry = TelemetryBuilder(self.m, ap, *origin, boot_unix_s if boot_unix_s is not None else time.time())
+        self.encoder = StreamEncoder(self.telemetry, origin)
         self.params = ParamService(self.m, ap.params, self.say)
         self.missions = MissionService(self.m, ap, origin, self.say)
         self.queued: list[int] = []
         self.now_s = 0.0
-        self.next_heartbeat_s = 0.0
-        self.view: VehicleView | None = None
+        self.next_heartbeat_s = 0.0              # the first at once, then on the streams' phase (one datagram)
+        self.heartbeat_phase_s = self.streams.earliest_s
+        self.snapshot: SwarmSnapshot | None = None     # the swarm at the last update, this vehicle its row `row`
+        self.row = 0
+        self._view: VehicleView | None = None
         self._last_drop_log_s = -1e9      # monotonic time of the last drop log line
         self.on_statustext: Callable[[int, str], None] | None = None   # told of every STATUSTEXT sent
 
@@ -141,6 +168,19 @@ class VehicleEndpoint:
         if self.view is None:
             return []
         return self.telemetry.build(msg_id, self.view)
+
+    @property
+    def view(self) -> VehicleView | None:
+        """This vehicle at the last update (None before the first)."""
+        if self._view is None and self.snapshot is not None:
+            return self._view_of(self.snapshot, self.row)
+        return self._view
+
+    def _view_of(self, snapshot: SwarmSnapshot, row: int) -> VehicleView:
+        """Row `row` of `snapshot` (the current update's), built once per update, only if a message needs it."""
+        if self._view is None:
+            self._view = snapshot.view(row)
+        return self._view
 
     @property
     def signing_key(self) -> bytes | None:
@@ -295,6 +335,16 @@ class VehicleEndpoint:
                 done, text = self.signing.setup(bytes(msg.secret_key), int(msg.initial_timestamp))
                 self.say(Severity.INFO if done else Severity.WARNING, text)
 
+    def _send_compiled(self, slots: list[int]) -> None:
+        """The messages of stream kernel `slots`, packed by autopilot.mavlink.stream_kernel, sequence numbers and
+        counters advanced as pymavlink's send would."""
+        m = self.m
+        n, size = self.encoder.frames(slots, self.snapshot, self.row, m.seq, m.srcSystem, m.srcComponent)
+        m.seq = (m.seq + n) & 0xFF
+        m.total_packets_sent += n
+        m.total_bytes_sent += size
+        self.sink.write_packed(self.encoder.out, self.encoder.lens, n, size)
+
     def _setpoint_result(self, result: tuple[bool, str]) -> None:
         """A well-formed setpoint the autopilot refused (not GUIDED, not flying, bad values): counted apart from
         comm errors, since clients such as MAVSDK stream setpoints before switching to GUIDED."""
@@ -318,21 +368,22 @@ class VehicleEndpoint:
     def idle(self, now_s: float) -> bool:
         """Would `update` at `now_s` do nothing (no event, reply, heartbeat or stream due, no signing clock)? The
         runner then skips it, and building its view."""
-        return (now_s < self.next_heartbeat_s and now_s + 1e-9 < self.streams.earliest_s and not self.ap.events
+        return (now_s + 1e-9 < self.next_heartbeat_s and now_s + 1e-9 < self.streams.earliest_s and not self.ap.events
                 and not self.queued and not self.params.pending and self.missions.upload is None
                 and self.signing.key is None)
 
-    def update(self, view: VehicleView) -> None:
-        """Called by the runner on the sim clock: events, heartbeat, due streams, paced replies."""
+    def update(self, snapshot: SwarmSnapshot, row: int) -> None:
+        """Called by the runner on the sim clock, this vehicle being row `row` of `snapshot`: events, heartbeat,
+        due streams, paced replies."""
         opened = self._batch_begin()
         try:
-            self._update(view)
+            self._update(snapshot, row)
         finally:
             if opened:
                 self._batch_end()
 
-    def _update(self, view: VehicleView) -> None:
-        self.now_s, self.view = view.time_s, view
+    def _update(self, snapshot: SwarmSnapshot, row: int) -> None:
+        self.now_s, self.snapshot, self.row, self._view = snapshot.time_s, snapshot, row, None
         self.signing.tick()
         heartbeat_now = False
         events = self.ap.events
@@ -347,14 +398,26 @@ class VehicleEndpoint:
             elif isinstance(ev, MissionCurrent):
                 self.queued.append(mav.MAVLINK_MSG_ID_MISSION_CURRENT)
         out = []                                # packed straight into frames: most of what a vehicle sends
-        if heartbeat_now or self.now_s >= self.next_heartbeat_s:
+        if self.now_s + 1e-9 >= self.next_heartbeat_s:
+            heartbeat_now = True
+            # 1 Hz on the default streams' phase, so it rides in their datagram instead of one of its own
+            phase = self.heartbeat_phase_s
+            self.next_heartbeat_s = phase + math.floor(self.now_s - phase + 1e-9) + 1.0
+        if heartbeat_now:
             out.append(self.telemetry.heartbeat_fields())
-            self.next_heartbeat_s = self.now_s + 1.0
         fields = self.telemetry.fields
+        compiled: list[int] = []          # stream kernel slots: the state-derived messages, packed in one call
+        direct = not (self.m.signing.sign_outgoing or self.m.send_callback is not None)   # else pymavlink signs
         for msg_id in self.streams.due(self.now_s):
-            out += fields(msg_id, view)
+            slot = SLOT_OF.get(msg_id) if direct else None
+            if slot is None:
+                out += fields(msg_id, self._view_of(snapshot, row))
+            else:
+                compiled.append(slot)
         if out:
             send_all(self.m, out)
+        if compiled:
+            self._send_compiled(compiled)
         if self.queued:
             queued, self.queued = self.queued, []
             for msg_id in dict.fromkeys(queued):

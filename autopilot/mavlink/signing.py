@@ -184,7 +184,10 @@ class VehicleSigning:
 
     # ---- the clock and its persistence ----------------------------------------------------------------
     def tick(self) -> None:
-        """Keep the outgoing timestamp on the clock; save the newest timestamp now and then."""
+        """Keep the outgoing timestamp on the clock; save the newest timestamp now and then (without a key,
+        nothing: set_key starts the clock)."""
+        if self.key is None:
+            return
         clock = self.clock()
         if self.outgoing.timestamp < clock:
             self.outgoing.timestamp = clock

@@ -50,21 +50,36 @@ class StreamScheduler:
     The default streams of one vehicle start at `phase` (in [0, 1)) of the shortest default interval: as every
     default interval is a multiple of it, a vehicle's default messages of all rates fall due together (one
     update, one datagram: the 1 Hz ones ride along with every fourth 4 Hz batch), while the vehicles of a swarm
-    are spread over the loop's ticks instead of all of them sending in the same tick four times a second."""
+    are spread over the loop's ticks instead of all of them sending in the same tick four times a second.
+    Messages due at the same time with the same interval are kept together, so `due` costs per group, not per
+    message."""
 
     def __init__(self, phase: float = 0.0) -> None:
         self.interval_s: dict[int, float] = {}
-        self.next_due_s: dict[int, float] = {}
-        self.earliest_s = 0.0          # the earliest of next_due_s (inf if none): due() is [] before it
+        self._groups: dict[tuple[float, float], list[int]] = {}     # (next due s, interval s) -> message ids
+        self.earliest_s = math.inf     # the earliest next due time (inf if none): due() is [] before it
         for mid in DEFAULT_RATES_HZ:
             self.set_rate(mid, None)
         offset_s = min(self.interval_s.values(), default=0.0) * (phase % 1.0)
-        for mid in self.next_due_s:
-            self.next_due_s[mid] = offset_s
-        self._recompute_earliest()
+        for mid in list(self.interval_s):
+            self._schedule(mid, offset_s)
 
-    def _recompute_earliest(self) -> None:
-        self.earliest_s = min(self.next_due_s.values(), default=math.inf)
+    def next_due_s(self, msg_id: int) -> float | None:
+        """When `msg_id` is next due (None: not streamed)."""
+        return next((t for (t, _), mids in self._groups.items() if msg_id in mids), None)
+
+    def _unschedule(self, msg_id: int) -> None:
+        for key, mids in self._groups.items():
+            if msg_id in mids:
+                mids.remove(msg_id)
+                if not mids:
+                    del self._groups[key]
+                break
+
+    def _schedule(self, msg_id: int, due_s: float) -> None:
+        self._unschedule(msg_id)
+        self._groups.setdefault((due_s, self.interval_s[msg_id]), []).append(msg_id)
+        self.earliest_s = min(t for t, _ in self._groups)
 
     def set_rate(self, msg_id: int, rate_hz: float | None, now_s: float = 0.0) -> None:
         """rate None = default, 0 = off; the interval is kept within 1 / MAX_RATE_HZ .. MAX_INTERVAL_S (so it
@@ -72,12 +87,11 @@ class StreamScheduler:
         rate = DEFAULT_RATES_HZ.get(msg_id, 0.0) if rate_hz is None else min(rate_hz, MAX_RATE_HZ)
         if rate <= 0:
             self.interval_s.pop(msg_id, None)
-            self.next_due_s.pop(msg_id, None)
-            self._recompute_earliest()
+            self._unschedule(msg_id)
+            self.earliest_s = min((t for t, _ in self._groups), default=math.inf)
             return
         self.interval_s[msg_id] = min(1.0 / rate, MAX_INTERVAL_S)
-        self.next_due_s[msg_id] = now_s
-        self.earliest_s = min(self.earliest_s, now_s)
+        self._schedule(msg_id, now_s)
 
     def set_interval_us(self, msg_id: int, interval_us: float, now_s: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: 0 default, -1 off, else the interval."""
@@ -106,11 +120,19 @@ class StreamScheduler:
         limit = now_s + 1e-9
         if limit < self.earliest_s:
             return []
-        out = [mid for mid, t in self.next_due_s.items() if limit >= t]
-        next_due, intervals = self.next_due_s, self.interval_s
-        for mid in out:
-            interval = intervals[mid]
-            nxt = next_due[mid] + interval
-            next_due[mid] = nxt if nxt > now_s else now_s + interval
-        self.earliest_s = min(next_due.values())
+        groups = self._groups
+        out: list[int] = []
+        moved = []
+        for key in [k for k in groups if limit >= k[0]]:
+            mids = groups.pop(key)
+            t, interval = key
+            nxt = t + interval
+            moved.append(((nxt if nxt > now_s else now_s + interval, interval), mids))
+            out += mids
+        for later, mids in moved:                 # after: a group is rescheduled once per call
+            if later in groups:
+                groups[later] += mids
+            else:
+                groups[later] = mids
+        self.earliest_s = min(t for t, _ in groups)
         return out

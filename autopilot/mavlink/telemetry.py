@@ -41,6 +41,12 @@ def frd_of(v_flu) -> tuple[float, float, float]:
     return x, -y, -z
 
 
+def ground_speed(vn: float, ve: float) -> float:
+    """sqrt(vn^2 + ve^2), so written (not math.hypot, whose last bit is its own) because the stream kernel
+    (autopilot.mavlink.stream_kernel) computes it so, for frames equal to the bit."""
+    return math.sqrt(vn * vn + ve * ve)
+
+
 def quat_wxyz_of(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
     """Z-Y-X Euler angles -> (w, x, y, z) quaternion with w >= 0."""
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
@@ -111,6 +117,33 @@ class VehicleView:
     truth_vel_enu: np.ndarray
     truth_quat: np.ndarray
     truth_gyro_flu: np.ndarray
+
+
+@dataclass
+class SwarmSnapshot:
+    """Every vehicle of a swarm at one instant: arrays with leading axis N, of which a VehicleView is one row."""
+
+    time_s: float
+    pos_enu: np.ndarray
+    vel_enu: np.ndarray
+    quat: np.ndarray
+    gyro_flu: np.ndarray
+    accel_flu: np.ndarray
+    baro_alt_m: np.ndarray
+    ranges_m: np.ndarray
+    range_max_m: np.ndarray
+    motor_cmd: np.ndarray
+    thrust_ratio: np.ndarray
+    truth_pos_enu: np.ndarray
+    truth_vel_enu: np.ndarray
+    truth_quat: np.ndarray
+    truth_gyro_flu: np.ndarray
+
+    def view(self, i: int) -> VehicleView:
+        return VehicleView(self.time_s, self.pos_enu[i], self.vel_enu[i], self.quat[i], self.gyro_flu[i],
+                           self.accel_flu[i], float(self.baro_alt_m[i]), self.ranges_m[i], float(self.range_max_m[i]),
+                           self.motor_cmd[i], float(self.thrust_ratio[i]), self.truth_pos_enu[i],
+                           self.truth_vel_enu[i], self.truth_quat[i], self.truth_gyro_flu[i])
 
 
 class TelemetryBuilder:
@@ -197,6 +230,10 @@ class TelemetryBuilder:
         return method(self, v) if method else []
 
     def sys_status(self, v: VehicleView) -> list[Fields]:
+        return [_fields(mav.MAVLink_sys_status_message, *self.sys_status_values(v.thrust_ratio))]
+
+    def sys_status_values(self, thrust_ratio: float) -> tuple[int, ...]:
+        """SYS_STATUS's fields (declared order) with the motors at `thrust_ratio` of hover."""
         ap = self.ap
         ready = ap.armed or ap.prearm_failure(check_mode=False) is None
         healthy = SENSORS if ready else SENSORS & ~mav.MAV_SYS_STATUS_PREARM_CHECK
@@ -206,17 +243,17 @@ class TelemetryBuilder:
         if ap.batt_failsafe:
             healthy &= ~mav.MAV_SYS_STATUS_SENSOR_BATTERY
         b = ap.battery
-        load = int(min(1000, v.thrust_ratio * 300))
+        load = int(min(1000, thrust_ratio * 300))
         mv, ca = min(int(b.voltage_v * 1000), 65535), max(-1, min(int(b.current_a * 100), 32767))
-        return [_fields(mav.MAVLink_sys_status_message, SENSORS | FENCE_BIT, enabled, healthy, load, mv, ca,
-                        max(0, min(int(b.remaining_frac * 100), 100)), 0, min(self.errors_comm, 65535), 0, 0, 0, 0)]
+        return (SENSORS | FENCE_BIT, enabled, healthy, load, mv, ca, max(0, min(int(b.remaining_frac * 100), 100)), 0,
+                min(self.errors_comm, 65535), 0, 0, 0, 0)
 
     def gps_raw_int(self, v: VehicleView) -> list[Fields]:
         lat, lon, alt = self.global_now(v)
         vn, ve, _vd = ned_of(v.vel_enu)
         cog = (math.degrees(math.atan2(ve, vn)) % 360) * 100
         return [_fields(mav.MAVLink_gps_raw_int_message, int(v.time_s * 1e6), mav.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7),
-                        int(lon * 1e7), int(alt * 1000), 70, 90, int(math.hypot(vn, ve) * 100), int(cog), 16)]
+                        int(lon * 1e7), int(alt * 1000), 70, 90, int(ground_speed(vn, ve) * 100), int(cog), 16)]
 
     def global_position_int(self, v: VehicleView) -> list[Fields]:
         lat, lon, alt = self.global_now(v)
@@ -236,7 +273,7 @@ class TelemetryBuilder:
     def vfr_hud(self, v: VehicleView) -> list[Fields]:
         vn, ve, _vd = ned_of(v.vel_enu)
         heading = int(math.degrees(self.rpy_ned(v)[2]) % 360)
-        ground = math.hypot(vn, ve)
+        ground = ground_speed(vn, ve)
         alt = self.global_now(v)[2]
         cmd = v.motor_cmd.tolist()
         throttle = int(round(100 * (sum(cmd) / len(cmd))))
@@ -266,6 +303,10 @@ class TelemetryBuilder:
         return [_fields(mav.MAVLink_ekf_status_report_message, EKF_FLAGS_OK, 0.02, 0.02, 0.02, 0.0, 0.0)]
 
     def mission_current(self, v: VehicleView) -> list[Fields]:
+        return [_fields(mav.MAVLink_mission_current_message, *self.mission_current_values())]
+
+    def mission_current_values(self) -> tuple[int, int, int, int]:
+        """MISSION_CURRENT's fields: seq, total, mission_state, mission_mode."""
         total = max(len(self.ap.mission) - 1, 0)
         if total == 0:
             state = mav.MISSION_STATE_NO_MISSION
@@ -275,8 +316,7 @@ class TelemetryBuilder:
             state = mav.MISSION_STATE_ACTIVE
         else:
             state = mav.MISSION_STATE_NOT_STARTED
-        return [_fields(mav.MAVLink_mission_current_message, self.ap.mission_seq, total, state,
-                        int(self.ap.mode == Mode.AUTO))]
+        return self.ap.mission_seq, total, state, int(self.ap.mode == Mode.AUTO)
 
     def position_target_local_ned(self, v: VehicleView) -> list[Fields]:
         t, i = self.ap.t, self.ap.i
@@ -352,4 +392,4 @@ BUILDERS = {
     mav.MAVLINK_MSG_ID_SCALED_PRESSURE: TelemetryBuilder.scaled_pressure,
 }
 
-__all__ = ["BUILDERS", "Fields", "TelemetryBuilder", "VehicleView", "LandedState"]
+__all__ = ["BUILDERS", "Fields", "SwarmSnapshot", "TelemetryBuilder", "VehicleView", "LandedState"]
