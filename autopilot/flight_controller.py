@@ -52,6 +52,12 @@ class FlightController:
         self.pos_est = np.zeros((self.n, 3))
         self._mode_in = np.zeros((self.n, 3))
         self.ticks = 0
+        # False: every vehicle's mode logic runs on the same tick, every mode_every ticks. True: vehicle i's on the
+        # ticks where (ticks + i) % mode_every == 0, the same rate, so a big swarm's Python mode logic is spread
+        # over the ticks (a real-time loop's deadline); the in-process envs keep the first
+        self.stagger_modes = False
+        self._mode_turns = [[i for i in range(self.n) if (k + i) % self.mode_every == 0]
+                            for k in range(self.mode_every)]
 
     def reset_rows(self, rows: np.ndarray, vel_enu_m_s: np.ndarray, yaw_rad: np.ndarray) -> None:
         """Clear the controller memory of vehicles `rows` (integrators, shaped commands), as at a fresh hover
@@ -109,7 +115,9 @@ class FlightController:
         quat_to_matrix_into(sample.att_quat, self.rot)
         pos = sample.pos_m + sample.vel_m_s * (sample.time_s - sample.pos_time_s)
         self.pos_est = pos
-        if self.ticks % self.mode_every == 0:
+        if self.stagger_modes:
+            self._mode_tick(sample.time_s, pos, sample.vel_m_s, self._mode_turns[self.ticks % self.mode_every])
+        elif self.ticks % self.mode_every == 0:
             self._mode_tick(sample.time_s, pos, sample.vel_m_s)
         self.ticks += 1
         cascade_step(self.dt, pos, sample.vel_m_s, self.rot, sample.gyro_rad_s, t.motor_state, t.xy_mode, t.z_mode,
@@ -119,15 +127,18 @@ class FlightController:
                      st.saturated, st.thrust_ratio, st.att_target, st.acc_cmd, self.motor_cmd)
         return self.motor_cmd
 
-    def _mode_tick(self, time_s: float, pos: np.ndarray, vel: np.ndarray) -> None:
+    def _mode_tick(self, time_s: float, pos: np.ndarray, vel: np.ndarray, which: list[int] | None = None) -> None:
+        """The mode logic of the vehicles `which` (all if None)."""
+        if which is not None and not which:
+            return
         self._refresh_gains()
         mode_inputs(self.rot, self.state.acc_cmd, self._mode_in)
         dt = self.mode_every * self.dt
         rows = self._mode_in.tolist()
         ratio = self.state.thrust_ratio.tolist()
-        for i, v in enumerate(self.vehicles):
+        for i in range(self.n) if which is None else which:
             yaw, tilt, tilt_err = rows[i]
-            v.update(time_s, dt, pos[i], vel[i], yaw, tilt, ratio[i], tilt_err)
+            self.vehicles[i].update(time_s, dt, pos[i], vel[i], yaw, tilt, ratio[i], tilt_err)
 
 
 @njit(cache=True)

@@ -208,7 +208,8 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
             if proc is not None:       # the core again, the GCS's CPU load so far replayed on the other core
                 sides.append(("core_loaded", min(1.0, gcs_cpu_s / wall["server"])))
             for side, load in sides:
-                duty.value = load if proc is not None else 0.0
+                if proc is not None:
+                    duty.value = load
                 s0, w0, c0 = core.time_s, time.perf_counter(), time.process_time()
                 core.run_for(CHUNK_S)
                 wall[side] += time.perf_counter() - w0

@@ -79,6 +79,12 @@ class SensorSuite:
         self.pos_every = max(1, round(physics_hz / spec.pos_rate_hz))
         self.baro_every = max(1, round(physics_hz / spec.baro_rate_hz))
         self.range_every = max(1, round(physics_hz / spec.range_rate_hz))
+        # False: every vehicle's range finders are cast together, every range_every ticks. True: vehicle i's at the
+        # ticks where (tick + i) % range_every == 0, the same rate, so a big swarm's ray casts are spread over the
+        # ticks instead of one tick costing milliseconds (what a real-time loop misses its deadline on)
+        self.stagger_ranges = False
+        self._range_turns = [np.array([i for i in range(n) if (k + i) % self.range_every == 0], dtype=np.int64)
+                             for k in range(self.range_every)]
         self.noisy = spec != SENSOR_PRESETS["ideal"]
         self.gyro_bias = rng.normal(0, spec.gyro_bias_rad_s, (n, 3)) if spec.gyro_bias_rad_s else np.zeros((n, 3))
         self.accel_bias = rng.normal(0, spec.accel_bias_m_s2, (n, 3)) if spec.accel_bias_m_s2 else np.zeros((n, 3))
@@ -88,11 +94,17 @@ class SensorSuite:
     def _noise(self, sigma: float, shape: tuple[int, ...]) -> np.ndarray | float:
         return self.rng.normal(0.0, sigma, shape) if sigma > 0 else 0.0
 
+    def _read_ranges(self, true_m: np.ndarray, range_max_m: np.ndarray) -> np.ndarray:
+        """What range finders at true distances `true_m` (rows, 6) read: noise, clipped to [0, max]."""
+        if self.spec.range_noise_m > 0:
+            true_m = np.minimum(true_m + self._noise(self.spec.range_noise_m, true_m.shape), range_max_m[:, None])
+        return np.maximum(true_m, 0.0)
+
     def update(self, tick: int, time_s: float, truth, vel_prev: np.ndarray, cast_ranges) -> SensorSample:
         """Refresh the sensors due at this tick from the true state (`sitl.world.TrueState`).
 
-        `vel_prev` is the velocity one tick earlier (for the accelerometer); `cast_ranges()` returns
-        the true (N, 6) range-finder distances.
+        `vel_prev` is the velocity one tick earlier (for the accelerometer); `cast_ranges(rows)` returns
+        the true range-finder distances of those vehicles, (len(rows), 6), or of all (N, 6) for rows None.
         """
         s, n = self.spec, self.n
         pos, vel, quat = truth.pos_m, truth.vel_m_s, truth.quat
@@ -120,12 +132,11 @@ class SensorSuite:
             baro = pos[:, 2] + self._noise(s.baro_noise_m, (n,))
         else:
             baro = prev.baro_alt_m
-        if prev is None or tick % self.range_every == 0:
-            ranges = cast_ranges()
-            if s.range_noise_m > 0:
-                ranges = np.minimum(ranges + self._noise(s.range_noise_m, ranges.shape), self.range_max_m[:, None])
-            ranges = np.maximum(ranges, 0.0)
-            ranges_t = time_s
+        if prev is None or (tick % self.range_every == 0 and not self.stagger_ranges):
+            ranges, ranges_t = self._read_ranges(cast_ranges(None), self.range_max_m), time_s
+        elif self.stagger_ranges and (rows := self._range_turns[tick % self.range_every]).size:
+            ranges, ranges_t = prev.ranges_m.copy(), time_s
+            ranges[rows] = self._read_ranges(cast_ranges(rows), self.range_max_m[rows])
         else:
             ranges, ranges_t = prev.ranges_m, prev.ranges_time_s
         self.sample = SensorSample(time_s, gyro, accel_body, att, pos_s, vel_s, pos_t, baro, ranges, ranges_t)

@@ -254,21 +254,27 @@ class World:
         state_from_raw(np.array(flat), pos_m, quat, vel, rot, ang_body)
         self.state = TrueState(pos_m, quat, vel, ang_body, rot)
 
-    def _ranges(self) -> np.ndarray:
-        """What the range finders read: ray casts, or max range everywhere when `range_finders` is off."""
+    def _ranges(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """What the range finders of vehicles `rows` (all if None) read: ray casts, or max range everywhere when
+        `range_finders` is off."""
         if self.range_finders:
-            return self.cast_ranges()
-        return np.repeat(np.asarray(self.range_max, dtype=float)[:, None], 6, axis=1)
+            return self.cast_ranges(rows)
+        range_max = np.asarray(self.range_max, dtype=float)
+        return np.repeat((range_max if rows is None else range_max[rows])[:, None], 6, axis=1)
 
-    def cast_ranges(self) -> np.ndarray:
-        """(N, 6) true distances along the body's range-finder axes; max range where nothing is hit."""
+    def cast_ranges(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """(N, 6) true distances along the body's range-finder axes (of vehicles `rows` only: (len(rows), 6));
+        max range where nothing is hit."""
         st = self.state
-        start, end = np.empty((self.n * 6, 3)), np.empty((self.n * 6, 3))
-        ray_endpoints(st.pos_m, st.rot, RANGE_DIRECTIONS, self.range_offset, self.range_max, start, end)
+        pos, rot, offset, range_max = st.pos_m, st.rot, self.range_offset, self.range_max
+        if rows is not None:
+            pos, rot, offset, range_max = pos[rows], rot[rows], offset[rows], range_max[rows]
+        n = len(pos)
+        start, end = np.empty((n * 6, 3)), np.empty((n * 6, 3))
+        ray_endpoints(pos, rot, RANGE_DIRECTIONS, offset, range_max, start, end)
         hits = p.rayTestBatch(start.tolist(), end.tolist(), physicsClientId=self.cid)
-        frac = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits]).reshape(self.n, 6)
-        span = (self.range_max - self.range_offset)[:, None]
-        return self.range_offset[:, None] + frac * span
+        frac = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits]).reshape(n, 6)
+        return offset[:, None] + frac * (range_max - offset)[:, None]
 
     def close(self) -> None:
         if self.cid is not None and p.isConnected(self.cid):

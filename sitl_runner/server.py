@@ -185,6 +185,11 @@ class SwarmServer:
             self.swarm.close()
             raise
         warm_stream_kernel()               # compiled or loaded from cache before the clock starts, not mid-flight
+        # each vehicle's range finders and mode logic at its own phase of their rates: 128 vehicles' rays cast, or
+        # their Python modes run, in one tick take milliseconds, more than a tick at 1x (the in-process envs keep
+        # them all on the same tick, so their figures stand)
+        self.swarm.world.sensors.stagger_ranges = True
+        self.swarm.fc.stagger_modes = True
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
         self.stats = LoopStats()
         self.collisions = 0

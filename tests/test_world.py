@@ -171,6 +171,51 @@ def test_realistic_ranges_noisy_but_close(tmp_path: Path) -> None:
     assert len(np.unique(readings[:, 0])) <= 5            # held between 20 Hz updates (48 ticks = 0.2 s)
 
 
+def test_staggered_ranges_refresh_each_vehicle_at_its_own_phase_of_the_same_rate() -> None:
+    """`swarm sim`'s spread ray casts: vehicle i's ranges change only on the ticks where (tick + i) % range_every
+    == 0, every range_every ticks, and then read what an all-at-once cast of the same state reads."""
+    n = 5
+    with World(n, scenario="empty", effects=NO_EFFECTS) as w:
+        w.reset(poses=np.array([[2.0 * i, 0.0, 0.5, 0.0] for i in range(n)]))
+        w.sensors.stagger_ranges = True
+        every = w.sensors.range_every
+        assert every > 1
+        changed: list[list[int]] = [[] for _ in range(n)]
+        climb = np.full((n, 4), HOVER * 1.15)           # climbing: the down range grows between readings
+        prev = w.sensor_sample.ranges_m.copy()
+        for _ in range(4 * every):
+            w.step(climb)
+            now = w.sensor_sample.ranges_m
+            for i in np.flatnonzero(np.any(now != prev, axis=1)):
+                changed[i].append(w.tick)
+                np.testing.assert_allclose(now[i], w.cast_ranges()[i], atol=1e-12)
+            prev = now.copy()
+    for i in range(n):
+        assert len(changed[i]) >= 3
+        assert all((t + i) % every == 0 for t in changed[i]), (i, changed[i])
+
+
+def test_staggered_mode_logic_runs_each_vehicle_at_its_own_phase_of_the_same_rate() -> None:
+    """`swarm sim`'s spread mode logic: vehicle i's modes run on the ticks where (tick + i) % mode_every == 0,
+    each vehicle every mode_every ticks, a few vehicles per tick instead of all of them on one."""
+    with SimSwarm(7) as swarm:
+        fc = swarm.fc
+        fc.stagger_modes = True
+        ran: list[list[int]] = [[] for _ in range(swarm.n)]
+        for i, v in enumerate(swarm.vehicles):
+            def record(*args, i=i, inner=v.update):
+                ran[i].append(fc.ticks)
+                inner(*args)
+            v.update = record
+        for _ in range(6 * fc.mode_every):
+            swarm.step()
+    every = fc.mode_every
+    assert every > 1
+    for i, ticks in enumerate(ran):
+        assert len(ticks) == 6
+        assert all((t + i) % every == 0 for t in ticks) and np.all(np.diff(ticks) == every), (i, ticks)
+
+
 def hold_command(world: World, seconds: float) -> None:
     for _ in range(int(round(seconds * world.physics_hz))):
         world.step(np.full((world.n, 4), HOVER))
