@@ -32,6 +32,25 @@ def _events(log: Path, topic: str) -> list[dict]:
         return [json.loads(m.data) for _, _c, m in make_reader(f).iter_messages(topics=[topic])]
 
 
+def test_swarm_goto_flies_the_transit_to_its_start_layout_too(sim_process, tmp_path: Path) -> None:
+    """With the any-goals policy the vehicles reach their starts behind the planner (its guard keeps them apart),
+    not by straight position setpoints all at once (which crossed close enough to collide at 16 vehicles)."""
+    sim = sim_process(5, speedup=2)
+    policy = load_policy(REPO / "rl_agents" / "policies" / "swarm_goto.pt", task="swarm_goto")
+    log = tmp_path / "goto.mcap"
+    with GroundStation(sim.urls("udp"), log, {"task": "swarm_goto"}) as gs:
+        result, landed = fly_swap(gs, policy, seed=4, timeout_sim_s=40)
+        collisions = [t for v in gs.vehicles for _, _, t in v.state.statustexts if t.startswith("Collision")]
+    assert result.success, result
+    assert landed and not collisions
+    transit = _events(log, "/cooperative/transit")
+    assert len(transit) == 1 and len(transit[0]["starts"]) == 5
+    runs = _events(log, "/planner/result")
+    assert len(runs) == 2 and runs[0]["success"], runs            # the transit, then the flight itself
+    starts = [s["goals"] for s in _events(log, "/planner/start")]
+    np.testing.assert_allclose(starts[0], transit[0]["starts"])
+
+
 def test_trained_swap_policy_flies_four_vehicles_over_mavlink(sim_process, tmp_path: Path) -> None:
     # 2x: at 4x a full-suite CI run left the ground station 0.125 s wall (0.5 s sim) behind: 598 stale holds and
     # no arrival in 40 s sim (the test alone passes at 4x); the hold is the planner doing its job
