@@ -52,12 +52,21 @@ class FlightController:
         self.pos_est = np.zeros((self.n, 3))
         self._mode_in = np.zeros((self.n, 3))
         self.ticks = 0
-        # False: every vehicle's mode logic runs on the same tick, every mode_every ticks. True: vehicle i's on the
-        # ticks where (ticks + i) % mode_every == 0, the same rate, so a big swarm's Python mode logic is spread
-        # over the ticks (a real-time loop's deadline); the in-process envs keep the first
-        self.stagger_modes = False
-        self._mode_turns = [[i for i in range(self.n) if (k + i) % self.mode_every == 0]
-                            for k in range(self.mode_every)]
+        self._mode_turns: list[list[int]] | None = None    # set_modes_per_tick
+
+    def set_modes_per_tick(self, most: int) -> None:
+        """Run at most about `most` vehicles' mode logic in one tick (0: all together, every mode_every ticks):
+        the vehicles split into groups (vehicle i in group i % groups) run at evenly spaced ticks of the same
+        rate, so a big swarm's Python modes do not make one tick cost milliseconds (a real-time loop's deadline).
+        A swarm of `most` or fewer runs all together, as with 0."""
+        groups = min(self.mode_every, -(-self.n // most)) if most > 0 else 1
+        if groups <= 1:
+            self._mode_turns = None
+            return
+        turns: list[list[int]] = [[] for _ in range(self.mode_every)]
+        for g in range(groups):
+            turns[g * self.mode_every // groups] = list(range(g, self.n, groups))
+        self._mode_turns = turns
 
     def reset_rows(self, rows: np.ndarray, vel_enu_m_s: np.ndarray, yaw_rad: np.ndarray) -> None:
         """Clear the controller memory of vehicles `rows` (integrators, shaped commands), as at a fresh hover
@@ -115,7 +124,7 @@ class FlightController:
         quat_to_matrix_into(sample.att_quat, self.rot)
         pos = sample.pos_m + sample.vel_m_s * (sample.time_s - sample.pos_time_s)
         self.pos_est = pos
-        if self.stagger_modes:
+        if self._mode_turns is not None:
             self._mode_tick(sample.time_s, pos, sample.vel_m_s, self._mode_turns[self.ticks % self.mode_every])
         elif self.ticks % self.mode_every == 0:
             self._mode_tick(sample.time_s, pos, sample.vel_m_s)

@@ -79,12 +79,7 @@ class SensorSuite:
         self.pos_every = max(1, round(physics_hz / spec.pos_rate_hz))
         self.baro_every = max(1, round(physics_hz / spec.baro_rate_hz))
         self.range_every = max(1, round(physics_hz / spec.range_rate_hz))
-        # False: every vehicle's range finders are cast together, every range_every ticks. True: vehicle i's at the
-        # ticks where (tick + i) % range_every == 0, the same rate, so a big swarm's ray casts are spread over the
-        # ticks instead of one tick costing milliseconds (what a real-time loop misses its deadline on)
-        self.stagger_ranges = False
-        self._range_turns = [np.array([i for i in range(n) if (k + i) % self.range_every == 0], dtype=np.int64)
-                             for k in range(self.range_every)]
+        self._range_turns: list[np.ndarray] | None = None    # set_ranges_per_tick
         self.noisy = spec != SENSOR_PRESETS["ideal"]
         self.gyro_bias = rng.normal(0, spec.gyro_bias_rad_s, (n, 3)) if spec.gyro_bias_rad_s else np.zeros((n, 3))
         self.accel_bias = rng.normal(0, spec.accel_bias_m_s2, (n, 3)) if spec.accel_bias_m_s2 else np.zeros((n, 3))
@@ -93,6 +88,20 @@ class SensorSuite:
 
     def _noise(self, sigma: float, shape: tuple[int, ...]) -> np.ndarray | float:
         return self.rng.normal(0.0, sigma, shape) if sigma > 0 else 0.0
+
+    def set_ranges_per_tick(self, most: int) -> None:
+        """Cast at most about `most` vehicles' range finders in one tick (0: all together, every range_every ticks):
+        the vehicles split into groups (vehicle i in group i % groups) cast at evenly spaced ticks of the same
+        rate, so a big swarm's rays do not make one tick cost milliseconds (a real-time loop's deadline). A swarm
+        of `most` or fewer casts all together, as with 0."""
+        groups = min(self.range_every, -(-self.n // most)) if most > 0 else 1
+        if groups <= 1:
+            self._range_turns = None
+            return
+        turns = [np.zeros(0, dtype=np.int64)] * self.range_every
+        for g in range(groups):
+            turns[g * self.range_every // groups] = np.arange(g, self.n, groups, dtype=np.int64)
+        self._range_turns = turns
 
     def _read_ranges(self, true_m: np.ndarray, range_max_m: np.ndarray) -> np.ndarray:
         """What range finders at true distances `true_m` (rows, 6) read: noise, clipped to [0, max]."""
@@ -132,9 +141,10 @@ class SensorSuite:
             baro = pos[:, 2] + self._noise(s.baro_noise_m, (n,))
         else:
             baro = prev.baro_alt_m
-        if prev is None or (tick % self.range_every == 0 and not self.stagger_ranges):
+        turns = self._range_turns
+        if prev is None or (turns is None and tick % self.range_every == 0):
             ranges, ranges_t = self._read_ranges(cast_ranges(None), self.range_max_m), time_s
-        elif self.stagger_ranges and (rows := self._range_turns[tick % self.range_every]).size:
+        elif turns is not None and (rows := turns[tick % self.range_every]).size:
             ranges, ranges_t = prev.ranges_m.copy(), time_s
             ranges[rows] = self._read_ranges(cast_ranges(rows), self.range_max_m[rows])
         else:

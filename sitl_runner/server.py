@@ -34,8 +34,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from autopilot.events import Severity
-from autopilot.mavlink.endpoint import VehicleEndpoint
+from autopilot.mavlink.endpoint import COMPONENT_ID, VehicleEndpoint
 from autopilot.mavlink.links import TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S, TcpServerLink, UdpLink
+from autopilot.mavlink.stream_kernel import MAX_FRAMES, SwarmEncoder
 from autopilot.mavlink.stream_kernel import warm as warm_stream_kernel
 from autopilot.mavlink.telemetry import SwarmSnapshot
 from autopilot.params import ParamError, ParamTable
@@ -136,6 +137,10 @@ class LoopStats:
         return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
 
 
+RANGES_PER_TICK = 16      # vehicles whose range finders are cast in one tick, at most about
+MODES_PER_TICK = 32       # vehicles whose mode logic runs in one tick, at most about
+
+
 class SwarmServer:
     """All vehicles of one `swarm sim`: the lockstep SimSwarm, one VehicleEndpoint per vehicle, its sockets."""
 
@@ -185,11 +190,12 @@ class SwarmServer:
             self.swarm.close()
             raise
         warm_stream_kernel()               # compiled or loaded from cache before the clock starts, not mid-flight
-        # each vehicle's range finders and mode logic at its own phase of their rates: 128 vehicles' rays cast, or
-        # their Python modes run, in one tick take milliseconds, more than a tick at 1x (the in-process envs keep
-        # them all on the same tick, so their figures stand)
-        self.swarm.world.sensors.stagger_ranges = True
-        self.swarm.fc.stagger_modes = True
+        # big swarms' range finders and mode logic in groups at their own phases of the same rates: 128 vehicles'
+        # rays cast, or their Python modes run, in one tick took milliseconds, more than a tick at 1x (up to 16 and
+        # 32 vehicles they stay on one tick, as in the in-process envs, whose figures stand)
+        self.swarm.world.sensors.set_ranges_per_tick(RANGES_PER_TICK)
+        self.swarm.fc.set_modes_per_tick(MODES_PER_TICK)
+        self.stream_encoder = SwarmEncoder(cfg.vehicles, self.swarm.fc.targets)
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
         self.stats = LoopStats()
         self.collisions = 0
@@ -387,14 +393,29 @@ class SwarmServer:
         now_s = self.swarm.time_s
         first, step = (0, 1) if tick is None else ((-tick) % self.telemetry_every, self.telemetry_every)
         snapshot = None
-        for i in range(first, len(self.endpoints), step):
-            ep = self.endpoints[i]
-            if ep.idle(now_s):
-                ep.now_s = now_s            # nothing due: only its clock moves
-            else:
+        started: list[tuple[VehicleEndpoint, int, list[int]]] = []
+        try:
+            for i in range(first, len(self.endpoints), step):
+                ep = self.endpoints[i]
+                if ep.idle(now_s):
+                    ep.now_s = now_s            # nothing due: only its clock moves
+                    continue
                 if snapshot is None:
                     snapshot = self._snapshot()
-                ep.update(snapshot, i)
+                started.append((ep, i, ep.begin_update(snapshot, i)))
+            jobs = [(ep.encoder, i, slots, ep.m.seq, ep.sysid) for ep, i, slots in started if slots]
+            if len(jobs) == 1:                 # one vehicle's call costs less than gathering a round's
+                ep, i, slots = next(e for e in started if e[2])
+                ep.send_compiled(slots)
+            elif jobs:                         # the state-derived streams of the round: one compiled call
+                enc = self.stream_encoder
+                enc.encode(jobs, snapshot, COMPONENT_ID)
+                for v, (ep, _, _) in enumerate(e for e in started if e[2]):
+                    start, end, n = enc.spans[v].tolist()
+                    ep.take_compiled(enc.out[start:end], enc.lens[v * MAX_FRAMES:v * MAX_FRAMES + n])
+        finally:
+            for ep, _, _ in started:
+                ep.end_update()
         self._save_changed_params()
 
     def _save_changed_params(self, force: bool = False) -> None:

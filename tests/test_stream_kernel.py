@@ -9,7 +9,7 @@ from conftest import Loop
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.mavlink.fastpack import packer_for
-from autopilot.mavlink.stream_kernel import KERNEL_MESSAGES, SLOT_OF, StreamEncoder
+from autopilot.mavlink.stream_kernel import KERNEL_MESSAGES, MAX_FRAMES, SLOT_OF, StreamEncoder, SwarmEncoder
 from autopilot.mavlink.telemetry import SwarmSnapshot
 from autopilot.modes import Mode
 
@@ -89,3 +89,25 @@ def test_endpoint_sends_kernel_frames_that_pymavlink_parses_in_sequence(loop: Lo
     assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
     lpn = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][-1]
     assert lpn.z < -0.5                             # NED: up is negative
+
+
+def test_one_call_for_a_round_of_vehicles_equals_one_call_each(loop: Loop) -> None:
+    """SwarmEncoder (the server's round of updates in one compiled call): each vehicle's frames as its own call
+    makes them, whatever slots, sequence numbers and sysids the vehicles have."""
+    rng = np.random.default_rng(7)
+    server = loop.server
+    swarm_enc = SwarmEncoder(3, server.swarm.fc.targets)
+    for _ in range(50):
+        snap = random_snapshot(rng, 3)
+        jobs = []
+        for row in rng.permutation(3).tolist():
+            ep = loop.ep(row)
+            slots = sorted(rng.choice(len(KERNEL_MESSAGES), size=int(rng.integers(1, 6)), replace=False).tolist())
+            jobs.append((ep.encoder, row, slots, int(rng.integers(0, 256)), ep.sysid))
+        swarm_enc.encode(jobs, snap, 1)
+        for v, (enc, row, slots, seq, sysid) in enumerate(jobs):
+            start, end, n = swarm_enc.spans[v].tolist()
+            want_n, want_size = enc.frames(slots, snap, row, seq, sysid, 1)
+            assert (n, end - start) == (want_n, want_size)
+            assert swarm_enc.out[start:end].tobytes() == enc.out[:want_size].tobytes()
+            assert swarm_enc.lens[v * MAX_FRAMES:v * MAX_FRAMES + n].tolist() == enc.lens[:n].tolist()

@@ -171,15 +171,16 @@ def test_realistic_ranges_noisy_but_close(tmp_path: Path) -> None:
     assert len(np.unique(readings[:, 0])) <= 5            # held between 20 Hz updates (48 ticks = 0.2 s)
 
 
-def test_staggered_ranges_refresh_each_vehicle_at_its_own_phase_of_the_same_rate() -> None:
-    """`swarm sim`'s spread ray casts: vehicle i's ranges change only on the ticks where (tick + i) % range_every
-    == 0, every range_every ticks, and then read what an all-at-once cast of the same state reads."""
+def test_grouped_ranges_refresh_each_group_at_its_own_phase_of_the_same_rate() -> None:
+    """`swarm sim`'s spread ray casts (set_ranges_per_tick): with at most 2 vehicles a tick, 5 vehicles make 3
+    groups (vehicle i in group i % 3) that refresh at ticks 0, every / 3 and 2 every / 3 of each period, each
+    vehicle every range_every ticks, reading what an all-at-once cast of the same state reads."""
     n = 5
     with World(n, scenario="empty", effects=NO_EFFECTS) as w:
         w.reset(poses=np.array([[2.0 * i, 0.0, 0.5, 0.0] for i in range(n)]))
-        w.sensors.stagger_ranges = True
+        w.sensors.set_ranges_per_tick(2)
         every = w.sensors.range_every
-        assert every > 1
+        assert every >= 3
         changed: list[list[int]] = [[] for _ in range(n)]
         climb = np.full((n, 4), HOVER * 1.15)           # climbing: the down range grows between readings
         prev = w.sensor_sample.ranges_m.copy()
@@ -191,29 +192,31 @@ def test_staggered_ranges_refresh_each_vehicle_at_its_own_phase_of_the_same_rate
                 np.testing.assert_allclose(now[i], w.cast_ranges()[i], atol=1e-12)
             prev = now.copy()
     for i in range(n):
+        phase = (i % 3) * every // 3
         assert len(changed[i]) >= 3
-        assert all((t + i) % every == 0 for t in changed[i]), (i, changed[i])
+        assert all(t % every == phase for t in changed[i]) and np.all(np.diff(changed[i]) == every), (i, changed[i])
 
 
-def test_staggered_mode_logic_runs_each_vehicle_at_its_own_phase_of_the_same_rate() -> None:
-    """`swarm sim`'s spread mode logic: vehicle i's modes run on the ticks where (tick + i) % mode_every == 0,
-    each vehicle every mode_every ticks, a few vehicles per tick instead of all of them on one."""
-    with SimSwarm(7) as swarm:
-        fc = swarm.fc
-        fc.stagger_modes = True
-        ran: list[list[int]] = [[] for _ in range(swarm.n)]
-        for i, v in enumerate(swarm.vehicles):
-            def record(*args, i=i, inner=v.update):
-                ran[i].append(fc.ticks)
-                inner(*args)
-            v.update = record
-        for _ in range(6 * fc.mode_every):
-            swarm.step()
-    every = fc.mode_every
-    assert every > 1
-    for i, ticks in enumerate(ran):
-        assert len(ticks) == 6
-        assert all((t + i) % every == 0 for t in ticks) and np.all(np.diff(ticks) == every), (i, ticks)
+def test_grouped_mode_logic_runs_each_group_at_its_own_phase_of_the_same_rate() -> None:
+    """`swarm sim`'s spread mode logic (set_modes_per_tick): 7 vehicles at most 3 a tick make 3 groups that run
+    at evenly spaced ticks, each vehicle every mode_every ticks; at most 7 a tick, all together as before."""
+    for most, groups in ((3, 3), (7, 1)):
+        with SimSwarm(7) as swarm:
+            fc = swarm.fc
+            fc.set_modes_per_tick(most)
+            ran: list[list[int]] = [[] for _ in range(swarm.n)]
+            for i, v in enumerate(swarm.vehicles):
+                def record(*args, i=i, inner=v.update, ran=ran, fc=fc):
+                    ran[i].append(fc.ticks)
+                    inner(*args)
+                v.update = record
+            for _ in range(6 * fc.mode_every):
+                swarm.step()
+        every = fc.mode_every
+        for i, ticks in enumerate(ran):
+            phase = (i % groups) * every // groups
+            assert len(ticks) == 6
+            assert all(t % every == phase for t in ticks) and np.all(np.diff(ticks) == every), (most, i, ticks)
 
 
 def hold_command(world: World, seconds: float) -> None:

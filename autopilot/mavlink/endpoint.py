@@ -136,6 +136,7 @@ class VehicleEndpoint:
         self.streams = StreamScheduler(phase=(sysid * GOLDEN) % 1.0)
         self.telemetry = TelemetryBuilder(self.m, ap, *origin, boot_unix_s if boot_unix_s is not None else time.time())
         self.encoder = StreamEncoder(self.telemetry, origin)
+        self._opened = False                    # begin_update opened the frame batch (end_update closes it)
         self.params = ParamService(self.m, ap.params, self.say)
         self.missions = MissionService(self.m, ap, origin, self.say)
         self.queued: list[int] = []
@@ -335,15 +336,21 @@ class VehicleEndpoint:
                 done, text = self.signing.setup(bytes(msg.secret_key), int(msg.initial_timestamp))
                 self.say(Severity.INFO if done else Severity.WARNING, text)
 
-    def _send_compiled(self, slots: list[int]) -> None:
-        """The messages of stream kernel `slots`, packed by autopilot.mavlink.stream_kernel, sequence numbers and
-        counters advanced as pymavlink's send would."""
+    def send_compiled(self, slots: list[int]) -> None:
+        """The messages of stream kernel `slots`, packed by autopilot.mavlink.stream_kernel."""
         m = self.m
         n, size = self.encoder.frames(slots, self.snapshot, self.row, m.seq, m.srcSystem, m.srcComponent)
+        self.take_compiled(self.encoder.out[:size], self.encoder.lens[:n])
+
+    def take_compiled(self, packed: np.ndarray, lengths: np.ndarray) -> None:
+        """Frames the stream kernel packed for this vehicle from its current sequence number (len(lengths) of
+        them back to back in `packed`): sent with this update, sequence numbers and counters advanced as
+        pymavlink's send would."""
+        m, n = self.m, len(lengths)
         m.seq = (m.seq + n) & 0xFF
         m.total_packets_sent += n
-        m.total_bytes_sent += size
-        self.sink.write_packed(self.encoder.out, self.encoder.lens, n, size)
+        m.total_bytes_sent += len(packed)
+        self.sink.write_packed(packed, lengths, n, len(packed))
 
     def _setpoint_result(self, result: tuple[bool, str]) -> None:
         """A well-formed setpoint the autopilot refused (not GUIDED, not flying, bad values): counted apart from
@@ -374,15 +381,34 @@ class VehicleEndpoint:
 
     def update(self, snapshot: SwarmSnapshot, row: int) -> None:
         """Called by the runner on the sim clock, this vehicle being row `row` of `snapshot`: events, heartbeat,
-        due streams, paced replies."""
-        opened = self._batch_begin()
+        due streams, paced replies. The runner of a swarm splits it (begin_update, one stream kernel call for
+        every vehicle of the round, take_compiled, end_update)."""
+        slots = self.begin_update(snapshot, row)
         try:
-            self._update(snapshot, row)
+            if slots:
+                self.send_compiled(slots)
         finally:
-            if opened:
+            self.end_update()
+
+    def begin_update(self, snapshot: SwarmSnapshot, row: int) -> list[int]:
+        """`update` up to the state-derived streams: returns their stream kernel slots, for the caller to send
+        (`take_compiled`) before `end_update`. Frames are held from here to `end_update`."""
+        self._opened = self._batch_begin()
+        try:
+            return self._update(snapshot, row)
+        except BaseException:
+            self.end_update()
+            raise
+
+    def end_update(self) -> None:
+        """The rest of `update`: queued messages, parameter and mission replies; then the frames go out."""
+        try:
+            self._replies()
+        finally:
+            if self._opened:
                 self._batch_end()
 
-    def _update(self, snapshot: SwarmSnapshot, row: int) -> None:
+    def _update(self, snapshot: SwarmSnapshot, row: int) -> list[int]:
         self.now_s, self.snapshot, self.row, self._view = snapshot.time_s, snapshot, row, None
         self.signing.tick()
         heartbeat_now = False
@@ -416,8 +442,9 @@ class VehicleEndpoint:
                 compiled.append(slot)
         if out:
             send_all(self.m, out)
-        if compiled:
-            self._send_compiled(compiled)
+        return compiled
+
+    def _replies(self) -> None:
         if self.queued:
             queued, self.queued = self.queued, []
             for msg_id in dict.fromkeys(queued):

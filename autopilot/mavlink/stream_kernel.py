@@ -181,10 +181,38 @@ def encode(slots, time_s, i, pos, vel, quat, gyro, accel, ranges, range_max, mot
     """The frames of the messages in `slots` (kernel slot numbers) for vehicle i (target row t_i), one after
     another in `out`, their lengths in `lens`. SYS_STATUS and MISSION_CURRENT take their values from `aux`.
     Returns the number of frames and of bytes."""
+    return _encode_into(slots, time_s, i, pos, vel, quat, gyro, accel, ranges, range_max, motor_cmd, truth_pos,
+                        truth_vel, truth_quat, truth_gyro, t_i, t_pos, t_vel, t_acc, t_yaw, t_yaw_rate, t_xy_mode,
+                        t_yaw_mode, origin, home_z, aux, seq, sysid, compid, plan, meta, orientations, out, lens, 0, 0)
+
+
+@njit(cache=True)
+def encode_many(rows, slot_flat, slot_start, time_s, pos, vel, quat, gyro, accel, ranges, range_max, motor_cmd,
+                truth_pos, truth_vel, truth_quat, truth_gyro, t_rows, t_pos, t_vel, t_acc, t_yaw, t_yaw_rate, t_xy_mode,
+                t_yaw_mode, origins, home_z, aux, seqs, sysids, compid, plan, meta, orientations, out, lens, spans):
+    """`encode` for k vehicles in one call: vehicle rows[v] (target row t_rows[v]) the slots
+    slot_flat[slot_start[v]:slot_start[v + 1]], its own origin, home, aux, sequence number and sysid. Its frames go
+    to out[spans[v, 0]:spans[v, 1]], spans[v, 2] of them, their lengths at lens[v * MAX_FRAMES:]."""
+    at = 0
+    for v in range(rows.shape[0]):
+        n, end = _encode_into(slot_flat[slot_start[v]:slot_start[v + 1]], time_s, rows[v], pos, vel, quat, gyro, accel,
+                              ranges, range_max, motor_cmd, truth_pos, truth_vel, truth_quat, truth_gyro, t_rows[v],
+                              t_pos, t_vel, t_acc, t_yaw, t_yaw_rate, t_xy_mode, t_yaw_mode, origins[v], home_z[v],
+                              aux[v], seqs[v], sysids[v], compid, plan, meta, orientations, out, lens, at,
+                              v * MAX_FRAMES)
+        spans[v, 0], spans[v, 1], spans[v, 2] = at, end, n
+        at = end
+
+
+@njit(cache=True)
+def _encode_into(slots, time_s, i, pos, vel, quat, gyro, accel, ranges, range_max, motor_cmd, truth_pos, truth_vel,
+                 truth_quat, truth_gyro, t_i, t_pos, t_vel, t_acc, t_yaw, t_yaw_rate, t_xy_mode, t_yaw_mode, origin,
+                 home_z, aux, seq, sysid, compid, plan, meta, orientations, out, lens, at0, f0):
+    """`encode`, its frames written from out[at0] and their lengths from lens[f0]: (frames, end offset)."""
     vals = np.zeros(32)
     boot_ms = float(np.int64(time_s * 1000) & 0xFFFFFFFF)      # values are floats; int fields are truncated
     vn, ve, vd = vel[i, 1], vel[i, 0], -vel[i, 2]
-    n_frames, at = 0, 0
+    n_frames, at = 0, at0
     for s in slots:
         count = 1
         if s == SYS_STATUS:
@@ -248,7 +276,7 @@ def encode(slots, time_s, i, pos, vel, quat, gyro, accel, ranges, range_max, mot
                 cm = np.int64(d * 100) if d < range_max[i] - 1e-3 else max_cm + 1
                 vals[:8] = (boot_ms, 2.0, float(max_cm), float(cm), 0.0, float(k), float(orientations[k]), 0.0)
             size = _frame(out, at, vals, plan[s], meta[s], seq + n_frames, sysid, compid)
-            lens[n_frames] = size
+            lens[f0 + n_frames] = size
             at += size
             n_frames += 1
     return n_frames, at
@@ -265,14 +293,18 @@ class StreamEncoder:
         self.out = np.zeros(BUFFER_BYTES, dtype=np.uint8)
         self.lens = np.zeros(MAX_FRAMES, dtype=np.int64)
 
+    def fill_aux(self, aux: np.ndarray, slots: list[int], snap, i: int) -> None:
+        """SYS_STATUS's and MISSION_CURRENT's values (the autopilot's state, in Python) into `aux`, if in `slots`."""
+        if SYS_STATUS in slots:
+            aux[AUX_SYS_STATUS:AUX_SYS_STATUS + 13] = self.builder.sys_status_values(float(snap.thrust_ratio[i]))
+        if MISSION_CURRENT in slots:
+            aux[AUX_MISSION_CURRENT:AUX_MISSION_CURRENT + 4] = self.builder.mission_current_values()
+
     def frames(self, slots: list[int], snap, i: int, seq: int, sysid: int, compid: int) -> tuple[int, int]:
         """Encode the messages of `slots` for vehicle i of `snap` (a telemetry.SwarmSnapshot): (frames, bytes)
         now in self.out, each frame's length in self.lens."""
         t, ap = self.ap.t, self.ap
-        if SYS_STATUS in slots:
-            self.aux[AUX_SYS_STATUS:AUX_SYS_STATUS + 13] = self.builder.sys_status_values(float(snap.thrust_ratio[i]))
-        if MISSION_CURRENT in slots:
-            self.aux[AUX_MISSION_CURRENT:AUX_MISSION_CURRENT + 4] = self.builder.mission_current_values()
+        self.fill_aux(self.aux, slots, snap, i)
         return encode(np.array(slots, dtype=np.int64), snap.time_s, i, snap.pos_enu, snap.vel_enu, snap.quat,
                       snap.gyro_flu, snap.accel_flu, snap.ranges_m, snap.range_max_m, snap.motor_cmd,
                       snap.truth_pos_enu, snap.truth_vel_enu, snap.truth_quat, snap.truth_gyro_flu, ap.i, t.pos,
@@ -280,16 +312,55 @@ class StreamEncoder:
                       seq, sysid, compid, PLAN, META, RANGE_ORIENTATIONS, self.out, self.lens)
 
 
+class SwarmEncoder:
+    """`encode_many` for the vehicles of one update round of a swarm whose autopilots share one set of target
+    arrays: one compiled call instead of one per vehicle (its dispatch is most of a small call's cost)."""
+
+    def __init__(self, n_max: int, targets) -> None:
+        self.t = targets
+        self.out = np.zeros(n_max * BUFFER_BYTES, dtype=np.uint8)
+        self.lens = np.zeros(n_max * MAX_FRAMES, dtype=np.int64)
+        self.spans = np.zeros((n_max, 3), dtype=np.int64)
+        self.aux = np.zeros((n_max, AUX_SIZE), dtype=np.float64)
+
+    def encode(self, jobs: list, snap, compid: int) -> None:
+        """jobs: (StreamEncoder, snapshot row, slots, first sequence number, sysid) per vehicle. Afterwards vehicle
+        v's frames are out[spans[v, 0]:spans[v, 1]] (spans[v, 2] of them), their lengths from lens[v * MAX_FRAMES]."""
+        k = len(jobs)
+        rows = np.array([job[1] for job in jobs], dtype=np.int64)
+        slot_flat = np.array([s for job in jobs for s in job[2]], dtype=np.int64)
+        slot_start = np.zeros(k + 1, dtype=np.int64)
+        np.cumsum([len(job[2]) for job in jobs], out=slot_start[1:])
+        for v, (enc, row, slots, _, _) in enumerate(jobs):
+            enc.fill_aux(self.aux[v], slots, snap, row)
+        t = self.t
+        encode_many(rows, slot_flat, slot_start, snap.time_s, snap.pos_enu, snap.vel_enu, snap.quat, snap.gyro_flu,
+                    snap.accel_flu, snap.ranges_m, snap.range_max_m, snap.motor_cmd, snap.truth_pos_enu,
+                    snap.truth_vel_enu, snap.truth_quat, snap.truth_gyro_flu,
+                    np.array([job[0].ap.i for job in jobs], dtype=np.int64), t.pos, t.vel, t.acc, t.yaw, t.yaw_rate,
+                    t.xy_mode, t.yaw_mode, np.array([job[0].origin for job in jobs]),
+                    np.array([float(job[0].ap.home[2]) for job in jobs]), self.aux[:k],
+                    np.array([job[3] for job in jobs], dtype=np.int64),
+                    np.array([job[4] for job in jobs], dtype=np.int64), compid, PLAN, META, RANGE_ORIENTATIONS,
+                    self.out, self.lens, self.spans)
+
+
 def warm() -> None:
-    """Compile `encode` for the arrays a swarm passes (or load it from numba's cache: a fraction of a second),
-    now rather than at a vehicle's first stream update: a first compile takes seconds."""
+    """Compile `encode` and `encode_many` for the arrays a swarm passes (or load them from numba's cache: a fraction
+    of a second), now rather than at a vehicle's first stream update: a first compile takes seconds."""
     a3, a4, one = np.zeros((1, 3)), np.zeros((1, 4)), np.ones(1)
     a4[:, 3] = 1.0
     modes = np.zeros(1, dtype=np.int64)
     encode(np.zeros(0, dtype=np.int64), 0.0, 0, a3, a3, a4, a3, a3, np.ones((1, 6)), one, a4, a3, a3, a4, a3, 0, a3, a3,
            a3, one, one, modes, modes, np.zeros(3), 0.0, np.zeros(AUX_SIZE), 0, 1, 1, PLAN, META, RANGE_ORIENTATIONS,
            np.zeros(BUFFER_BYTES, dtype=np.uint8), np.zeros(MAX_FRAMES, dtype=np.int64))
+    one_i = np.zeros(1, dtype=np.int64)
+    encode_many(one_i, np.zeros(0, dtype=np.int64), np.zeros(2, dtype=np.int64), 0.0, a3, a3, a4, a3, a3,
+                np.ones((1, 6)), one, a4, a3, a3, a4, a3, one_i, a3, a3, a3, one, one, modes, modes, np.zeros((1, 3)),
+                np.zeros(1), np.zeros((1, AUX_SIZE)), one_i, one_i, 1, PLAN, META, RANGE_ORIENTATIONS,
+                np.zeros(BUFFER_BYTES, dtype=np.uint8), np.zeros(MAX_FRAMES, dtype=np.int64),
+                np.zeros((1, 3), dtype=np.int64))
 
 
 __all__ = ["BUFFER_BYTES", "KERNEL_MESSAGES", "MAX_FRAMES", "META", "PLAN", "RANGE_ORIENTATIONS", "SLOT_OF",
-           "StreamEncoder", "encode", "warm"]
+           "StreamEncoder", "SwarmEncoder", "encode", "encode_many", "warm"]
