@@ -197,6 +197,8 @@ class SwarmServer:
         self.swarm.fc.set_modes_per_tick(MODES_PER_TICK)
         self.stream_encoder = SwarmEncoder(cfg.vehicles, self.swarm.fc.targets)
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
+        for ep in self.endpoints:            # a vehicle's endpoint is updated every telemetry_every ticks
+            ep.look_ahead_s = (self.telemetry_every - 0.5) * self.swarm.world.dt
         self.stats = LoopStats()
         self.collisions = 0
         self.running = False

@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.mavlink.fastpack import packer_for
 from autopilot.mavlink.stream_kernel import KERNEL_MESSAGES, MAX_FRAMES, SLOT_OF, StreamEncoder, SwarmEncoder
+from autopilot.mavlink.streams import StreamScheduler
 from autopilot.mavlink.telemetry import SwarmSnapshot
 from autopilot.modes import Mode
 
@@ -111,3 +112,28 @@ def test_one_call_for_a_round_of_vehicles_equals_one_call_each(loop: Loop) -> No
             assert (n, end - start) == (want_n, want_size)
             assert swarm_enc.out[start:end].tobytes() == enc.out[:want_size].tobytes()
             assert swarm_enc.lens[v * MAX_FRAMES:v * MAX_FRAMES + n].tolist() == enc.lens[:n].tolist()
+
+
+def test_scheduler_sends_what_is_due_before_the_next_look_with_what_is_due_now() -> None:
+    """StreamScheduler.due(now, ahead): the runner looks at a vehicle every 4 ticks (240 Hz); a 4 Hz message due
+    before the next look goes out with a 50 Hz one due now, never more than `ahead` early, at the same rate."""
+    sched = StreamScheduler(phase=0.37)
+    sched.set_rate(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0, now_s=0.003)
+    dt, ahead = 1 / 240, 3.5 / 240
+    sent: dict[int, list[float]] = {}
+    updates = 0
+    for tick in range(0, 240 * 20, 4):                  # 20 s of looks every 4 ticks
+        now = tick * dt
+        due_before = {mid: t for mid in sched.interval_s if (t := sched.next_due_s(mid)) is not None}
+        got = sched.due(now, ahead)
+        updates += bool(got)
+        for mid in got:
+            assert due_before[mid] <= now + ahead + 1e-9          # never earlier than the look-ahead
+            sent.setdefault(mid, []).append(now)
+    lpn, sys_status = sent[mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED], sent[mav.MAVLINK_MSG_ID_SYS_STATUS]
+    assert len(lpn) == pytest.approx(50 * 20, abs=2) and len(sys_status) == pytest.approx(4 * 20, abs=1)
+    assert updates <= len(lpn) + 2           # the slower batches all rode along with the 50 Hz ones
+    without = StreamScheduler(phase=0.37)
+    without.set_rate(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0, now_s=0.003)
+    alone = sum(bool(without.due(tick * dt)) for tick in range(0, 240 * 20, 4))
+    assert alone >= updates + 30             # without look-ahead, 1 in 6 of them needs an update of its own

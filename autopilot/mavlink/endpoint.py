@@ -137,6 +137,7 @@ class VehicleEndpoint:
         self.telemetry = TelemetryBuilder(self.m, ap, *origin, boot_unix_s if boot_unix_s is not None else time.time())
         self.encoder = StreamEncoder(self.telemetry, origin)
         self._opened = False                    # begin_update opened the frame batch (end_update closes it)
+        self.look_ahead_s = 0.0                 # sim s to the runner's next update of this vehicle (streams.due)
         self.params = ParamService(self.m, ap.params, self.say)
         self.missions = MissionService(self.m, ap, origin, self.say)
         self.queued: list[int] = []
@@ -434,7 +435,7 @@ class VehicleEndpoint:
         fields = self.telemetry.fields
         compiled: list[int] = []          # stream kernel slots: the state-derived messages, packed in one call
         direct = not (self.m.signing.sign_outgoing or self.m.send_callback is not None)   # else pymavlink signs
-        for msg_id in self.streams.due(self.now_s):
+        for msg_id in self.streams.due(self.now_s, self.look_ahead_s):
             slot = SLOT_OF.get(msg_id) if direct else None
             if slot is None:
                 out += fields(msg_id, self._view_of(snapshot, row))
@@ -450,7 +451,9 @@ class VehicleEndpoint:
             for msg_id in dict.fromkeys(queued):
                 for msg in self._build(msg_id):
                     self.send(msg)
-        for msg in self.params.next_batch():
-            self.send(msg)
-        for msg in self.missions.tick(self.now_s):
-            self.send(msg)
+        if self.params.pending:
+            for msg in self.params.next_batch():
+                self.send(msg)
+        if self.missions.upload is not None:
+            for msg in self.missions.tick(self.now_s):
+                self.send(msg)

@@ -115,11 +115,14 @@ class StreamScheduler:
         interval = self.interval_s.get(msg_id)
         return -1 if interval is None else int(round(interval * 1e6))
 
-    def due(self, now_s: float) -> list[int]:
-        """Message ids to send now; each is rescheduled one interval on (no bursts after a stall)."""
+    def due(self, now_s: float, ahead_s: float = 0.0) -> list[int]:
+        """Message ids to send now; each is rescheduled one interval on (no bursts after a stall). When something is
+        due, messages due within `ahead_s` more go with it: the caller's next look comes `ahead_s` later, so each is
+        as early as it would otherwise be late, on the same average rate, in one datagram instead of two."""
         limit = now_s + 1e-9
         if limit < self.earliest_s:
             return []
+        limit += ahead_s
         groups = self._groups
         out: list[int] = []
         moved = []
