@@ -36,7 +36,7 @@ from pathlib import Path
 from autopilot.events import Severity
 from autopilot.mavlink.endpoint import COMPONENT_ID, VehicleEndpoint
 from autopilot.mavlink.links import TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S, TcpServerLink, UdpLink
-from autopilot.mavlink.stream_kernel import MAX_FRAMES, SwarmEncoder
+from autopilot.mavlink.stream_kernel import SwarmEncoder
 from autopilot.mavlink.stream_kernel import warm as warm_stream_kernel
 from autopilot.mavlink.telemetry import SwarmSnapshot
 from autopilot.params import ParamError, ParamTable
@@ -405,16 +405,12 @@ class SwarmServer:
                 if snapshot is None:
                     snapshot = self._snapshot()
                 started.append((ep, i, ep.begin_update(snapshot, i)))
-            jobs = [(ep.encoder, i, slots, ep.m.seq, ep.sysid) for ep, i, slots in started if slots]
-            if len(jobs) == 1:                 # one vehicle's call costs less than gathering a round's
-                ep, i, slots = next(e for e in started if e[2])
-                ep.send_compiled(slots)
-            elif jobs:                         # the state-derived streams of the round: one compiled call
-                enc = self.stream_encoder
-                enc.encode(jobs, snapshot, COMPONENT_ID)
-                for v, (ep, _, _) in enumerate(e for e in started if e[2]):
-                    start, end, n = enc.spans[v].tolist()
-                    ep.take_compiled(enc.out[start:end], enc.lens[v * MAX_FRAMES:v * MAX_FRAMES + n])
+            sending = [(ep, i, slots) for ep, i, slots in started if slots]
+            if sending:                        # the state-derived streams of the round: one compiled call
+                jobs = [(ep.encoder, i, slots, ep.m.seq, ep.sysid) for ep, i, slots in sending]
+                packed = self.stream_encoder.encode(jobs, snapshot, COMPONENT_ID)
+                for (ep, _, _), (frames, lengths) in zip(sending, packed, strict=True):
+                    ep.take_compiled(frames, lengths)
         finally:
             for ep, _, _ in started:
                 ep.end_update()

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.events import ArmingChanged, MissionCurrent, MissionItemReached, ModeChanged, Severity, StatusText
 from autopilot.mavlink.commands import handle_command
-from autopilot.mavlink.fastpack import send_all
+from autopilot.mavlink.fastpack import packs_directly, send_all
 from autopilot.mavlink.mission_service import MissionService
 from autopilot.mavlink.param_service import ParamService
 from autopilot.mavlink.setpoints import apply_global_int, apply_local_ned
@@ -72,20 +72,15 @@ class _Sink:
             for f in frames:
                 self.write(f)
 
-    def write_packed(self, packed: np.ndarray, lengths: np.ndarray, n_frames: int, n_bytes: int) -> None:
-        """`n_frames` frames back to back in packed[:n_bytes] (autopilot.mavlink.stream_kernel), the k-th
-        lengths[k] bytes long: kept as one piece per datagram's worth."""
-        self.endpoint.tx_frames += n_frames
-        if n_bytes <= MAX_DATAGRAM:
-            pieces = [packed[:n_bytes].tobytes()]
+    def write_packed(self, packed: np.ndarray, lengths: np.ndarray) -> None:
+        """`write` for len(lengths) frames back to back in `packed` (autopilot.mavlink.stream_kernel): one piece
+        when they fit a datagram, else frame by frame (flush packs those into datagrams)."""
+        self.endpoint.tx_frames += len(lengths)
+        if len(packed) <= MAX_DATAGRAM:
+            pieces = [packed.tobytes()]
         else:
-            pieces, start, end = [], 0, 0
-            for size in lengths[:n_frames].tolist():
-                if end + size - start > MAX_DATAGRAM:
-                    pieces.append(packed[start:end].tobytes())
-                    start = end
-                end += size
-            pieces.append(packed[start:end].tobytes())
+            ends = np.cumsum(lengths).tolist()
+            pieces = [packed[a:b].tobytes() for a, b in zip([0, *ends[:-1]], ends, strict=True)]
         if self.batching:
             self.frames += pieces
         else:
@@ -174,9 +169,7 @@ class VehicleEndpoint:
     @property
     def view(self) -> VehicleView | None:
         """This vehicle at the last update (None before the first)."""
-        if self._view is None and self.snapshot is not None:
-            return self._view_of(self.snapshot, self.row)
-        return self._view
+        return None if self.snapshot is None else self._view_of(self.snapshot, self.row)
 
     def _view_of(self, snapshot: SwarmSnapshot, row: int) -> VehicleView:
         """Row `row` of `snapshot` (the current update's), built once per update, only if a message needs it."""
@@ -347,11 +340,11 @@ class VehicleEndpoint:
         """Frames the stream kernel packed for this vehicle from its current sequence number (len(lengths) of
         them back to back in `packed`): sent with this update, sequence numbers and counters advanced as
         pymavlink's send would."""
-        m, n = self.m, len(lengths)
-        m.seq = (m.seq + n) & 0xFF
-        m.total_packets_sent += n
+        m = self.m
+        m.seq = (m.seq + len(lengths)) & 0xFF
+        m.total_packets_sent += len(lengths)
         m.total_bytes_sent += len(packed)
-        self.sink.write_packed(packed, lengths, n, len(packed))
+        self.sink.write_packed(packed, lengths)
 
     def _setpoint_result(self, result: tuple[bool, str]) -> None:
         """A well-formed setpoint the autopilot refused (not GUIDED, not flying, bad values): counted apart from
@@ -434,7 +427,7 @@ class VehicleEndpoint:
             out.append(self.telemetry.heartbeat_fields())
         fields = self.telemetry.fields
         compiled: list[int] = []          # stream kernel slots: the state-derived messages, packed in one call
-        direct = not (self.m.signing.sign_outgoing or self.m.send_callback is not None)   # else pymavlink signs
+        direct = packs_directly(self.m)   # else pymavlink signs them
         for msg_id in self.streams.due(self.now_s, self.look_ahead_s):
             slot = SLOT_OF.get(msg_id) if direct else None
             if slot is None:
@@ -451,9 +444,7 @@ class VehicleEndpoint:
             for msg_id in dict.fromkeys(queued):
                 for msg in self._build(msg_id):
                     self.send(msg)
-        if self.params.pending:
-            for msg in self.params.next_batch():
-                self.send(msg)
-        if self.missions.upload is not None:
-            for msg in self.missions.tick(self.now_s):
-                self.send(msg)
+        for msg in self.params.next_batch():
+            self.send(msg)
+        for msg in self.missions.tick(self.now_s):
+            self.send(msg)

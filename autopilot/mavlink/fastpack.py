@@ -146,9 +146,14 @@ def packer_for(cls: type[mav.MAVLink_message]) -> MessagePacker:
     return p
 
 
+def packs_directly(m: mav.MAVLink) -> bool:
+    """Are m's frames packed here? Not when m signs them or has a send_callback: then pymavlink sends them."""
+    return not (m.signing.sign_outgoing or m.send_callback is not None)
+
+
 def send_all(m: mav.MAVLink, messages: Sequence[tuple[type[mav.MAVLink_message], Sequence]]) -> None:
     """send_fields for each (class, field values) in order, the frames written one after another."""
-    if m.signing.sign_outgoing or m.send_callback is not None:
+    if not packs_directly(m):
         for cls, args in messages:
             m.send(packer_for(cls).message(args))
         return
@@ -176,10 +181,10 @@ def send_all(m: mav.MAVLink, messages: Sequence[tuple[type[mav.MAVLink_message],
 def send_fields(m: mav.MAVLink, cls: type[mav.MAVLink_message], args: Sequence) -> None:
     """m.send(cls(*args)), packed directly unless m signs its frames (then through pymavlink, which signs)."""
     p = packer_for(cls)
-    if m.signing.sign_outgoing or m.send_callback is not None:
+    if not packs_directly(m):
         m.send(p.message(args))
         return
     m.file.write(p.frame(m, args))
 
 
-__all__ = ["MessagePacker", "packer_for", "send_all", "send_fields"]
+__all__ = ["MessagePacker", "packer_for", "packs_directly", "send_all", "send_fields"]

@@ -1,25 +1,28 @@
-"""The state-derived telemetry of one vehicle packed into MAVLink 2 frames by one compiled call.
+"""The state-derived telemetry of a vehicle packed into MAVLink 2 frames by one compiled call.
 
-Positions, velocities, attitude, truth, range finders and the controller's targets make most of what a swarm
-sends: 12 of the 21 frames of a vehicle's default streams, and all of what the planner asks for at 50 Hz.
-TelemetryBuilder computes each in Python (about 80 us for one update's worth) and fastpack packs them (about
-3 us a frame). Here the same formulas, evaluated in the same floating-point order, and the packing (field layout
-read from pymavlink's message classes, trailing-zero truncation, header, X.25 CRC with the message's CRC extra)
-run in one numba call of a few microseconds. Byte for byte the frames TelemetryBuilder and fastpack make
-(tests/test_stream_kernel.py compares them on random states). What reads the autopilot's Python state
-(HEARTBEAT, SYS_STATUS, mission, battery, home: 4 Hz at most) stays in TelemetryBuilder.
+Positions, velocities, attitude, truth, range finders, the controller's targets, SYS_STATUS and MISSION_CURRENT
+make most of what a swarm sends: 16 of the 21 frames of a vehicle's default streams, and all of what the planner
+asks for at 50 Hz. TelemetryBuilder computes each in Python and fastpack packs them (about 150 us for one update's
+worth); here the same formulas, evaluated in the same floating-point order, and the packing (field layout from
+fastpack's reading of pymavlink's message classes, trailing-zero truncation, header, X.25 CRC with the message's
+CRC extra) run in one numba call of a few microseconds. Byte for byte the frames TelemetryBuilder and fastpack
+make (tests/test_stream_kernel.py compares them on random states). SYS_STATUS's and MISSION_CURRENT's values come
+from the autopilot's Python state (TelemetryBuilder computes them and hands them in); the rest of what a vehicle
+sends (HEARTBEAT, battery, home, system time: 1 Hz or less) stays in TelemetryBuilder.
 """
 
 from __future__ import annotations
 
 import math
-import re
 import struct
 
 import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from autopilot.control import POS, VEL, YAW_ANGLE
+from autopilot.mavlink.fastpack import packer_for
+from autopilot.mavlink.telemetry import RANGE_ORIENTATIONS as ORIENTATIONS
 from frames import EARTH_RADIUS_M
 
 # the messages encoded here, in slot order (the kernel's message numbers)
@@ -45,21 +48,13 @@ TWO_PI = 2 * math.pi
 
 
 def _plan(cls: type[mav.MAVLink_message]) -> tuple[list[tuple[int, int, int]], int]:
-    """(wire offset, kind, index into the declared-order values) per field given, and the payload's full length.
-    The fields the telemetry builders leave out are extensions defaulting to zero: their bytes stay zero."""
-    tokens = re.findall(r"\d*[a-zA-Z?]", cls.unpacker.format.lstrip("<"))
+    """(wire offset, kind, index into the declared-order values) per field, and the payload's full length, from
+    fastpack's packer of `cls` (its fields in wire order and one struct code each). Fields the telemetry builders
+    leave out are extensions defaulting to zero: their bytes stay zero."""
+    packer = packer_for(cls)
     rows, offset = [], 0
-    for name, token in zip(cls.ordered_fieldnames, tokens, strict=True):
-        k = cls.fieldnames.index(name)
-        code = token[-1]
-        if code == "f" and token == "f":
-            kind = KIND_F32
-        elif code == "d" and token == "d":
-            kind = KIND_F64
-        elif token in INT_BYTES:
-            kind = INT_BYTES[token]
-        else:
-            kind = -1                                       # an array or char field: never given here
+    for (k, _), token in zip(packer.plan, packer.tokens, strict=True):
+        kind = KIND_F32 if token == "f" else KIND_F64 if token == "d" else INT_BYTES.get(token, -1)   # -1: array
         rows.append((offset, kind, k))
         offset += struct.calcsize("<" + token)
     return rows, offset
@@ -85,10 +80,7 @@ N_VALUES = (13, 4, 10, 9, 7, 7, 6, 11, 23, 8, 14)
 AUX_SYS_STATUS, AUX_MISSION_CURRENT = 0, 13       # where their values (computed in Python) sit in `aux`
 AUX_SIZE = 17
 PLAN, META = _plans()
-RANGE_ORIENTATIONS = np.array((mav.MAV_SENSOR_ROTATION_NONE, mav.MAV_SENSOR_ROTATION_YAW_180,
-                               mav.MAV_SENSOR_ROTATION_YAW_270, mav.MAV_SENSOR_ROTATION_YAW_90,
-                               mav.MAV_SENSOR_ROTATION_PITCH_90, mav.MAV_SENSOR_ROTATION_PITCH_270), dtype=np.int64)
-POS_MODE, VEL_MODE, YAW_ANGLE_MODE = 0, 1, 0       # autopilot.control's POS, VEL, YAW_ANGLE
+RANGE_ORIENTATIONS = np.array(ORIENTATIONS, dtype=np.int64)
 
 
 # ---- compiled -------------------------------------------------------------------------------------
@@ -264,8 +256,8 @@ def _encode_into(slots, time_s, i, pos, vel, quat, gyro, accel, ranges, range_ma
             count = ranges.shape[1]
         else:                                   # POSITION_TARGET_LOCAL_NED
             mode = t_xy_mode[t_i]
-            mask = 0b111000000 if mode == POS_MODE else 0b111000111 if mode == VEL_MODE else 0b000111111
-            mask |= 2048 if t_yaw_mode[t_i] == YAW_ANGLE_MODE else 1024
+            mask = 0b111000000 if mode == POS else 0b111000111 if mode == VEL else 0b000111111
+            mask |= 2048 if t_yaw_mode[t_i] == YAW_ANGLE else 1024
             p, v, a = t_pos[t_i], t_vel[t_i], t_acc[t_i]
             vals[:14] = (boot_ms, 1.0, float(mask), p[1], p[0], -p[2], v[1], v[0], -v[2], a[1], a[0], -a[2],
                          HALF_PI - t_yaw[t_i], -t_yaw_rate[t_i])
@@ -323,9 +315,14 @@ class SwarmEncoder:
         self.spans = np.zeros((n_max, 3), dtype=np.int64)
         self.aux = np.zeros((n_max, AUX_SIZE), dtype=np.float64)
 
-    def encode(self, jobs: list, snap, compid: int) -> None:
-        """jobs: (StreamEncoder, snapshot row, slots, first sequence number, sysid) per vehicle. Afterwards vehicle
-        v's frames are out[spans[v, 0]:spans[v, 1]] (spans[v, 2] of them), their lengths from lens[v * MAX_FRAMES]."""
+    def encode(self, jobs: list, snap, compid: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """jobs: (StreamEncoder, snapshot row, slots, first sequence number, sysid) per vehicle. Returns each
+        vehicle's frames (back to back) and their lengths. A round of one vehicle is its own call (cheaper than
+        gathering a round's arrays)."""
+        if len(jobs) == 1:
+            enc, row, slots, seq, sysid = jobs[0]
+            n, size = enc.frames(slots, snap, row, seq, sysid, compid)
+            return [(enc.out[:size], enc.lens[:n])]
         k = len(jobs)
         rows = np.array([job[1] for job in jobs], dtype=np.int64)
         slot_flat = np.array([s for job in jobs for s in job[2]], dtype=np.int64)
@@ -343,6 +340,10 @@ class SwarmEncoder:
                     np.array([job[3] for job in jobs], dtype=np.int64),
                     np.array([job[4] for job in jobs], dtype=np.int64), compid, PLAN, META, RANGE_ORIENTATIONS,
                     self.out, self.lens, self.spans)
+        out = []
+        for v, (start, end, n) in enumerate(self.spans[:k].tolist()):
+            out.append((self.out[start:end], self.lens[v * MAX_FRAMES:v * MAX_FRAMES + n]))
+        return out
 
 
 def warm() -> None:
