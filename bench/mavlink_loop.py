@@ -132,6 +132,7 @@ class Run:
     gcs_msgs: int
     latencies_ms: list[float]
     cpu_s: float = 0.0               # CPU time of the server process during the measured run
+    gcs_cpu_s: float = 0.0           # ... and of the GCS process
 
     @property
     def cpu_pct(self) -> float:
@@ -159,9 +160,9 @@ def run_case(vehicles: int, speedup: float, sim_s: float, latency_samples: int =
         ready.wait(30)
         server.run(0.5, install_signals=False)                 # warm-up: the GCS learns the addresses
         server.stats = type(server.stats)()
-        r0 = resource.getrusage(resource.RUSAGE_SELF)
+        r0, g0 = resource.getrusage(resource.RUSAGE_SELF), process_cpu_s(gcs.pid)
         stats = server.run(sim_s, install_signals=False)
-        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        r1, g1 = resource.getrusage(resource.RUSAGE_SELF), process_cpu_s(gcs.pid)
         stop.set()
         result = out.get(timeout=30)
     finally:
@@ -171,7 +172,14 @@ def run_case(vehicles: int, speedup: float, sim_s: float, latency_samples: int =
         server.close()
     cpu = (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
     return Run(vehicles, speedup, stats.sim_s, stats.wall_s, stats.ticks, stats.deadline_misses,
-               stats.max_lateness_s * 1e3, sum(result["counts"]), [x * 1e3 for x in result["latencies"]], cpu)
+               stats.max_lateness_s * 1e3, sum(result["counts"]), [x * 1e3 for x in result["latencies"]], cpu,
+               g1 - g0)
+
+
+def process_cpu_s(pid: int | None) -> float:
+    """User + system CPU seconds of process `pid` so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def idle_loop_misses(seconds: float, hz: float = 240.0) -> tuple[int, int]:

@@ -15,9 +15,11 @@ keeps, by wall clock and by this process's CPU time (the machine is shared).
   vCPUs share a core, that alone slows the physics. So each round also runs a third chunk, the core again while
   the GCS process replays its measured CPU share (busy that fraction of every millisecond): "core RTF beside that
   load", and the server's share of it.
-Then: 128 vehicles at speedup 0 (no client), 128 vehicles at 1x with bench/mavlink_loop.py's GCS (deadline misses),
-and the time from process start to the first HEARTBEAT of `swarm sim --vehicles 1` (5 runs) next to the time to
-import the libraries underneath (numpy, numba, pybullet, pymavlink).
+Then: 128 vehicles at speedup 0 (no client), 128 vehicles at 1x with bench/mavlink_loop.py's GCS (deadline misses)
+and what lies under that row, paced by the same loop rule: `swarm sim` with no client, the in-process core alone, and
+the core beside the GCS process's measured CPU load replayed (a 2-vCPU VM's vCPUs can share a core), with how long
+one tick's work takes; and the time from process start to the first HEARTBEAT of `swarm sim --vehicles 1` (5 runs)
+next to the time to import the libraries underneath (numpy, numba, pybullet, pymavlink).
 """
 
 from __future__ import annotations
@@ -35,8 +37,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for _p in (ROOT, ROOT / "bench"):
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
+
+from mavlink_loop import idle_loop_misses, process_cpu_s, run_case  # noqa: E402
 
 SETPOINT = (0.5, 0.0, 0.0)
 CHUNK_S = 0.5
@@ -136,12 +141,6 @@ def gcs_main(base: int, n: int, ready, stop, start_ms, out, duty) -> None:
         s.close()
 
 
-def process_cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process `pid` so far (Linux /proc)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 # ---- one N: server chunks against core chunks ---------------------------------------------------
 def airborne_server(n: int, udp_base: int):
     from autopilot.modes import LandedState, Mode
@@ -179,7 +178,6 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
         proc.start()
         ready.wait(60)
     server = airborne_server(n, base)
-    sys.path.insert(0, str(ROOT / "bench"))
     from speed_vs_pyflyt import airborne_swarm
     core = airborne_swarm(n)
     try:
@@ -314,6 +312,91 @@ def import_s(modules: str) -> float:
     return time.perf_counter() - t0
 
 
+def paced_at_1x(step, dt_s: float, sim_s: float, renew=None) -> dict:
+    """`step()` paced as `swarm sim --speedup 1` paces its ticks (sitl_runner.server: wait on a socket until the
+    tick's deadline, step, a miss = finished more than a period late, lag beyond MAX_CATCH_UP_S forgotten)."""
+    import select
+
+    from sitl_runner.server import MAX_CATCH_UP_S
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    ticks, misses, max_late = int(round(sim_s / dt_s)), 0, 0.0
+    work: list[float] = []
+    per_s = int(round(1.0 / dt_s))
+    anchor = start = time.perf_counter()
+    c0 = time.process_time()
+    for k in range(1, ticks + 1):
+        deadline = anchor + k * dt_s
+        behind = time.perf_counter() - deadline
+        if behind > MAX_CATCH_UP_S:
+            anchor += behind - MAX_CATCH_UP_S
+            deadline += behind - MAX_CATCH_UP_S
+        now = time.perf_counter()
+        while now < deadline:
+            select.select([sock], [], [], deadline - now)
+            now = time.perf_counter()
+        if renew is not None and k % per_s == 0:
+            renew()
+        t_step = time.perf_counter()
+        step()
+        work.append(time.perf_counter() - t_step)
+        late = time.perf_counter() - deadline
+        misses += late > dt_s
+        max_late = max(max_late, late)
+    wall = time.perf_counter() - start
+    sock.close()
+    work.sort()
+    return {"misses": misses, "ticks": ticks, "miss_pct": 100.0 * misses / ticks, "max_late_ms": 1e3 * max_late,
+            "cpu_pct": 100.0 * (time.process_time() - c0) / max(wall, 1e-9),
+            "tick_ms": {f"p{q}": 1e3 * work[min(len(work) - 1, int(q / 100 * len(work)))] for q in (50, 99)},
+            "ticks_over_period_pct": 100.0 * sum(w > dt_s for w in work) / len(work)}
+
+
+def core_at_1x(n: int, sim_s: float, load_share: float = 0.0) -> dict:
+    """The floor under the 1x rows: the in-process core (no MAVLink; range finders and modes in swarm sim's
+    groups) paced by swarm sim's loop rule; with `load_share`, beside another process busy that share of every
+    millisecond (a GCS's measured CPU load, replayed)."""
+    from speed_vs_pyflyt import airborne_swarm
+
+    from sitl_runner.server import MODES_PER_TICK, RANGES_PER_TICK
+    s = airborne_swarm(n)
+    s.world.sensors.set_ranges_per_tick(RANGES_PER_TICK)
+    s.fc.set_modes_per_tick(MODES_PER_TICK)
+
+    def renew() -> None:
+        for v in s.vehicles:
+            v.guided_velocity(SETPOINT)
+    proc = None
+    if load_share > 0:
+        ctx = mp.get_context("spawn")
+        stop, duty = ctx.Event(), ctx.Value("d", min(load_share, 1.0))
+        proc = ctx.Process(target=busy_for, args=(duty, stop), daemon=True)
+        proc.start()
+        time.sleep(1.0)
+    try:
+        return paced_at_1x(s.step, s.world.dt, sim_s, renew)
+    finally:
+        if proc is not None:
+            stop.set()
+            proc.join(5)
+
+
+def server_at_1x(n: int, sim_s: float) -> dict:
+    """`swarm sim` at 1x, airborne, nobody listening."""
+    base, holders = bound_block(n)
+    for h in holders:
+        h.close()
+    server = airborne_server(n, base)
+    server.cfg.speedup = 1.0
+    server.stats = type(server.stats)()                 # the take-off ran at speedup 0
+    c0, w0 = time.process_time(), time.perf_counter()
+    st = server.run(sim_s, install_signals=False)
+    wall = time.perf_counter() - w0
+    server.close()
+    return {"misses": st.deadline_misses, "ticks": st.ticks, "miss_pct": 100.0 * st.deadline_misses / st.ticks,
+            "max_late_ms": 1e3 * st.max_lateness_s, "cpu_pct": 100.0 * (time.process_time() - c0) / wall}
+
+
 def child(args: list[str]) -> dict:
     proc = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True)
     if proc.returncode != 0:
@@ -330,7 +413,8 @@ def main() -> int:
     ap.add_argument("--training", action="store_true", help="only the training path against the PyBullet floor")
     ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--gcs", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--realtime", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--realtime", choices=("gcs", "none", "core"), help=argparse.SUPPRESS)
+    ap.add_argument("--load", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--train-worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.train_worker:
@@ -345,14 +429,16 @@ def main() -> int:
                   f"{'met' if r['ratio'] >= 0.6 else 'NOT met'})", flush=True)
         return 0
     if args.worker is not None:
-        if args.realtime:
-            sys.path.insert(0, str(ROOT / "bench"))
-            from mavlink_loop import idle_loop_misses, run_case
+        if args.realtime == "core":
+            res = core_at_1x(args.worker, 20.0, args.load)
+        elif args.realtime == "none":
+            res = server_at_1x(args.worker, 20.0)
+        elif args.realtime:
             floor = idle_loop_misses(10.0)
             r = run_case(args.worker, 1.0, 20.0)
             res = {"vehicles": args.worker, "miss_pct": r.miss_pct, "misses": r.misses, "ticks": r.ticks,
                    "max_late_ms": r.max_late_ms, "cpu_pct": r.cpu_pct, "gcs_msgs_per_s": r.gcs_msgs / r.wall_s,
-                   "idle_floor_miss_pct": 100 * floor[0] / floor[1]}
+                   "gcs_cpu_share": r.gcs_cpu_s / r.wall_s, "idle_floor_miss_pct": 100 * floor[0] / floor[1]}
         else:
             res = compare(args.worker, args.rounds, args.gcs)
         print(json.dumps(res), flush=True)
@@ -385,11 +471,22 @@ def main() -> int:
                   f"{100 * r['gcs_cpu_share']:.0f} % | {r['rtf_core_loaded']:.2f}× | "
                   f"{100 * r['ratio_wall_loaded']:.0f} % |" if r["gcs"] else "– | – | – |"))
     if not args.no_128:
-        rt = child(["--worker", "128", "--realtime"])
+        rt = child(["--worker", "128", "--realtime", "gcs"])
         print(f"128 vehicles at 1x with a GCS (bench/mavlink_loop.py's): deadline misses {rt['miss_pct']:.2f} % "
               f"({rt['misses']}/{rt['ticks']}), max late {rt['max_late_ms']:.1f} ms, loop CPU {rt['cpu_pct']:.0f} % "
-              f"of a core, GCS got {rt['gcs_msgs_per_s']:.0f} msg/s; an idle 240 Hz loop missed "
-              f"{rt['idle_floor_miss_pct']:.2f} % (goal < 1 %: {'met' if rt['miss_pct'] < 1 else 'NOT met'})")
+              f"of a core, GCS got {rt['gcs_msgs_per_s']:.0f} msg/s using {100 * rt['gcs_cpu_share']:.0f} % of a core; "
+              f"an idle 240 Hz loop missed {rt['idle_floor_miss_pct']:.2f} % "
+              f"(goal < 1 %: {'met' if rt['miss_pct'] < 1 else 'NOT met'})", flush=True)
+        load = ["--load", f"{rt['gcs_cpu_share']:.3f}"]
+        for kind, extra in (("in-process core (no MAVLink)", ["core"]), ("`swarm sim`, no client", ["none"]),
+                            ("in-process core beside the GCS's CPU load, replayed", ["core", *load])):
+            r = child(["--worker", "128", "--realtime", *extra])
+            work = "" if "tick_ms" not in r else (
+                f"; one tick's work p50 / p99 {r['tick_ms']['p50']:.2f} / {r['tick_ms']['p99']:.2f} ms, "
+                f"{r['ticks_over_period_pct']:.1f} % of ticks longer than the 4.17 ms period")
+            print(f"128 vehicles at 1x, airborne, {kind}: deadline misses {r['miss_pct']:.2f} % "
+                  f"({r['misses']}/{r['ticks']}), max late {r['max_late_ms']:.1f} ms, loop CPU {r['cpu_pct']:.0f} % "
+                  f"of a core{work}", flush=True)
     if not args.no_startup:
         runs = [first_heartbeat_s() for _ in range(5)]
         floor = [import_s("numpy, numba, pybullet, pymavlink.dialects.v20.ardupilotmega") for _ in range(3)]
