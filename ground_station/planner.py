@@ -292,7 +292,8 @@ class Planner:
         period = 1.0 / self.policy.policy_hz
         start = self.sim_now()
         next_tick, ticks = start, 0
-        goal_since: float | None = None
+        goal_since: float | None = None       # since when every vehicle has been at its goal, without a break
+        first_there: float | None = None      # the first time every vehicle was at its goal (the time to goal)
         hold = self.meta.hold_s
         self.source.start(start)
         self.gs.event("planner/start", {"task": self.policy.task, "checkpoint": str(self.policy.path),
@@ -321,6 +322,7 @@ class Planner:
             ticks += 1
             if self.at_goal() and self.source.finished(now):
                 goal_since = now if goal_since is None else goal_since
+                first_there = now if first_there is None else first_there
                 if until_success and now - goal_since >= hold:
                     reason = "success"
                     break
@@ -336,7 +338,10 @@ class Planner:
             reason = (f"goals reached, but the closest approach {self.min_sep:.2f} m was below the policy's minimum "
                       f"separation {self.meta.min_separation_m:g} m")
         success = reason == "success" and not self.failed
-        ttg = (goal_since - start) if reason.startswith(("success", "goals reached")) and goal_since is not None \
+        # as `swarm eval` counts it (rl_agents.envs.core): to the first tick every vehicle was at its goal, even if
+        # one drifted out and back before the hold was done (counting to the start of the last, unbroken hold
+        # compared another quantity with swarm eval's)
+        ttg = (first_there - start) if reason.startswith(("success", "goals reached")) and first_there is not None \
             else None
         result = PlannerResult(success, reason, self.sim_now() - start, ttg, float(self.min_sep), ticks,
                                dict(self.overrides), dict(self.failed))
