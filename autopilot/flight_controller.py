@@ -52,21 +52,15 @@ class FlightController:
         self.pos_est = np.zeros((self.n, 3))
         self._mode_in = np.zeros((self.n, 3))
         self.ticks = 0
-        self._mode_turns: list[list[int]] | None = None    # set_modes_per_tick
+        self._mode_turns: list[list[int]] | None = None    # set_mode_turns
 
-    def set_modes_per_tick(self, most: int) -> None:
-        """Run at most about `most` vehicles' mode logic in one tick (0: all together, every mode_every ticks):
-        the vehicles split into groups (vehicle i in group i % groups) run at evenly spaced ticks of the same
-        rate, so a big swarm's Python modes do not make one tick cost milliseconds (a real-time loop's deadline).
-        A swarm of `most` or fewer runs all together, as with 0."""
-        groups = min(self.mode_every, -(-self.n // most)) if most > 0 else 1
-        if groups <= 1:
-            self._mode_turns = None
-            return
-        turns: list[list[int]] = [[] for _ in range(self.mode_every)]
-        for g in range(groups):
-            turns[g * self.mode_every // groups] = list(range(g, self.n, groups))
-        self._mode_turns = turns
+    def set_mode_turns(self, turns: Sequence[Sequence[int]] | None) -> None:
+        """Run the mode logic in groups: `turns[k]` are the vehicles whose modes run at ticks k, k + mode_every, ...
+        (one entry per tick of the mode period, each vehicle in one), so a big swarm's Python modes do not all fall
+        on one tick; None: all together every mode_every ticks."""
+        if turns is not None and len(turns) != self.mode_every:
+            raise ValueError(f"mode turns: {len(turns)} given, one per tick of the {self.mode_every}-tick period")
+        self._mode_turns = None if turns is None else [list(t) for t in turns]
 
     def reset_rows(self, rows: np.ndarray, vel_enu_m_s: np.ndarray, yaw_rad: np.ndarray) -> None:
         """Clear the controller memory of vehicles `rows` (integrators, shaped commands), as at a fresh hover

@@ -35,7 +35,7 @@ if str(ROOT) not in sys.path:
 
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
-from sitl_runner.server import PORT_STRIDE, SimConfig, SwarmServer  # noqa: E402
+from sitl_runner.server import MAX_CATCH_UP_S, PORT_STRIDE, SimConfig, SwarmServer  # noqa: E402
 
 GOALS = {"realtime_miss_pct": 1.0, "speedup": 9.5, "latency_p99_ms": 5.0}
 
@@ -182,21 +182,47 @@ def process_cpu_s(pid: int | None) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def idle_loop_misses(seconds: float, hz: float = 240.0) -> tuple[int, int]:
-    """The machine's floor: the same select-until-deadline loop doing no work; (misses, ticks)."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    period, t0, misses, ticks = 1.0 / hz, time.perf_counter(), 0, int(seconds * hz)
+def paced_at_1x(step, dt_s: float, sim_s: float, renew=None) -> dict:
+    """`step()` paced as `swarm sim --speedup 1` paces its ticks (sitl_runner.server: wait on a socket until the
+    tick's deadline, step, a miss = finished more than a period late, lag beyond MAX_CATCH_UP_S forgotten)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    ticks, misses, max_late = int(round(sim_s / dt_s)), 0, 0.0
+    work: list[float] = []
+    per_s = int(round(1.0 / dt_s))
+    anchor = start = time.perf_counter()
+    c0 = time.process_time()
     for k in range(1, ticks + 1):
-        deadline = t0 + k * period
+        deadline = anchor + k * dt_s
+        behind = time.perf_counter() - deadline
+        if behind > MAX_CATCH_UP_S:
+            anchor += behind - MAX_CATCH_UP_S
+            deadline += behind - MAX_CATCH_UP_S
         now = time.perf_counter()
         while now < deadline:
-            select.select([s], [], [], deadline - now)
+            select.select([sock], [], [], deadline - now)
             now = time.perf_counter()
-        if time.perf_counter() - deadline > period:
-            misses += 1
-    s.close()
-    return misses, ticks
+        if renew is not None and k % per_s == 0:
+            renew()
+        t_step = time.perf_counter()
+        step()
+        work.append(time.perf_counter() - t_step)
+        late = time.perf_counter() - deadline
+        misses += late > dt_s
+        max_late = max(max_late, late)
+    wall = time.perf_counter() - start
+    sock.close()
+    work.sort()
+    return {"misses": misses, "ticks": ticks, "miss_pct": 100.0 * misses / ticks, "max_late_ms": 1e3 * max_late,
+            "cpu_pct": 100.0 * (time.process_time() - c0) / max(wall, 1e-9),
+            "tick_ms": {f"p{q}": 1e3 * work[min(len(work) - 1, int(q / 100 * len(work)))] for q in (50, 99)},
+            "ticks_over_period_pct": 100.0 * sum(w > dt_s for w in work) / len(work)}
+
+
+def idle_loop_misses(seconds: float, hz: float = 240.0) -> tuple[int, int]:
+    """The machine's floor: the same loop doing no work; (misses, ticks)."""
+    r = paced_at_1x(lambda: None, 1.0 / hz, seconds)
+    return r["misses"], r["ticks"]
 
 
 def pct(values: list[float], q: float) -> float:

@@ -41,7 +41,7 @@ for _p in (ROOT, ROOT / "bench"):
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
-from mavlink_loop import idle_loop_misses, process_cpu_s, run_case  # noqa: E402
+from mavlink_loop import idle_loop_misses, paced_at_1x, process_cpu_s, run_case  # noqa: E402
 
 SETPOINT = (0.5, 0.0, 0.0)
 CHUNK_S = 0.5
@@ -312,56 +312,15 @@ def import_s(modules: str) -> float:
     return time.perf_counter() - t0
 
 
-def paced_at_1x(step, dt_s: float, sim_s: float, renew=None) -> dict:
-    """`step()` paced as `swarm sim --speedup 1` paces its ticks (sitl_runner.server: wait on a socket until the
-    tick's deadline, step, a miss = finished more than a period late, lag beyond MAX_CATCH_UP_S forgotten)."""
-    import select
-
-    from sitl_runner.server import MAX_CATCH_UP_S
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    ticks, misses, max_late = int(round(sim_s / dt_s)), 0, 0.0
-    work: list[float] = []
-    per_s = int(round(1.0 / dt_s))
-    anchor = start = time.perf_counter()
-    c0 = time.process_time()
-    for k in range(1, ticks + 1):
-        deadline = anchor + k * dt_s
-        behind = time.perf_counter() - deadline
-        if behind > MAX_CATCH_UP_S:
-            anchor += behind - MAX_CATCH_UP_S
-            deadline += behind - MAX_CATCH_UP_S
-        now = time.perf_counter()
-        while now < deadline:
-            select.select([sock], [], [], deadline - now)
-            now = time.perf_counter()
-        if renew is not None and k % per_s == 0:
-            renew()
-        t_step = time.perf_counter()
-        step()
-        work.append(time.perf_counter() - t_step)
-        late = time.perf_counter() - deadline
-        misses += late > dt_s
-        max_late = max(max_late, late)
-    wall = time.perf_counter() - start
-    sock.close()
-    work.sort()
-    return {"misses": misses, "ticks": ticks, "miss_pct": 100.0 * misses / ticks, "max_late_ms": 1e3 * max_late,
-            "cpu_pct": 100.0 * (time.process_time() - c0) / max(wall, 1e-9),
-            "tick_ms": {f"p{q}": 1e3 * work[min(len(work) - 1, int(q / 100 * len(work)))] for q in (50, 99)},
-            "ticks_over_period_pct": 100.0 * sum(w > dt_s for w in work) / len(work)}
-
-
 def core_at_1x(n: int, sim_s: float, load_share: float = 0.0) -> dict:
     """The floor under the 1x rows: the in-process core (no MAVLink; range finders and modes in swarm sim's
     groups) paced by swarm sim's loop rule; with `load_share`, beside another process busy that share of every
     millisecond (a GCS's measured CPU load, replayed)."""
     from speed_vs_pyflyt import airborne_swarm
 
-    from sitl_runner.server import MODES_PER_TICK, RANGES_PER_TICK
+    from sitl_runner.server import spread_over_ticks
     s = airborne_swarm(n)
-    s.world.sensors.set_ranges_per_tick(RANGES_PER_TICK)
-    s.fc.set_modes_per_tick(MODES_PER_TICK)
+    spread_over_ticks(s)
 
     def renew() -> None:
         for v in s.vehicles:

@@ -3,6 +3,7 @@ and six range finders (front, back, left, right, up, down, like the Crazyflie Mu
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,7 +80,7 @@ class SensorSuite:
         self.pos_every = max(1, round(physics_hz / spec.pos_rate_hz))
         self.baro_every = max(1, round(physics_hz / spec.baro_rate_hz))
         self.range_every = max(1, round(physics_hz / spec.range_rate_hz))
-        self._range_turns: list[np.ndarray] | None = None    # set_ranges_per_tick
+        self._range_turns: list[np.ndarray] | None = None    # set_range_turns
         self.noisy = spec != SENSOR_PRESETS["ideal"]
         self.gyro_bias = rng.normal(0, spec.gyro_bias_rad_s, (n, 3)) if spec.gyro_bias_rad_s else np.zeros((n, 3))
         self.accel_bias = rng.normal(0, spec.accel_bias_m_s2, (n, 3)) if spec.accel_bias_m_s2 else np.zeros((n, 3))
@@ -89,19 +90,13 @@ class SensorSuite:
     def _noise(self, sigma: float, shape: tuple[int, ...]) -> np.ndarray | float:
         return self.rng.normal(0.0, sigma, shape) if sigma > 0 else 0.0
 
-    def set_ranges_per_tick(self, most: int) -> None:
-        """Cast at most about `most` vehicles' range finders in one tick (0: all together, every range_every ticks):
-        the vehicles split into groups (vehicle i in group i % groups) cast at evenly spaced ticks of the same
-        rate, so a big swarm's rays do not make one tick cost milliseconds (a real-time loop's deadline). A swarm
-        of `most` or fewer casts all together, as with 0."""
-        groups = min(self.range_every, -(-self.n // most)) if most > 0 else 1
-        if groups <= 1:
-            self._range_turns = None
-            return
-        turns = [np.zeros(0, dtype=np.int64)] * self.range_every
-        for g in range(groups):
-            turns[g * self.range_every // groups] = np.arange(g, self.n, groups, dtype=np.int64)
-        self._range_turns = turns
+    def set_range_turns(self, turns: Sequence[Sequence[int]] | None) -> None:
+        """Cast the range finders in groups: `turns[k]` are the vehicles cast at ticks k, k + range_every, ...
+        (one entry per tick of the range period, each vehicle in one), so a big swarm's rays do not all fall on
+        one tick; None: all together every range_every ticks."""
+        if turns is not None and len(turns) != self.range_every:
+            raise ValueError(f"range turns: {len(turns)} given, one per tick of the {self.range_every}-tick period")
+        self._range_turns = None if turns is None else [np.asarray(t, dtype=np.int64) for t in turns]
 
     def _read_ranges(self, true_m: np.ndarray, range_max_m: np.ndarray) -> np.ndarray:
         """What range finders at true distances `true_m` (rows, 6) read: noise, clipped to [0, max]."""

@@ -141,6 +141,27 @@ RANGES_PER_TICK = 16      # vehicles whose range finders are cast in one tick, a
 MODES_PER_TICK = 32       # vehicles whose mode logic runs in one tick, at most about
 
 
+def phase_groups(n: int, every: int, most: int) -> list[list[int]] | None:
+    """n vehicles' turns over a period of `every` ticks, at most about `most` a tick: groups (vehicle i in group
+    i % groups) at evenly spaced ticks, so each vehicle keeps the rate; None when they fit one tick."""
+    groups = min(every, -(-n // most)) if most > 0 else 1
+    if groups <= 1:
+        return None
+    turns: list[list[int]] = [[] for _ in range(every)]
+    for g in range(groups):
+        turns[g * every // groups] = list(range(g, n, groups))
+    return turns
+
+
+def spread_over_ticks(swarm: SimSwarm) -> None:
+    """Big swarms' range finders and mode logic in groups at their own phases of the same rates: 128 vehicles'
+    rays cast, or their Python modes run, in one tick took milliseconds, more than a tick at 1x (up to
+    RANGES_PER_TICK and MODES_PER_TICK vehicles they stay on one tick, as in the in-process envs)."""
+    sensors, fc = swarm.world.sensors, swarm.fc
+    sensors.set_range_turns(phase_groups(swarm.n, sensors.range_every, RANGES_PER_TICK))
+    fc.set_mode_turns(phase_groups(swarm.n, fc.mode_every, MODES_PER_TICK))
+
+
 class SwarmServer:
     """All vehicles of one `swarm sim`: the lockstep SimSwarm, one VehicleEndpoint per vehicle, its sockets."""
 
@@ -190,11 +211,7 @@ class SwarmServer:
             self.swarm.close()
             raise
         warm_stream_kernel()               # compiled or loaded from cache before the clock starts, not mid-flight
-        # big swarms' range finders and mode logic in groups at their own phases of the same rates: 128 vehicles'
-        # rays cast, or their Python modes run, in one tick took milliseconds, more than a tick at 1x (up to 16 and
-        # 32 vehicles they stay on one tick, as in the in-process envs, whose figures stand)
-        self.swarm.world.sensors.set_ranges_per_tick(RANGES_PER_TICK)
-        self.swarm.fc.set_modes_per_tick(MODES_PER_TICK)
+        spread_over_ticks(self.swarm)      # the in-process envs do not: their figures stand
         self.stream_encoder = SwarmEncoder(cfg.vehicles, self.swarm.fc.targets)
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
         for ep in self.endpoints:            # a vehicle's endpoint is updated every telemetry_every ticks

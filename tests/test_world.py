@@ -14,6 +14,7 @@ from sitl.physics import Effects
 from sitl.sensors import RANGE_NAMES
 from sitl.vehicle_model import GRAVITY_M_S2, load_vehicle_model
 from sitl.world import World
+from sitl_runner.server import phase_groups
 from sitl_runner.swarm import SimSwarm
 
 NO_EFFECTS = Effects(motor_lag=False, rotor_drag=False, ground_effect=False, downwash=False, wind=False)
@@ -172,13 +173,13 @@ def test_realistic_ranges_noisy_but_close(tmp_path: Path) -> None:
 
 
 def test_grouped_ranges_refresh_each_group_at_its_own_phase_of_the_same_rate() -> None:
-    """`swarm sim`'s spread ray casts (set_ranges_per_tick): with at most 2 vehicles a tick, 5 vehicles make 3
+    """`swarm sim`'s spread ray casts (phase_groups, set_range_turns): with at most 2 vehicles a tick, 5 vehicles make 3
     groups (vehicle i in group i % 3) that refresh at ticks 0, every / 3 and 2 every / 3 of each period, each
     vehicle every range_every ticks, reading what an all-at-once cast of the same state reads."""
     n = 5
     with World(n, scenario="empty", effects=NO_EFFECTS) as w:
         w.reset(poses=np.array([[2.0 * i, 0.0, 0.5, 0.0] for i in range(n)]))
-        w.sensors.set_ranges_per_tick(2)
+        w.sensors.set_range_turns(phase_groups(n, w.sensors.range_every, 2))
         every = w.sensors.range_every
         assert every >= 3
         changed: list[list[int]] = [[] for _ in range(n)]
@@ -198,12 +199,12 @@ def test_grouped_ranges_refresh_each_group_at_its_own_phase_of_the_same_rate() -
 
 
 def test_grouped_mode_logic_runs_each_group_at_its_own_phase_of_the_same_rate() -> None:
-    """`swarm sim`'s spread mode logic (set_modes_per_tick): 7 vehicles at most 3 a tick make 3 groups that run
-    at evenly spaced ticks, each vehicle every mode_every ticks; at most 7 a tick, all together as before."""
+    """`swarm sim`'s spread mode logic (phase_groups, set_mode_turns): 7 vehicles at most 3 a tick make 3 groups
+    that run at evenly spaced ticks, each vehicle every mode_every ticks; at most 7 a tick, all together as before."""
     for most, groups in ((3, 3), (7, 1)):
         with SimSwarm(7) as swarm:
             fc = swarm.fc
-            fc.set_modes_per_tick(most)
+            fc.set_mode_turns(phase_groups(swarm.n, fc.mode_every, most))
             ran: list[list[int]] = [[] for _ in range(swarm.n)]
             for i, v in enumerate(swarm.vehicles):
                 def record(*args, i=i, inner=v.update, ran=ran, fc=fc):

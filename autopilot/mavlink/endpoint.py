@@ -330,7 +330,7 @@ class VehicleEndpoint:
                 done, text = self.signing.setup(bytes(msg.secret_key), int(msg.initial_timestamp))
                 self.say(Severity.INFO if done else Severity.WARNING, text)
 
-    def send_compiled(self, slots: list[int]) -> None:
+    def _send_compiled(self, slots: list[int]) -> None:
         """The messages of stream kernel `slots`, packed by autopilot.mavlink.stream_kernel."""
         m = self.m
         n, size = self.encoder.frames(slots, self.snapshot, self.row, m.seq, m.srcSystem, m.srcComponent)
@@ -380,7 +380,7 @@ class VehicleEndpoint:
         slots = self.begin_update(snapshot, row)
         try:
             if slots:
-                self.send_compiled(slots)
+                self._send_compiled(slots)
         finally:
             self.end_update()
 
