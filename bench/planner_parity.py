@@ -127,9 +127,11 @@ def over_mavlink(policy, n: int, seed: int, episodes: int, speedup: float) -> li
                 ok = result.success and landed and hits == 0
                 results.append({"success": ok, "time_to_goal_s": result.time_to_goal_s, "collisions": hits,
                                 "min_separation_m": result.min_separation_m, "reason": result.reason,
-                                "overrides": result.overrides})
+                                "overrides": result.overrides, "late_ticks": result.late_ticks,
+                                "max_tick_gap_s": result.max_tick_gap_s})
                 print(f"  N={n} mavlink episode {k}: success {ok}, ttg {result.time_to_goal_s}, "
-                      f"min sep {result.min_separation_m:.2f}, {result.reason}", flush=True)
+                      f"min sep {result.min_separation_m:.2f}, late ticks {result.late_ticks} (longest gap "
+                      f"{result.max_tick_gap_s:.2f} s), {result.reason}", flush=True)
     finally:
         stop_process(sim, grace_s=20)
     return results
@@ -185,6 +187,9 @@ def main() -> None:
               f"ratio {ratio:.3f} (goal within 1.10)")
         print(f"{'collisions':22}{a['collisions']:>14d}{b['collisions']:>14d}")
         print(f"{'min separation m':22}{a['min_separation_m']:>14.2f}{b['min_separation_m']:>14.2f}")
+        late = sum(r["late_ticks"] for r in remote)
+        print(f"{'late planner ticks':22}{'-':>14}{late:>14d}   (more than the guard's latency after the previous; "
+              f"longest gap {max(r['max_tick_gap_s'] for r in remote):.2f} s)")
         print(f"{'wall s':22}{t1 - t0:>14.1f}{t2 - t1:>14.1f}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1, default=float))

@@ -66,6 +66,8 @@ class PlannerResult:
     ticks: int
     overrides: dict[str, int] = field(default_factory=dict)
     failed: dict[int, str] = field(default_factory=dict)
+    late_ticks: int = 0                 # ticks that came more than the guard's latency_s after the previous one
+    max_tick_gap_s: float = 0.0         # the longest sim time between two ticks
 
 
 class Planner:
@@ -292,6 +294,8 @@ class Planner:
         period = 1.0 / self.policy.policy_hz
         start = self.sim_now()
         next_tick, ticks = start, 0
+        last_tick: float | None = None        # sim time of the previous tick
+        late, max_gap = 0, 0.0
         goal_since: float | None = None       # since when every vehicle has been at its goal, without a break
         first_there: float | None = None      # the first time every vehicle was at its goal (the time to goal)
         hold = self.meta.hold_s
@@ -314,6 +318,17 @@ class Planner:
                     self._check_links()
                 continue
             next_tick = max(next_tick + period, now - period)
+            if last_tick is not None:
+                gap = now - last_tick
+                max_gap = max(max_gap, gap)
+                if gap > self.safety.latency_s:     # the guard assumed each command replaced within latency_s
+                    late += 1
+                    if late == 1:
+                        log.warning("planner tick %.2f s after the previous one (the guard assumes %.2f s): this "
+                                    "process is falling behind the sim", gap, self.safety.latency_s)
+                    self.gs.event("planner/late", {"gap_s": gap, "latency_s": self.safety.latency_s},
+                                  level="warning")
+            last_tick = now
             self._check_links()
             if self.failed and (self.on_failure == "land_all" or len(self.failed) == len(self.vehicles)):
                 reason = "vehicle failure"
@@ -344,8 +359,9 @@ class Planner:
         ttg = (first_there - start) if reason.startswith(("success", "goals reached")) and first_there is not None \
             else None
         result = PlannerResult(success, reason, self.sim_now() - start, ttg, float(self.min_sep), ticks,
-                               dict(self.overrides), dict(self.failed))
+                               dict(self.overrides), dict(self.failed), late, max_gap)
         self.gs.event("planner/result", {"success": success, "reason": reason, "ticks": ticks,
+                                         "late_ticks": late, "max_tick_gap_s": max_gap,
                                          "time_to_goal_s": ttg, "min_separation_m": result.min_separation_m,
                                          "overrides": result.overrides,
                                          "failed": {str(k): v for k, v in self.failed.items()}},

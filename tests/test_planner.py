@@ -4,6 +4,7 @@ vehicle lost mid-mission and a lossy radio; the planner's safety layer on bad ac
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -153,6 +154,34 @@ def test_safety_layer_never_puts_bad_actions_on_the_wire(sim_process, tmp_path: 
         result, landed = fly_swap(gs, policy, seed=0, timeout_sim_s=30, planner_hook=poison)
     assert result.overrides["bad_action"] > 0
     assert sent and all(np.all(np.isfinite(v)) and np.linalg.norm(v[:2]) <= 1.0 + 1e-6 for v in sent)
+    assert landed
+
+
+def test_a_planner_falling_behind_the_sim_counts_and_logs_its_late_ticks(sim_process, tmp_path: Path) -> None:
+    """A tick that comes more than the guard's latency after the previous one (this process stalled while the sim
+    flew on: the guard's stopping distances assumed less) is counted in the result and logged."""
+    sim = sim_process(2, speedup=4)
+    policy = scripted_baseline("swap", 2)
+    stalls = {"ticks": 0, "n": 0}
+
+    def stall_every_fifth_tick(planner) -> None:
+        good = planner.act
+
+        def act(obs):
+            stalls["ticks"] += 1
+            if stalls["ticks"] % 5 == 0:
+                stalls["n"] += 1
+                time.sleep(0.15)                  # 0.6 s of sim time at 4x
+            return good(obs)
+        planner.act = act
+    log = tmp_path / "late.mcap"
+    with GroundStation(sim.urls("udp"), log) as gs:
+        result, landed = fly_swap(gs, policy, seed=0, timeout_sim_s=30, planner_hook=stall_every_fifth_tick)
+    assert stalls["n"] >= 2
+    assert result.late_ticks >= stalls["n"] - 1 and result.max_tick_gap_s >= 0.4, result
+    late = _events(log, "/planner/late")
+    assert len(late) >= result.late_ticks and all(e["gap_s"] > e["latency_s"] for e in late)
+    assert _events(log, "/planner/result")[-1]["late_ticks"] == result.late_ticks
     assert landed
 
 
