@@ -2,7 +2,7 @@
 `swarm eval`'s path) and over MAVLink (a real `swarm sim` and the ground station's planner), side by side at
 N = 8 and 16. Goal: success rates within 2 points, mean time to goal within 10 %.
 
-    .venv/bin/python bench/planner_parity.py --episodes 20 [--checkpoint rl_agents/policies/swarm_goto.pt]
+    .venv/bin/python bench/planner_parity.py --episodes 40 [--speedup 1] [--checkpoint rl_agents/policies/swarm_goto.pt]
         [--vehicles 8 16] [--seed 5000] [--json out.json]
 
 Episode k at N vehicles is the task's own layout for seed + k (`rl_agents.runtime.tasks.start_layout`: the task's
@@ -13,6 +13,11 @@ does), then they land. Both sides run the SITL's physics rate (240 Hz); success 
 (every vehicle within the goal radius for the hold time, closest approach above the policy's minimum separation)
 with no collision reported by any vehicle (its "Collision:" STATUSTEXT) and every vehicle landed; time to goal is
 counted from the planner's start.
+
+The sim runs at 1x by default, as a user flies: faster (`--speedup 4`) a stall of this process of some tens of
+milliseconds is four times as long in sim time, and the planner's ticks that come late (counted per episode) are
+where its guard's stopping distances fall short (on the 2-core VM, 4x gave one closest approach under 0.25 m in
+40 episodes at each size; 1x none in 40, docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -154,11 +159,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=str(REPO / "rl_agents" / "policies" / "swarm_goto.pt"))
     ap.add_argument("--baseline", action="store_true", help="fly the scripted baseline (a check of the bench)")
-    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--vehicles", type=int, nargs="+", default=[8, 16])
     ap.add_argument("--seed", type=int, default=5000)
     ap.add_argument("--physics-hz", type=float, default=240.0, help="in-process physics rate (the SITL's: 240)")
-    ap.add_argument("--speedup", type=float, default=None, help="sim speed (default 4, 32 / N above 8 vehicles)")
+    ap.add_argument("--speedup", type=float, default=1.0, help="sim speed (default 1: real time)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     label = "the scripted baseline" if args.baseline else args.checkpoint
@@ -168,7 +173,7 @@ def main() -> None:
     out: dict[str, Any] = {"policy": label, "episodes": args.episodes, "seed": args.seed, "runs": {}}
     for n in args.vehicles:
         policy = scripted_baseline(TASK, n) if args.baseline else load_policy(args.checkpoint, task=TASK)
-        speedup = args.speedup or (4.0 if n <= 8 else max(1.0, 32.0 / n))
+        speedup = args.speedup
         eps = layouts(policy, n, args.seed, args.episodes)
         t0 = time.monotonic()
         local = in_process(policy, n, eps, args.physics_hz)
