@@ -85,14 +85,17 @@ def test_sim_serves_moving_transforms_scene_fixes_and_texts(sim_process) -> None
 def _mission(tmp_path: Path) -> Path:
     path = tmp_path / "hop.yaml"
     path.write_text("name: hop\nvehicles: 1\nsteps:\n  - wait_ready: {}\n  - arm: {}\n  - takeoff: {alt: 1.0}\n"
-                    "  - velocity: {vel: [0.5, 0.0, 0.0], duration: 2}\n  - hold: {seconds: 2}\n")
+                    "  - velocity: {vel: [0.5, 0.0, 0.0], duration: 4}\n  - hold: {seconds: 2}\n")
     return path
 
 
 def test_fly_serves_the_ground_stations_view_on_the_logs_topics(sim_process, tmp_path: Path) -> None:
     """`swarm fly MISSION --foxglove 0`: what a live subscriber gets is on the log's topics, with the log's
-    schemas byte for byte, including the mission's setpoints and the vehicle's texts."""
-    sim: SimProcess = sim_process(1, speedup=5)
+    schemas byte for byte, including the mission's setpoints and the vehicle's texts.
+
+    The velocity step's setpoints must outlast the subscription: at 5x its 2 s took 0.4 s of wall time, and a full
+    run of the suite with an install beside it subscribed after they were over; at 2x its 4 s take 2 s."""
+    sim: SimProcess = sim_process(1, speedup=2)
     log = tmp_path / "hop.mcap"
     fly = subprocess.Popen([sys.executable, "-m", "swarm_cli.main", "fly", str(_mission(tmp_path)), "--ports-file",
                             str(sim.write_ports_file(tmp_path / "ports.json")), "--log", str(log), "--foxglove", "0"],
