@@ -184,8 +184,14 @@ class SwarmServer:
         self.udp: list[UdpLink] = []
         self.tcp: list[TcpServerLink] = []
         try:
+            # as fast as possible there is no tick deadline to protect: every vehicle's streams on one phase and
+            # all endpoints updated on the same ticks, so a rate's telemetry of the whole swarm is one batch (one
+            # stream kernel call, the code hot): half the MAVLink CPU per vehicle of the spread-out schedule. Paced,
+            # each vehicle has its own phase and turn, so no tick carries the whole swarm's telemetry.
+            self.batch_telemetry = cfg.speedup <= 0
             for i, ap in enumerate(self.swarm.vehicles):
-                ep = VehicleEndpoint(ap, self.sysid(i), origin, boot, cfg.signing_key, self._signing_state_path(i))
+                ep = VehicleEndpoint(ap, self.sysid(i), origin, boot, cfg.signing_key, self._signing_state_path(i),
+                                     stream_phase=0.0 if self.batch_telemetry else None)
                 push = [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i)] if cfg.udp_base else []
                 udp = UdpLink(cfg.bind, [*push, *cfg.outs], peer_timeout_s=cfg.udp_peer_timeout_s)
                 udp.on_overflow = lambda n, e=ep: e.count_link_drops("rx_overflow", n)
@@ -407,10 +413,18 @@ class SwarmServer:
                              st.quat, st.ang_vel_body_rad_s)
 
     def _update_endpoints(self, tick: int | None = None) -> None:
-        """Endpoint updates at telemetry_hz; with `tick`, only the vehicles whose turn it is (vehicle i on ticks
-        where (tick + i) % telemetry_every == 0), so a swarm's telemetry work is spread over the ticks."""
+        """Endpoint updates at telemetry_hz; with `tick`, only the vehicles whose turn it is: vehicle i on ticks
+        where (tick + i) % telemetry_every == 0, so a swarm's telemetry work is spread over the ticks, or, with
+        batch_telemetry, every vehicle on ticks where tick % telemetry_every == 0."""
         now_s = self.swarm.time_s
-        first, step = (0, 1) if tick is None else ((-tick) % self.telemetry_every, self.telemetry_every)
+        if tick is None:
+            first, step = 0, 1
+        elif self.batch_telemetry:
+            if tick % self.telemetry_every:
+                return
+            first, step = 0, 1
+        else:
+            first, step = (-tick) % self.telemetry_every, self.telemetry_every
         snapshot = None
         started: list[tuple[VehicleEndpoint, int, list[int]]] = []
         try:

@@ -217,3 +217,25 @@ def test_fast_packed_frames_equal_pymavlink_frames(loop: Loop) -> None:
         decoded = parser.parse_char(frame)
         assert decoded is not None and decoded.get_type() == cls.msgname
     assert fast.total_packets_sent == len(cases) > 20
+
+
+def test_a_swarm_flat_out_streams_in_one_batch_and_paced_each_vehicle_at_its_own_phase() -> None:
+    """At speedup 0 every vehicle's default streams fall due on the same ticks (one batch for the stream kernel),
+    at the default 4 Hz on sim time; paced, each vehicle keeps its own phase, so no tick carries the whole swarm."""
+    from sitl_runner.server import SimConfig, SwarmServer
+
+    flat = Loop(vehicles=4)
+    try:
+        t0 = flat.mark()
+        flat.run(2.0)
+        stamps = [[t for t, _ in flat.stamped("ATTITUDE", vehicle=i, since=t0)] for i in range(4)]
+        assert all(len(s) in (8, 9) for s in stamps), stamps
+        assert stamps[1] == stamps[0] and stamps[2] == stamps[0] and stamps[3] == stamps[0]
+    finally:
+        flat.close()
+    paced = SwarmServer(SimConfig(vehicles=4, speedup=1.0, udp_base=0, tcp_base=0, param_dir=None))
+    try:
+        assert not paced.batch_telemetry
+        assert len({round(ep.streams.earliest_s, 6) for ep in paced.endpoints}) == 4
+    finally:
+        paced.close()

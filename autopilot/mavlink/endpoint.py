@@ -117,7 +117,9 @@ class VehicleEndpoint:
 
     def __init__(self, ap: VehicleAutopilot, sysid: int, origin: tuple[float, float, float],
                  boot_unix_s: float | None = None, signing_key: bytes | None = None,
-                 signing_state: str | Path | None = None) -> None:
+                 signing_state: str | Path | None = None, stream_phase: float | None = None) -> None:
+        """stream_phase: where in the shortest default interval its default streams fall due (None: the golden-ratio
+        phase of its sysid, which spreads a swarm's vehicles over the loop's ticks)."""
         self.ap, self.sysid, self.origin = ap, sysid, origin
         self.links: list = []
         self.tx_frames = 0
@@ -128,7 +130,7 @@ class VehicleEndpoint:
         self.setpoints_rejected: Counter[str] = Counter()   # well-formed setpoints the autopilot ignored
         self.rx_messages = 0
         self.signing = VehicleSigning(self.m.signing, signing_key, signing_state)
-        self.streams = StreamScheduler(phase=(sysid * GOLDEN) % 1.0)
+        self.streams = StreamScheduler(phase=(sysid * GOLDEN) % 1.0 if stream_phase is None else stream_phase)
         self.telemetry = TelemetryBuilder(self.m, ap, *origin, boot_unix_s if boot_unix_s is not None else time.time())
         self.encoder = StreamEncoder(self.telemetry, origin)
         self._opened = False                    # begin_update opened the frame batch (end_update closes it)
