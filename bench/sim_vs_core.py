@@ -142,11 +142,14 @@ def gcs_main(base: int, n: int, ready, stop, start_ms, out, duty) -> None:
 
 
 # ---- one N: server chunks against core chunks ---------------------------------------------------
-def airborne_server(n: int, udp_base: int):
+def airborne_server(n: int, udp_base: int, speedup: float = 0.0):
+    """A SwarmServer built for `speedup` (its telemetry schedule: one batch at 0, each vehicle its own phase
+    paced), every vehicle airborne at 1 m flying SETPOINT; the take-off runs flat out whatever `speedup`."""
     from autopilot.modes import LandedState, Mode
     from sitl_runner.server import SimConfig, SwarmServer
 
-    server = SwarmServer(SimConfig(vehicles=n, speedup=0.0, udp_base=udp_base, tcp_base=0, param_dir=None))
+    server = SwarmServer(SimConfig(vehicles=n, speedup=speedup, udp_base=udp_base, tcp_base=0, param_dir=None))
+    server.cfg.speedup = 0.0
     for v in server.swarm.vehicles:
         v.set_mode(Mode.GUIDED)
         ok, why = v.arm()
@@ -162,6 +165,7 @@ def airborne_server(n: int, udp_base: int):
     for v in server.swarm.vehicles:
         v.guided_velocity(SETPOINT)
     server.run(1.0, install_signals=False)
+    server.cfg.speedup = speedup
     return server
 
 
@@ -312,14 +316,16 @@ def import_s(modules: str) -> float:
     return time.perf_counter() - t0
 
 
-def core_at_1x(n: int, sim_s: float, load_share: float = 0.0) -> dict:
+def core_at_1x(n: int, sim_s: float, load_share: float = 0.0, landed: bool = False) -> dict:
     """The floor under the 1x rows: the in-process core (no MAVLink; range finders and modes in swarm sim's
-    groups) paced by swarm sim's loop rule; with `load_share`, beside another process busy that share of every
-    millisecond (a GCS's measured CPU load, replayed)."""
+    groups) paced by swarm sim's loop rule, airborne or (`landed`) on the ground as `swarm sim` starts; with
+    `load_share`, beside another process busy that share of every millisecond (a GCS's measured CPU load,
+    replayed)."""
     from speed_vs_pyflyt import airborne_swarm
 
     from sitl_runner.server import spread_over_ticks
-    s = airborne_swarm(n)
+    from sitl_runner.swarm import SimSwarm
+    s = SimSwarm(n, scenario="empty", model="crazyflie2x", seed=0) if landed else airborne_swarm(n)
     spread_over_ticks(s)
 
     def renew() -> None:
@@ -340,20 +346,42 @@ def core_at_1x(n: int, sim_s: float, load_share: float = 0.0) -> dict:
             proc.join(5)
 
 
-def server_at_1x(n: int, sim_s: float) -> dict:
-    """`swarm sim` at 1x, airborne, nobody listening."""
+def server_at_1x(n: int, sim_s: float, gcs: bool = False) -> dict:
+    """`swarm sim --speedup 1`, airborne, nobody listening or (`gcs`) bench/mavlink_loop.py's GCS process
+    decoding everything every vehicle sends."""
+    from mavlink_loop import gcs_main
+
     base, holders = bound_block(n)
     for h in holders:
         h.close()
-    server = airborne_server(n, base)
-    server.cfg.speedup = 1.0
-    server.stats = type(server.stats)()                 # the take-off ran at speedup 0
-    c0, w0 = time.process_time(), time.perf_counter()
-    st = server.run(sim_s, install_signals=False)
-    wall = time.perf_counter() - w0
-    server.close()
-    return {"misses": st.deadline_misses, "ticks": st.ticks, "miss_pct": 100.0 * st.deadline_misses / st.ticks,
-            "max_late_ms": 1e3 * st.max_lateness_s, "cpu_pct": 100.0 * (time.process_time() - c0) / wall}
+    proc = None
+    if gcs:
+        ctx = mp.get_context("spawn")
+        ready, stop, out = ctx.Event(), ctx.Event(), ctx.Queue()
+        proc = ctx.Process(target=gcs_main, args=(base, n, sim_s + 120.0, 0, ready, stop, out), daemon=True)
+        proc.start()
+        ready.wait(30)
+    server = airborne_server(n, base, speedup=1.0)
+    try:
+        server.run(0.5, install_signals=False)          # at 1x: the GCS has heard every vehicle
+        server.stats = type(server.stats)()
+        c0, w0 = time.process_time(), time.perf_counter()
+        g0 = process_cpu_s(proc.pid) if proc is not None else 0.0
+        st = server.run(sim_s, install_signals=False)
+        wall = time.perf_counter() - w0
+        res = {"misses": st.deadline_misses, "ticks": st.ticks, "miss_pct": 100.0 * st.deadline_misses / st.ticks,
+               "max_late_ms": 1e3 * st.max_lateness_s, "cpu_pct": 100.0 * (time.process_time() - c0) / wall}
+        if proc is not None:
+            res["gcs_cpu_share"] = (process_cpu_s(proc.pid) - g0) / wall
+            stop.set()
+            res["gcs_msgs_per_s"] = sum(out.get(timeout=30)["counts"]) / wall
+    finally:
+        server.close()
+        if proc is not None:
+            proc.join(10)
+            if proc.is_alive():
+                proc.terminate()
+    return res
 
 
 def child(args: list[str]) -> dict:
@@ -372,7 +400,8 @@ def main() -> int:
     ap.add_argument("--training", action="store_true", help="only the training path against the PyBullet floor")
     ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--gcs", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--realtime", choices=("gcs", "none", "core"), help=argparse.SUPPRESS)
+    ap.add_argument("--realtime", choices=("gcs", "gcs_airborne", "none", "core", "core_landed"),
+                    help=argparse.SUPPRESS)
     ap.add_argument("--load", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--train-worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -388,10 +417,10 @@ def main() -> int:
                   f"{'met' if r['ratio'] >= 0.6 else 'NOT met'})", flush=True)
         return 0
     if args.worker is not None:
-        if args.realtime == "core":
-            res = core_at_1x(args.worker, 20.0, args.load)
-        elif args.realtime == "none":
-            res = server_at_1x(args.worker, 20.0)
+        if args.realtime in ("core", "core_landed"):
+            res = core_at_1x(args.worker, 20.0, args.load, landed=args.realtime == "core_landed")
+        elif args.realtime in ("none", "gcs_airborne"):
+            res = server_at_1x(args.worker, 20.0, gcs=args.realtime == "gcs_airborne")
         elif args.realtime:
             floor = idle_loop_misses(10.0)
             r = run_case(args.worker, 1.0, 20.0)
@@ -431,18 +460,27 @@ def main() -> int:
                   f"{100 * r['ratio_wall_loaded']:.0f} % |" if r["gcs"] else "– | – | – |"))
     if not args.no_128:
         rt = child(["--worker", "128", "--realtime", "gcs"])
-        print(f"128 vehicles at 1x with a GCS (bench/mavlink_loop.py's): deadline misses {rt['miss_pct']:.2f} % "
+        print(f"128 vehicles at 1x, on the ground, with a GCS (bench/mavlink_loop.py's): deadline misses "
+              f"{rt['miss_pct']:.2f} % "
               f"({rt['misses']}/{rt['ticks']}), max late {rt['max_late_ms']:.1f} ms, loop CPU {rt['cpu_pct']:.0f} % "
               f"of a core, GCS got {rt['gcs_msgs_per_s']:.0f} msg/s using {100 * rt['gcs_cpu_share']:.0f} % of a core; "
               f"an idle 240 Hz loop missed {rt['idle_floor_miss_pct']:.2f} % "
               f"(goal < 1 %: {'met' if rt['miss_pct'] < 1 else 'NOT met'})", flush=True)
+        r = child(["--worker", "128", "--realtime", "core_landed"])
+        print(f"128 vehicles at 1x, on the ground, in-process core (no MAVLink): deadline misses {r['miss_pct']:.2f} % "
+              f"({r['misses']}/{r['ticks']}), max late {r['max_late_ms']:.1f} ms, loop CPU {r['cpu_pct']:.0f} % of a "
+              f"core; one tick's work p50 / p99 {r['tick_ms']['p50']:.2f} / {r['tick_ms']['p99']:.2f} ms", flush=True)
         load = ["--load", f"{rt['gcs_cpu_share']:.3f}"]
         for kind, extra in (("in-process core (no MAVLink)", ["core"]), ("`swarm sim`, no client", ["none"]),
+                            ("`swarm sim`, the same GCS", ["gcs_airborne"]),
                             ("in-process core beside the GCS's CPU load, replayed", ["core", *load])):
             r = child(["--worker", "128", "--realtime", *extra])
             work = "" if "tick_ms" not in r else (
                 f"; one tick's work p50 / p99 {r['tick_ms']['p50']:.2f} / {r['tick_ms']['p99']:.2f} ms, "
                 f"{r['ticks_over_period_pct']:.1f} % of ticks longer than the 4.17 ms period")
+            if "gcs_msgs_per_s" in r:
+                work = (f"; GCS got {r['gcs_msgs_per_s']:.0f} msg/s using {100 * r['gcs_cpu_share']:.0f} % of a core "
+                        f"(goal < 1 %: {'met' if r['miss_pct'] < 1 else 'NOT met'})")
             print(f"128 vehicles at 1x, airborne, {kind}: deadline misses {r['miss_pct']:.2f} % "
                   f"({r['misses']}/{r['ticks']}), max late {r['max_late_ms']:.1f} ms, loop CPU {r['cpu_pct']:.0f} % "
                   f"of a core{work}", flush=True)

@@ -26,34 +26,31 @@ class CollisionTracker:
 
     def __init__(self, vehicle_of_body: dict[int, int], obstacle_of_body: dict[int, int], ground_body: int) -> None:
         self.vehicle_of_body, self.obstacle_of_body, self.ground_body = vehicle_of_body, obstacle_of_body, ground_body
+        # body -> (kind, index), one lookup per body of a contact point (a landed swarm of 128 has ~380 a tick)
+        self._what: dict[int, tuple[str, int | None]] = {
+            **{b: ("obstacle", k) for b, k in obstacle_of_body.items()}, ground_body: ("ground", None),
+            **{b: ("vehicle", i) for b, i in vehicle_of_body.items()}}
         self.active: set[tuple] = set()
 
     def reset(self) -> None:
         self.active = set()
 
     def _classify(self, body: int) -> tuple[str, int | None] | None:
-        if body in self.vehicle_of_body:
-            return "vehicle", self.vehicle_of_body[body]
-        if body in self.obstacle_of_body:
-            return "obstacle", self.obstacle_of_body[body]
-        if body == self.ground_body:
-            return "ground", None
-        return None
+        return self._what.get(body)
 
     def update(self, contacts, time_s: float, vel_before: np.ndarray, crash_speed: np.ndarray) -> list[CollisionEvent]:
         events: list[CollisionEvent] = []
         now: set[tuple] = set()
+        what = self._what
         for c in contacts:
-            a, b = self._classify(c[1]), self._classify(c[2])
+            a, b = what.get(c[1]), what.get(c[2])
             if a is None or b is None:
                 continue
-            if a[0] != "vehicle":       # put a vehicle first
+            flipped = a[0] != "vehicle"       # put a vehicle first
+            if flipped:
                 a, b = b, a
-                normal = -np.asarray(c[7])
-            else:
-                normal = np.asarray(c[7])
-            if a[0] != "vehicle":
-                continue
+                if a[0] != "vehicle":
+                    continue
             i, j = a[1], b[1]
             assert i is not None                  # a vehicle always has an index (the ground has none)
             key: tuple[str, int, int | None]
@@ -61,18 +58,19 @@ class CollisionTracker:
                 assert j is not None
                 key = ("vehicle", min(i, j), max(i, j))
             else:
-                key = (b[0], i, b[1])
+                key = (b[0], i, j)
             if key in now:
                 continue
             now.add(key)
             if key in self.active:
-                continue
-            rel = vel_before[i] - (vel_before[b[1]] if b[0] == "vehicle" else 0.0)
+                continue                          # a contact that goes on: its start was the event
+            normal = -np.asarray(c[7]) if flipped else np.asarray(c[7])
+            rel = vel_before[i] - (vel_before[j] if b[0] == "vehicle" else 0.0)
             speed = float(abs(np.dot(rel, normal)))
             if b[0] == "vehicle":
-                crashed = speed > min(crash_speed[i], crash_speed[b[1]])
+                crashed = speed > min(crash_speed[i], crash_speed[j])
             else:
                 crashed = speed > crash_speed[i]
-            events.append(CollisionEvent(time_s, b[0], i, b[1], speed, bool(crashed)))
+            events.append(CollisionEvent(time_s, b[0], i, j, speed, bool(crashed)))
         self.active = now
         return events
