@@ -314,6 +314,10 @@ class SwarmEncoder:
         self.lens = np.zeros(n_max * MAX_FRAMES, dtype=np.int64)
         self.spans = np.zeros((n_max, 3), dtype=np.int64)
         self.aux = np.zeros((n_max, AUX_SIZE), dtype=np.float64)
+        # the (snapshot row, encoder) pairs of the last round and their fixed arrays: rows, targets, origins, sysids
+        self._round_key: tuple | None = None
+        self._rows = self._t_rows = self._sysids = np.zeros(0, dtype=np.int64)
+        self._origins = np.zeros((0, 3))
 
     def encode(self, jobs: list, snap, compid: int) -> list[tuple[np.ndarray, np.ndarray]]:
         """jobs: (StreamEncoder, snapshot row, slots, first sequence number, sysid) per vehicle. Returns each
@@ -324,22 +328,27 @@ class SwarmEncoder:
             n, size = enc.frames(slots, snap, row, seq, sysid, compid)
             return [(enc.out[:size], enc.lens[:n])]
         k = len(jobs)
-        rows = np.array([job[1] for job in jobs], dtype=np.int64)
-        slot_flat = np.array([s for job in jobs for s in job[2]], dtype=np.int64)
-        slot_start = np.zeros(k + 1, dtype=np.int64)
-        np.cumsum([len(job[2]) for job in jobs], out=slot_start[1:])
+        key = tuple((job[1], id(job[0])) for job in jobs)
+        if key != self._round_key:           # the vehicles of a round rarely change: their fixed arrays are kept
+            self._round_key = key
+            self._rows = np.array([job[1] for job in jobs], dtype=np.int64)
+            self._t_rows = np.array([job[0].ap.i for job in jobs], dtype=np.int64)
+            self._origins = np.array([job[0].origin for job in jobs])
+            self._sysids = np.array([job[4] for job in jobs], dtype=np.int64)
+        starts = [0]
+        flat: list[int] = []
         for v, (enc, row, slots, _, _) in enumerate(jobs):
+            flat += slots
+            starts.append(len(flat))
             enc.fill_aux(self.aux[v], slots, snap, row)
         t = self.t
-        encode_many(rows, slot_flat, slot_start, snap.time_s, snap.pos_enu, snap.vel_enu, snap.quat, snap.gyro_flu,
-                    snap.accel_flu, snap.ranges_m, snap.range_max_m, snap.motor_cmd, snap.truth_pos_enu,
-                    snap.truth_vel_enu, snap.truth_quat, snap.truth_gyro_flu,
-                    np.array([job[0].ap.i for job in jobs], dtype=np.int64), t.pos, t.vel, t.acc, t.yaw, t.yaw_rate,
-                    t.xy_mode, t.yaw_mode, np.array([job[0].origin for job in jobs]),
-                    np.array([float(job[0].ap.home[2]) for job in jobs]), self.aux[:k],
-                    np.array([job[3] for job in jobs], dtype=np.int64),
-                    np.array([job[4] for job in jobs], dtype=np.int64), compid, PLAN, META, RANGE_ORIENTATIONS,
-                    self.out, self.lens, self.spans)
+        encode_many(self._rows, np.array(flat, dtype=np.int64), np.array(starts, dtype=np.int64), snap.time_s,
+                    snap.pos_enu, snap.vel_enu, snap.quat, snap.gyro_flu, snap.accel_flu, snap.ranges_m,
+                    snap.range_max_m, snap.motor_cmd, snap.truth_pos_enu, snap.truth_vel_enu, snap.truth_quat,
+                    snap.truth_gyro_flu, self._t_rows, t.pos, t.vel, t.acc, t.yaw, t.yaw_rate, t.xy_mode, t.yaw_mode,
+                    self._origins, np.array([float(job[0].ap.home[2]) for job in jobs]), self.aux[:k],
+                    np.array([job[3] for job in jobs], dtype=np.int64), self._sysids, compid, PLAN, META,
+                    RANGE_ORIENTATIONS, self.out, self.lens, self.spans)
         out = []
         for v, (start, end, n) in enumerate(self.spans[:k].tolist()):
             out.append((self.out[start:end], self.lens[v * MAX_FRAMES:v * MAX_FRAMES + n]))
