@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -114,7 +115,6 @@ class FlightController:
                 self._param_versions[i] = p.version
 
     def update(self, sample) -> np.ndarray:
-        st, t, af = self.state, self.targets, self.airframes
         quat_to_matrix_into(sample.att_quat, self.rot)
         pos = sample.pos_m + sample.vel_m_s * (sample.time_s - sample.pos_time_s)
         self.pos_est = pos
@@ -123,12 +123,26 @@ class FlightController:
         elif self.ticks % self.mode_every == 0:
             self._mode_tick(sample.time_s, pos, sample.vel_m_s)
         self.ticks += 1
-        cascade_step(self.dt, pos, sample.vel_m_s, self.rot, sample.gyro_rad_s, t.motor_state, t.xy_mode, t.z_mode,
-                     t.yaw_mode, t.pos, t.vel, t.acc, t.yaw, t.yaw_rate, t.speed_xy, t.speed_up, t.speed_dn,
-                     self.gains, af.mass, af.inertia, af.kf, af.max_rpm, af.mixer_inv, af.rotor_max_n,
-                     st.vel_shaped, st.acc_shaped, st.vel_i, st.vel_err_prev, st.rate_i, st.gyro_prev, st.yaw_cmd,
-                     st.saturated, st.thrust_ratio, st.att_target, st.acc_cmd, self.motor_cmd)
+        cascade_step(*self._cascade_args(pos, sample.vel_m_s, sample.gyro_rad_s))
         return self.motor_cmd
+
+    def _cascade_args(self, pos: np.ndarray, vel: np.ndarray, gyro: np.ndarray) -> tuple:
+        st, t, af = self.state, self.targets, self.airframes
+        return (self.dt, pos, vel, self.rot, gyro, t.motor_state, t.xy_mode, t.z_mode, t.yaw_mode, t.pos, t.vel,
+                t.acc, t.yaw, t.yaw_rate, t.speed_xy, t.speed_up, t.speed_dn, self.gains, af.mass, af.inertia, af.kf,
+                af.max_rpm, af.mixer_inv, af.rotor_max_n, st.vel_shaped, st.acc_shaped, st.vel_i, st.vel_err_prev,
+                st.rate_i, st.gyro_prev, st.yaw_cmd, st.saturated, st.thrust_ratio, st.att_target, st.acc_cmd,
+                self.motor_cmd)
+
+    def warm(self, sample) -> None:
+        """Load the compiled kernels (from numba's cache) now, not at the first update (about 20 ms: a few
+        missed ticks at 1x), by running them on copies of this controller's arrays: nothing here changes."""
+        rot = self.rot.copy()
+        quat_to_matrix_into(sample.att_quat.copy(), rot)
+        mode_inputs(rot, self.state.acc_cmd.copy(), self._mode_in.copy())
+        args = self._cascade_args(sample.pos_m, sample.vel_m_s, sample.gyro_rad_s)
+        copies: tuple[Any, ...] = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
+        cascade_step(*copies)
 
     def _mode_tick(self, time_s: float, pos: np.ndarray, vel: np.ndarray, which: list[int] | None = None) -> None:
         """The mode logic of the vehicles `which` (all if None)."""

@@ -325,7 +325,11 @@ def core_at_1x(n: int, sim_s: float, load_share: float = 0.0, landed: bool = Fal
 
     from sitl_runner.server import spread_over_ticks
     from sitl_runner.swarm import SimSwarm
-    s = SimSwarm(n, scenario="empty", model="crazyflie2x", seed=0) if landed else airborne_swarm(n)
+    if landed:                   # parked at rest, as swarm sim parks them (sitl.parking)
+        s = SimSwarm(n, scenario="empty", model="crazyflie2x", seed=0)
+        s.world.sleep_at_rest = True
+    else:
+        s = airborne_swarm(n)
     spread_over_ticks(s)
 
     def renew() -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -11,6 +12,7 @@ from numba import njit
 
 from frames import euler_to_quat
 from sitl.collisions import CollisionEvent, CollisionTracker
+from sitl.parking import Parking
 from sitl.physics import SPIN, Effects, VehicleArrays, WindField, motor_lag_alpha, physics_step, state_from_raw
 from sitl.scenario import Scenario, load_scenario
 from sitl.sensors import RANGE_DIRECTIONS, SENSOR_PRESETS, SensorSample, SensorSpec, SensorSuite
@@ -96,6 +98,8 @@ class World:
         self.collisions_tracker = CollisionTracker({b: i for i, b in enumerate(self.bodies)},
                                                    {b: i for i, b in enumerate(self.obstacle_bodies)},
                                                    self.ground_body)
+        self.parking = Parking(c, self.bodies, self.physics_hz)
+        self._sleep_at_rest = False
 
     def _add_obstacle(self, o) -> int:
         c = self.cid
@@ -134,6 +138,18 @@ class World:
         self.models = list(models)
         self._apply_models()
 
+    @property
+    def sleep_at_rest(self) -> bool:
+        """Park vehicles at rest with their motors stopped, asleep in PyBullet until something moves them
+        (sitl.parking): a swarm waiting on the ground then costs about what it costs flying. Off by default."""
+        return self._sleep_at_rest
+
+    @sleep_at_rest.setter
+    def sleep_at_rest(self, on: bool) -> None:
+        if not on:
+            self.parking.wake_all()
+        self._sleep_at_rest = bool(on)
+
     # ---- episode control ----------------------------------------------------------------------
     def reset(self, seed: int | None = None, poses: np.ndarray | None = None) -> None:
         """Put every vehicle at its start pose (x, y, z, yaw; z = 0 means resting on the ground)."""
@@ -145,6 +161,7 @@ class World:
         poses = np.asarray(poses, dtype=float)
         if poses.shape != (self.n, 4):
             raise ValueError(f"poses must be shape ({self.n}, 4), got {poses.shape}")
+        self.parking.wake_all()
         for i, body in enumerate(self.bodies):
             x, y, z, yaw = poses[i]
             quat = euler_to_quat(0.0, 0.0, yaw).tolist()
@@ -172,6 +189,7 @@ class World:
         Call `refresh_state` before the next `step` (one refresh serves several teleports).
         """
         vel = [0.0, 0.0, 0.0] if vel_m_s is None else np.asarray(vel_m_s, dtype=float).tolist()
+        self.parking.wake([i])
         p.resetBasePositionAndOrientation(self.bodies[i], np.asarray(pos_m, dtype=float).tolist(),
                                           np.asarray(quat_xyzw, dtype=float).tolist(), physicsClientId=self.cid)
         p.resetBaseVelocity(self.bodies[i], vel, [0.0, 0.0, 0.0], physicsClientId=self.cid)
@@ -181,6 +199,7 @@ class World:
     def move_obstacle(self, index: int, pos_m: np.ndarray) -> None:
         """Move obstacle `index` (of `obstacle_bodies`) so its centre is at `pos_m`; its shape stays as built.
         Range finders see it there from the next `refresh_state` or `step`."""
+        self.parking.wake_all()                 # a static body moved onto a sleeping one would not wake it
         p.resetBasePositionAndOrientation(self.obstacle_bodies[index], np.asarray(pos_m, dtype=float).tolist(),
                                           [0.0, 0.0, 0.0, 1.0], physicsClientId=self.cid)
 
@@ -203,10 +222,10 @@ class World:
             raise ValueError(f"motor_cmd must be shape ({self.n}, 4), got {cmd.shape}")
         if self.effects.wind:
             self.wind_m_s = self.wind.step(self.dt)
-        st, va = self.state, self.va
-        physics_step(cmd, self.rpm, self.lag_alpha, st.rot, st.pos_m, st.vel_m_s, self.wind_m_s, va.mass_kg, va.kf,
-                     va.km, va.max_rpm, va.drag_coeffs, va.prop_radius_m, va.ge_coeff, va.ge_clip_m, va.downwash,
-                     va.rotor_xy_m, SPIN, self.effect_flags, self.crashed, self.force, self.torque)
+        st = self.state
+        physics_step(*self._physics_args(cmd))
+        if self._sleep_at_rest:
+            self.parking.before_forces(cmd, self.rpm, self.force, self.torque)
         c, wf, apply_force, apply_torque = self.cid, p.WORLD_FRAME, p.applyExternalForce, p.applyExternalTorque
         forces, torques, points = self.force.tolist(), self.torque.tolist(), st.pos_m.tolist()
         for body, f, t, at in zip(self.bodies, forces, torques, points, strict=True):
@@ -216,11 +235,27 @@ class World:
         self.tick += 1
         self.vel_prev = st.vel_m_s
         self._read_state()
+        if self._sleep_at_rest:
+            self.parking.after_step(self.tick, cmd, self.rpm, self.force, self.torque, self.state.vel_m_s,
+                                    self.state.ang_vel_body_rad_s)
         contacts = p.getContactPoints(-1, -1, -1, -1, c)
         if contacts or self.collisions_tracker.active:
             self._record_contacts(contacts)
         self.sensor_sample = self.sensors.update(self.tick, self.time_s, self.state, self.vel_prev, self._ranges)
         return self.sensor_sample
+
+    def _physics_args(self, cmd: np.ndarray) -> tuple:
+        st, va = self.state, self.va
+        return (cmd, self.rpm, self.lag_alpha, st.rot, st.pos_m, st.vel_m_s, self.wind_m_s, va.mass_kg, va.kf, va.km,
+                va.max_rpm, va.drag_coeffs, va.prop_radius_m, va.ge_coeff, va.ge_clip_m, va.downwash, va.rotor_xy_m,
+                SPIN, self.effect_flags, self.crashed, self.force, self.torque)
+
+    def warm(self) -> None:
+        """Load the rotor kernel (from numba's cache) now, not at the first step (about 7 ms), by running it on
+        copies of this world's arrays: nothing here changes."""
+        args = self._physics_args(np.zeros((self.n, 4)))
+        copies: tuple[Any, ...] = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
+        physics_step(*copies)
 
     def _record_contacts(self, contacts) -> None:
         new_events = self.collisions_tracker.update(contacts, self.time_s, self.vel_prev, self.crash_speed)

@@ -103,6 +103,7 @@ class SimConfig:
     pace: str = "wall"              # "wall": run at `speedup`; "client": start paused, advance only in run_for()
     control: bool = False           # open the control socket (sitl_runner.control) on 127.0.0.1, a free port
     param_values: dict[int, dict[str, float]] = field(default_factory=dict)   # sysid -> {name: value}, last word
+    sleep_at_rest: bool = True      # vehicles at rest with motors stopped sleep in PyBullet (sitl.parking)
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,7 @@ class SwarmServer:
         params = [self._initial_params(i) for i in range(cfg.vehicles)]
         self.swarm = SimSwarm(cfg.vehicles, cfg.scenario, cfg.model, cfg.seed, cfg.physics_hz, params=params,
                               sysid_base=cfg.sysid_base, sensor_preset=cfg.sensor_preset)
+        self.swarm.world.sleep_at_rest = cfg.sleep_at_rest
         home = self.swarm.world.scenario.home
         origin = (home.lat_deg, home.lon_deg, home.alt_m)
         boot = time.time()
@@ -217,6 +219,7 @@ class SwarmServer:
             self.swarm.close()
             raise
         warm_stream_kernel()               # compiled or loaded from cache before the clock starts, not mid-flight
+        self.swarm.warm()                  # the same for the flight controller's and the rotors' kernels
         spread_over_ticks(self.swarm)      # the in-process envs do not: their figures stand
         self.stream_encoder = SwarmEncoder(cfg.vehicles, self.swarm.fc.targets)
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))

@@ -55,6 +55,12 @@ class SimSwarm:
     def time_s(self) -> float:
         return self.world.time_s
 
+    def warm(self) -> None:
+        """Load the flight controller's and the rotors' compiled kernels now rather than at the first tick (about
+        25 ms, a few missed deadlines at 1x); the state does not change."""
+        self.fc.warm(self.world.sensor_sample)
+        self.world.warm()
+
     def step(self) -> None:
         cmd = self.fc.update(self.world.sensor_sample)
         self.world.step(cmd)

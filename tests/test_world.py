@@ -223,3 +223,26 @@ def test_grouped_mode_logic_runs_each_group_at_its_own_phase_of_the_same_rate() 
 def hold_command(world: World, seconds: float) -> None:
     for _ in range(int(round(seconds * world.physics_hz))):
         world.step(np.full((world.n, 4), HOVER))
+
+
+def test_warming_the_kernels_changes_nothing_in_the_flight() -> None:
+    """SimSwarm.warm (run by swarm sim before its clock starts) runs the kernels on copies of the state."""
+    flights = []
+    for warm in (False, True):
+        s = SimSwarm(2, seed=3)
+        if warm:
+            s.warm()
+            s.warm()
+        v = s.vehicles[0]
+        v.set_mode(Mode.GUIDED)
+        ok, why = v.arm()
+        assert ok, why
+        v.takeoff(1.0)
+        for _ in range(480):
+            s.step()
+        flights.append((s.world.state.pos_m.copy(), s.world.state.quat.copy(), s.fc.motor_cmd.copy(),
+                        s.world.rpm.copy()))
+        s.close()
+    assert flights[0][0][0, 2] > 0.3
+    for a, b in zip(*flights, strict=True):
+        assert np.array_equal(a, b)

@@ -1,0 +1,78 @@
+"""Vehicles parked at rest sleep in PyBullet, so its solver skips them until something moves them.
+
+A swarm waiting on the ground costs PyBullet's contact solver about as much again as the same swarm flying (128
+Crazyflies: 2.3 against 1.2-1.5 ms a tick), for bodies that do not move. Bullet can leave such bodies out of the
+solve ("sleeping"), but its own rule (motion under a threshold for 2 s) would also put a vehicle hovering still
+to sleep, and a sleeping body ignores the forces applied to it. So the rule here is ours: a vehicle is parked
+once it has been at rest with its motors stopped and no force on it but gravity for `REST_S`; it wakes the tick
+its command, rotors or applied force become non-zero (before that force is applied), when it is teleported, and
+when a moving body touches it (Bullet wakes a sleeping body on contact). While parked its pose is what it was
+when it came to rest: at rest on its contacts, as it would otherwise stay to within PyBullet's micro-jitter
+(1e-5 m over 2 s). Off unless asked for (`World.sleep_at_rest`): `swarm sim` asks; the RL environments do not,
+so their trajectories are PyBullet's as before."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+
+REST_S = 0.5                 # at rest this long before parking
+CHECK_EVERY_TICKS = 24       # rest is looked at every this many ticks (0.1 s at 240 Hz), waking every tick
+REST_SPEED_M_S = 1e-3        # at rest: speed and body rate under these,
+REST_RATE_RAD_S = 1e-2
+QUIET_FORCE_N = 1e-4         # and the applied force and torque (gravity aside) under these (weight: 0.27 N)
+QUIET_TORQUE_N_M = 1e-6
+QUIET_RPM = 1.0              # and every rotor below this
+
+_SLEEP = p.ACTIVATION_STATE_ENABLE_SLEEPING | p.ACTIVATION_STATE_SLEEP
+_WAKE = p.ACTIVATION_STATE_WAKE_UP | p.ACTIVATION_STATE_DISABLE_SLEEPING
+
+
+class Parking:
+    """Which vehicles of a world are parked (asleep in PyBullet), and the rule that parks and wakes them."""
+
+    def __init__(self, cid: int, bodies: list[int], physics_hz: float) -> None:
+        self.cid, self.bodies = cid, bodies
+        self.rest_checks = max(1, round(REST_S * physics_hz / CHECK_EVERY_TICKS))
+        n = len(bodies)
+        self.parked = np.zeros(n, dtype=bool)
+        self.calm_checks = np.zeros(n, dtype=np.int64)   # consecutive checks found at rest
+        self.n_parked = 0
+
+    @staticmethod
+    def _quiet(cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray) -> np.ndarray:
+        return ((cmd == 0.0).all(axis=1) & (rpm < QUIET_RPM).all(axis=1)
+                & (np.abs(force) < QUIET_FORCE_N).all(axis=1) & (np.abs(torque) < QUIET_TORQUE_N_M).all(axis=1))
+
+    def wake(self, rows: np.ndarray | list[int]) -> None:
+        for i in rows:
+            if self.parked[i]:
+                p.changeDynamics(self.bodies[i], -1, activationState=_WAKE, physicsClientId=self.cid)
+                self.parked[i] = False
+                self.n_parked -= 1
+            self.calm_checks[i] = 0
+
+    def wake_all(self) -> None:
+        self.wake(np.flatnonzero(self.parked))
+        self.calm_checks[:] = 0
+
+    def before_forces(self, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray) -> None:
+        """Wake the parked vehicles that are about to be pushed (call before applying this tick's forces)."""
+        if self.n_parked:
+            rows = self.parked & ~self._quiet(cmd, rpm, force, torque)
+            if rows.any():
+                self.wake(np.flatnonzero(rows))
+
+    def after_step(self, tick: int, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray,
+                   vel_m_s: np.ndarray, ang_vel_rad_s: np.ndarray) -> None:
+        """Every CHECK_EVERY_TICKS ticks: count who is at rest, and park those at rest for REST_S."""
+        if tick % CHECK_EVERY_TICKS:
+            return
+        calm = (self._quiet(cmd, rpm, force, torque) & (np.abs(vel_m_s) < REST_SPEED_M_S).all(axis=1)
+                & (np.abs(ang_vel_rad_s) < REST_RATE_RAD_S).all(axis=1) & ~self.parked)
+        self.calm_checks = np.where(calm, self.calm_checks + 1, 0)
+        for i in np.flatnonzero(self.calm_checks >= self.rest_checks).tolist():
+            p.changeDynamics(self.bodies[i], -1, activationState=_SLEEP, physicsClientId=self.cid)
+            self.parked[i] = True
+            self.n_parked += 1
+            self.calm_checks[i] = 0
