@@ -136,6 +136,7 @@ class World:
         if len(models) != self.n:
             raise ValueError(f"need {self.n} models, got {len(models)}")
         self.models = list(models)
+        self.parking.wake_all()                 # new masses and motors: let PyBullet see the bodies move again
         self._apply_models()
 
     @property

@@ -116,3 +116,13 @@ def test_parking_off_wakes_everyone_so_forces_act_again() -> None:
     cmd[0] = CLIMB                                  # with parking off nothing would wake a sleeping body for this
     rest(world, 0.5, cmd)
     assert world.state.pos_m[0, 2] > 0.1
+
+
+def test_new_vehicle_models_wake_the_parked_vehicles() -> None:
+    world = grounded(2, sleep=True)
+    rest(world, REST_S + 0.5)
+    assert world.parking.n_parked == 2
+    world.set_vehicle_models([CF, CF])
+    assert world.parking.n_parked == 0
+    rest(world, REST_S + 0.5)
+    assert world.parking.n_parked == 2                              # and they park again once at rest
