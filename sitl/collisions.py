@@ -25,7 +25,6 @@ class CollisionTracker:
     """Turns the per-tick contact list into events at the start of each contact."""
 
     def __init__(self, vehicle_of_body: dict[int, int], obstacle_of_body: dict[int, int], ground_body: int) -> None:
-        self.vehicle_of_body, self.obstacle_of_body, self.ground_body = vehicle_of_body, obstacle_of_body, ground_body
         # body -> (kind, index), one lookup per body of a contact point (a landed swarm of 128 has ~380 a tick)
         self._what: dict[int, tuple[str, int | None]] = {
             **{b: ("obstacle", k) for b, k in obstacle_of_body.items()}, ground_body: ("ground", None),
@@ -34,9 +33,6 @@ class CollisionTracker:
 
     def reset(self) -> None:
         self.active = set()
-
-    def _classify(self, body: int) -> tuple[str, int | None] | None:
-        return self._what.get(body)
 
     def update(self, contacts, time_s: float, vel_before: np.ndarray, crash_speed: np.ndarray) -> list[CollisionEvent]:
         events: list[CollisionEvent] = []

@@ -8,7 +8,7 @@ once it has been at rest with its motors stopped and no force on it but gravity 
 its command, rotors or applied force become non-zero (before that force is applied), when it is teleported, and
 when a moving body touches it (Bullet wakes a sleeping body on contact). While parked its pose is what it was
 when it came to rest: at rest on its contacts, as it would otherwise stay to within PyBullet's micro-jitter
-(1e-5 m over 2 s). Off unless asked for (`World.sleep_at_rest`): `swarm sim` asks; the RL environments do not,
+(7e-5 m over 2 s). Off unless asked for (`World.sleep_at_rest`): `swarm sim` asks; the RL environments do not,
 so their trajectories are PyBullet's as before."""
 
 from __future__ import annotations
