@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from guard_reference import guard_numpy, nearest_numpy
 
-from rl_agents.runtime.observations import OBSTACLE_CYLINDER
+from rl_agents.runtime.observations import OBSTACLE_CYLINDER, nearest_obstacle_points
 from rl_agents.runtime.safety import GuardConfig, approach_speed, guard_velocities
 
 LIMITS = {"max_speed_m_s": 1.0, "max_climb_m_s": 1.0, "latency_s": 0.1}
@@ -148,3 +149,52 @@ def test_a_fast_collision_course_is_caught_beyond_the_closing_limit_range() -> N
     g = guard([[0.1, -1.0, 0.0], [-0.1, 1.0, 0.0]], pos, vel, latency_s=0.2)
     assert g.separation.all()
     assert g.vel[0, 0, 1] > 0.0 and g.vel[0, 1, 1] < 0.0           # both ease apart
+
+
+def _random_scene(rng: np.random.Generator) -> tuple[tuple, dict, GuardConfig]:
+    """A batch of crowded vehicles (some not flown, some dead), obstacles of every kind, an arena, position ages."""
+    e_n, a_n = int(rng.integers(1, 5)), int(rng.integers(1, 12))
+    v_n, m_n = a_n + int(rng.integers(0, 3)), int(rng.integers(0, 5))
+    spread = rng.uniform(0.3, 4.0)
+    pos = rng.uniform(-spread, spread, (e_n, v_n, 3))
+    pos[..., 2] = rng.uniform(-0.2, 3.5, (e_n, v_n))
+    vel = rng.normal(0.0, rng.uniform(0.05, 1.5), (e_n, v_n, 3))
+    cmd = rng.normal(0.0, 1.0, (e_n, a_n, 3))
+    alive = rng.random((e_n, v_n)) > 0.1
+    rows = None
+    if m_n:
+        rows = np.zeros((e_n, m_n, 7))
+        rows[..., 0] = rng.integers(0, 3, (e_n, m_n))
+        rows[..., 1:4] = rng.uniform(-spread, spread, (e_n, m_n, 3))
+        rows[..., 4:7] = rng.uniform(0.05, 1.0, (e_n, m_n, 3))
+        rows = rows if rng.random() < 0.5 else rows[0]
+    lo, hi = np.array([-spread, -spread, 0.0]), np.array([spread, spread, 3.0])
+    age = rng.uniform(0.0, 0.2, (e_n, v_n)) if rng.random() < 0.5 else None
+    kw = {"max_speed_m_s": rng.uniform(0.5, 2.0), "max_climb_m_s": rng.uniform(0.3, 1.5),
+          "latency_s": rng.uniform(0.02, 0.2), "age_s": age,
+          "obstacles": rows, "arena": (lo, hi) if rng.random() < 0.8 else None}
+    cfg = GuardConfig(slide_around=bool(rng.random() < 0.8), fence_margin_m=float(rng.choice([0.0, 0.15])))
+    return (cmd, pos, vel, alive), kw, cfg
+
+
+def test_the_compiled_guard_is_the_numpy_guard_bit_for_bit() -> None:
+    """The kernels replaced a vectorised NumPy form (tests/guard_reference.py); every command, flag, obstacle
+    point and distance must come out identical, so trajectories and evaluation figures do not move."""
+    rng = np.random.default_rng(11)
+    fired = {"separation": 0, "obstacle": 0, "fence": 0, "not flown": 0}
+    for _ in range(300):
+        args, kw, cfg = _random_scene(rng)
+        new, ref = guard_velocities(*args, config=cfg, **kw), guard_numpy(*args, config=cfg, **kw)
+        assert np.array_equal(new.vel, ref.vel)
+        for flag in ("separation", "obstacle", "fence"):
+            assert np.array_equal(getattr(new, flag), getattr(ref, flag)), flag
+            fired[flag] += int(getattr(new, flag).any())
+        cmd, pos = args[0], args[1]
+        if pos.shape[1] > cmd.shape[1]:
+            fired["not flown"] += int(new.separation.any())
+        if kw["obstacles"] is not None:
+            probe = rng.uniform(-3.0, 3.0, cmd.shape)
+            for got, want in zip(nearest_obstacle_points(probe, kw["obstacles"]), nearest_numpy(probe, kw["obstacles"]),
+                                 strict=True):
+                assert got.shape == want.shape and np.array_equal(got, want)
+    assert min(fired.values()) >= 20, fired          # every rule was exercised

@@ -1,7 +1,8 @@
 """The one observation function: vehicle states + task context -> each agent's local observation.
 
-Pure NumPy on plain arrays (ENU positions/velocities in m, m/s; no simulator or autopilot objects), so
-training (in-process) and the ground-station planner (MAVLink telemetry) build identical inputs.
+NumPy on plain arrays (ENU positions/velocities in m, m/s; no simulator or autopilot objects; the obstacle
+geometry compiled, `obstacle_kernel`), so training (in-process) and the ground-station planner (MAVLink
+telemetry) build identical inputs.
 
 Every array may carry leading batch axes ``...`` (e.g. E parallel episodes); agents are the axis before
 the last. Per agent, in this order (fields of size 0 are left out of ``ObservationSpec.fields``):
@@ -38,6 +39,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from rl_agents.runtime.obstacle_kernel import nearest_points
 
 OBS_FORMAT_VERSION = 1
 OBS_BOUND = 10.0        # every feature is clipped to +-OBS_BOUND (the observation space's bounds)
@@ -171,32 +174,19 @@ def obstacle_array(obstacles: Sequence[Any]) -> np.ndarray:
 
 
 def nearest_obstacle_points(pos: np.ndarray, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest surface point of every obstacle to every position.
+    """Closest surface point of every obstacle to every position (`rl_agents.runtime.obstacle_kernel`).
 
     pos (..., A, 3), obstacles (..., M, 7) -> points (..., A, M, 3), distances (..., A, M) (0 inside).
     """
-    p = pos[..., :, None, :]                               # (..., A, 1, 3)
-    o = obstacles[..., None, :, :]                         # (..., 1, M, 7)
-    kind, c = o[..., 0], o[..., 1:4]
-    a, b, h = o[..., 4], o[..., 5], o[..., 6]
-    # box: clamp into the box
-    half = np.stack([a, b, h], axis=-1)
-    box = np.clip(p, c - half, c + half)
-    # vertical cylinder: radial clamp in xy, height clamp in z
-    dxy = p[..., :2] - c[..., :2]
-    rxy = np.linalg.norm(dxy, axis=-1, keepdims=True)
-    scale = np.where(rxy > a[..., None], a[..., None] / np.maximum(rxy, 1e-12), 1.0)
-    cyl = np.concatenate([c[..., :2] + dxy * scale, np.clip(p[..., 2:], c[..., 2:] - h[..., None],
-                                                               c[..., 2:] + h[..., None])], axis=-1)
-    # sphere: project onto the surface when outside
-    d = p - c
-    r = np.linalg.norm(d, axis=-1, keepdims=True)
-    sph = np.where(r > a[..., None], c + d * (a[..., None] / np.maximum(r, 1e-12)), p)
-    k = kind[..., None]
-    points = np.where(k == OBSTACLE_BOX, box, np.where(k == OBSTACLE_CYLINDER, cyl, sph))
-    points = np.broadcast_to(points, np.broadcast_shapes(points.shape, p.shape))
-    dist = np.linalg.norm(points - p, axis=-1)
-    return points, dist
+    pos, obstacles = np.asarray(pos, dtype=float), np.asarray(obstacles, dtype=float)
+    lead = np.broadcast_shapes(pos.shape[:-2], obstacles.shape[:-2])
+    a_n, m_n = pos.shape[-2], obstacles.shape[-2]
+    p = np.ascontiguousarray(np.broadcast_to(pos, lead + pos.shape[-2:])).reshape(-1, a_n, 3)
+    rows = np.ascontiguousarray(np.broadcast_to(obstacles, lead + obstacles.shape[-2:])).reshape(-1, m_n, OBSTACLE_COLS)
+    points = np.empty((p.shape[0], a_n, m_n, 3))
+    dist = np.empty((p.shape[0], a_n, m_n))
+    nearest_points(p, rows, points, dist)
+    return points.reshape(lead + (a_n, m_n, 3)), dist.reshape(lead + (a_n, m_n))
 
 
 # ---- neighbours -----------------------------------------------------------------------------------
