@@ -327,9 +327,9 @@ def test_follow_offsets_spread_followers_around_the_offset() -> None:
 
 
 def test_fence_limits_the_speed_toward_it_to_what_stops_short_of_it() -> None:
-    """The planner's geofence (floor 0.3 m) goes through the shared safety guard: far above it a descent is
-    untouched, near it the descent is slowed to what stops at the floor after latency + response, below it the
-    vehicle climbs back."""
+    """The planner's geofence (floor 0.3 m, and the guard's 0.1 m more above floors) goes through the shared safety
+    guard: far above it a descent is untouched, near it the descent is slowed to what stops at the floor after
+    latency + response, below it the vehicle climbs back."""
     from types import SimpleNamespace
 
     from ground_station.planner import Planner
@@ -347,7 +347,8 @@ def test_fence_limits_the_speed_toward_it_to_what_stops_short_of_it() -> None:
         planner._pos_all = np.array([[0.0, 0.0, z]])
         return float(planner.safe_velocities(down, flying)[0, 2])
     assert at(2.0) == -0.8
-    assert at(0.7) == pytest.approx(-float(approach_speed(np.array(0.4), s.latency_s + s.guard.response_s,
+    floor_m = s.fence_lo_m[2] + s.guard.fence_margin_m + s.guard.floor_extra_m
+    assert at(0.7) == pytest.approx(-float(approach_speed(np.array(0.7 - floor_m), s.latency_s + s.guard.response_s,
                                                           s.guard.climb_brake_m_s2)))
     assert at(0.25) == pytest.approx(s.guard.ease_m_s)
     assert planner.overrides["fence"] == 2

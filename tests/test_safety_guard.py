@@ -108,11 +108,13 @@ def test_fence_limits_motion_toward_the_arena_walls_and_brings_vehicles_back_in(
     delay = LIMITS["latency_s"] + cfg.response_s
     near = guard([[1.0, 0.0, -1.0]], [[2.7, 0.0, 0.6]], [[0.0, 0.0, 0.0]], arena=arena)
     assert near.vel[0, 0, 0] == pytest.approx(float(approach_speed(np.array(0.15), delay, cfg.brake_accel_m_s2)))
-    assert near.vel[0, 0, 2] == pytest.approx(-float(approach_speed(np.array(0.25), delay, cfg.climb_brake_m_s2)))
+    floor_gap = 0.6 - (0.2 + cfg.fence_margin_m + cfg.floor_extra_m)
+    assert near.vel[0, 0, 2] == pytest.approx(-float(approach_speed(np.array(floor_gap), delay, cfg.climb_brake_m_s2)))
     assert near.fence[0, 0]
     beyond = guard([[1.0, -1.0, -1.0]], [[2.9, 0.0, 0.3]], [[0.0, 0.0, 0.0]], arena=arena)   # past the margin
     assert beyond.vel[0, 0, 0] == pytest.approx(-cfg.ease_m_s) and beyond.vel[0, 0, 2] == pytest.approx(cfg.ease_m_s)
-    assert beyond.vel[0, 0, 1] == pytest.approx(-1.0 / np.sqrt(2))    # the horizontal norm clip only
+    # the horizontal norm clip of what the arena left in the passes, (-0.3, -1)
+    assert beyond.vel[0, 0, 1] == pytest.approx(-1.0 / np.hypot(1.0, cfg.ease_m_s))
     free = guard([[-0.5, 0.0, 0.5]], [[2.0, 0.0, 1.0]], [[0.0, 0.0, 0.0]], arena=arena)
     assert np.allclose(free.vel[0, 0], [-0.5, 0.0, 0.5]) and not free.fence.any()
 
@@ -173,7 +175,8 @@ def _random_scene(rng: np.random.Generator) -> tuple[tuple, dict, GuardConfig]:
     kw = {"max_speed_m_s": rng.uniform(0.5, 2.0), "max_climb_m_s": rng.uniform(0.3, 1.5),
           "latency_s": rng.uniform(0.02, 0.2), "age_s": age,
           "obstacles": rows, "arena": (lo, hi) if rng.random() < 0.8 else None}
-    cfg = GuardConfig(slide_around=bool(rng.random() < 0.8), fence_margin_m=float(rng.choice([0.0, 0.15])))
+    cfg = GuardConfig(slide_around=bool(rng.random() < 0.8), fence_margin_m=float(rng.choice([0.0, 0.15])),
+                      floor_extra_m=0.0, fence_in_passes=False, passes=3)          # the NumPy form's rules
     return (cmd, pos, vel, alive), kw, cfg
 
 
@@ -198,3 +201,19 @@ def test_the_compiled_guard_is_the_numpy_guard_bit_for_bit() -> None:
                                  strict=True):
                 assert got.shape == want.shape and np.array_equal(got, want)
     assert min(fired.values()) >= 20, fired          # every rule was exercised
+
+
+def test_a_vehicle_at_the_floor_is_kept_from_a_neighbour_above_it() -> None:
+    """At the floor, the way apart from a neighbour above and ahead is partly down: with the arena only after the
+    passes, the floor took the vertical part out and left the vehicle still closing on it (how 32-vehicle crowds
+    that dived to let others pass met at the floor); with the arena in every pass (the default) it eases away."""
+    arena = (np.array([-3.0, -3.0, 0.2]), np.array([3.0, 3.0, 4.0]))
+    floor_z = 0.2 + GuardConfig().fence_margin_m + GuardConfig().floor_extra_m
+    pos = [[0.0, 0.0, floor_z], [0.25, 0.0, floor_z + 0.15]]          # 0.29 m apart, inside the guard distance
+    u = np.subtract(pos[1], pos[0]) / np.linalg.norm(np.subtract(pos[1], pos[0]))
+    closing = {}
+    for label, cfg in (("arena last", GuardConfig(fence_in_passes=False, passes=3)), ("default", GuardConfig())):
+        g = guard([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], pos, np.zeros((2, 3)), arena=arena, config=cfg)
+        assert g.vel[0, 0, 2] >= 0.0                                  # never into the floor
+        closing[label] = float(g.vel[0, 0] @ u)
+    assert closing["arena last"] > 0.0 > -0.2 > closing["default"], closing

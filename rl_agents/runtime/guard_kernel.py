@@ -3,9 +3,10 @@
 
 Each flown vehicle's command depends only on its own constraints (from positions and velocities, never from the
 other commands), so the kernel runs the rules per vehicle in the order the vectorised NumPy form ran them over
-the whole batch: three sweeps of (every other vehicle in index order, then every obstacle), the speed limits,
-then the arena. Dot products sum in NumPy's einsum order ((x + z) + y) and norms in its reduce order
-((x + y) + z), so the guarded commands are the same bit for bit as before the kernel
+the whole batch: `passes` sweeps of (every other vehicle in index order, every obstacle, and with
+`fence_in_passes` the arena), the speed limits, then the arena. Dot products sum in NumPy's einsum order
+((x + z) + y) and norms in its reduce order ((x + y) + z), so with the NumPy form's rules (three passes, the
+arena only last, no extra floor margin) the guarded commands are the same bit for bit
 (`tests/test_safety_guard.py` keeps the NumPy form as the reference and compares the two).
 """
 
@@ -41,7 +42,8 @@ def guard_kernel(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: np.nd
                  obstacles: np.ndarray, use_arena: bool, lo: np.ndarray, hi: np.ndarray, max_speed: float,
                  max_climb: float, latency: float, guard_d: float, brake: float, response: float, ease: float,
                  obstacle_guard: float, climb_brake: float, slide_around: bool, slide_below: float,
-                 out: np.ndarray, sep: np.ndarray, obs_hit: np.ndarray, fence: np.ndarray) -> None:
+                 fence_in_passes: bool, passes: int, out: np.ndarray, sep: np.ndarray, obs_hit: np.ndarray,
+                 fence: np.ndarray) -> None:
     """Guard cmd (E, A, 3) into out; pos, vel (E, V, 3); alive (E, V) bool; age (E, V) s; obstacles (E, M, 7);
     lo, hi (E, 3) the arena less the fence margin (used when use_arena); sep, obs_hit, fence (E, A) bool out."""
     e_n, a_n = cmd.shape[0], cmd.shape[1]
@@ -55,6 +57,7 @@ def guard_kernel(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: np.nd
     ok_m = np.zeros(m_n, dtype=np.bool_)
     um = np.zeros((m_n, 3))
     allowed_m = np.zeros(m_n)
+    floor3, ceil3 = np.zeros(3), np.zeros(3)
     for e in range(e_n):
         for i in range(a_n):
             px, py, pz = pos[e, i, 0], pos[e, i, 1], pos[e, i, 2]
@@ -97,8 +100,14 @@ def guard_kernel(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: np.nd
                 s = d if ok_m[m] else 1.0
                 um[m, 0], um[m, 1], um[m, 2] = (qx - px) / s, (qy - py) / s, (qz - pz) / s
                 allowed_m[m] = -ease if d < obstacle_guard else approach(d - obstacle_guard, delay_i, brake)
+            if use_arena:          # per axis: the speed toward each face of the arena that still stops short of it
+                p3 = (px, py, pz)
+                for k in range(3):
+                    b = climb_brake if k == 2 else brake
+                    floor3[k] = ease if p3[k] < lo[e, k] else -approach(p3[k] - lo[e, k], delay_i, b)
+                    ceil3[k] = -ease if p3[k] > hi[e, k] else approach(hi[e, k] - p3[k], delay_i, b)
             ox, oy, oz = cmd[e, i, 0], cmd[e, i, 1], cmd[e, i, 2]
-            for sweep in range(3):
+            for sweep in range(passes):
                 for j in range(v_n):
                     if not near[j]:
                         continue
@@ -127,20 +136,21 @@ def guard_kernel(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: np.nd
                         ox, oy, oz = ox + k * sx, oy + k * sy, oz + k * sz
                     if fix:
                         obs_hit[e, i] = True
+                if fence_in_passes and use_arena and live:
+                    cx = min(max(ox, floor3[0]), ceil3[0])
+                    cy = min(max(oy, floor3[1]), ceil3[1])
+                    cz = min(max(oz, floor3[2]), ceil3[2])
+                    if cx != ox or cy != oy or cz != oz:
+                        fence[e, i] = True
+                    ox, oy, oz = cx, cy, cz
             h = math.sqrt(ox * ox + oy * oy)
             f = max_speed / max(h, 1e-12) if h > max_speed else 1.0
             ox, oy = ox * f, oy * f
             oz = min(max(oz, -max_climb), max_climb)
             if use_arena:
-                p3 = (px, py, pz)
                 o3 = [ox, oy, oz]
                 for k in range(3):
-                    b = climb_brake if k == 2 else brake
-                    up = approach(hi[e, k] - p3[k], delay_i, b)
-                    down = approach(p3[k] - lo[e, k], delay_i, b)
-                    floor = ease if p3[k] < lo[e, k] else -down
-                    ceil = -ease if p3[k] > hi[e, k] else up
-                    limited = min(max(o3[k], floor), ceil)
+                    limited = min(max(o3[k], floor3[k]), ceil3[k])
                     if limited != o3[k] and live:
                         o3[k] = limited
                         fence[e, i] = True

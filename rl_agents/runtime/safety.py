@@ -24,12 +24,18 @@ Per flown vehicle, in order:
   straight behind a pillar left vehicles pressed against it until the episode timed out (12 of 14 failures of
   the obstacle course, N = 8). Not while it still brakes: sideways speed asked then takes the acceleration the
   braking needs.
-* vehicles and obstacles three times over: keeping clear of one can close on another (a vehicle sliding round a pillar
-  into its neighbour).
-* the autopilot's limits: horizontal speed <= max speed, |vz| <= max climb;
-* last, the **arena**: on each axis, the speed toward the arena box less ``fence_margin_m`` is limited to what
-  stops short of it (the delay, then braking; ``climb_brake_m_s2`` vertically); beyond the margin, the command
-  is back in at the ease speed.
+* the **arena**: on each axis, the speed toward the arena box less ``fence_margin_m`` (and ``floor_extra_m`` more
+  above the floor) is limited to what stops short of it (the delay, then braking; ``climb_brake_m_s2``
+  vertically); beyond the margin, the command is back in at the ease speed.
+* vehicles, obstacles and the arena ``passes`` (5) times over: keeping clear of one can close on another (a
+  vehicle sliding round a pillar into its neighbour, a crowd pressed against the floor);
+* the autopilot's limits: horizontal speed <= max speed, |vz| <= max climb; last, the arena once more.
+
+The arena inside the passes, five passes and the extra 0.1 m above the floor came from 32-vehicle crowds
+(2026-12-22): with the arena only last and three passes, vehicles that dived to let others pass met at the
+floor, where the arena took out the vertical part of the way apart the passes had found and left pairs closing
+at 0.2 m (107 guarded commands closing inside 0.3 m over 100 episodes; 0 with the arena in the passes); a
+crowd's downwash pushed some on through the floor.
 """
 
 from __future__ import annotations
@@ -56,6 +62,9 @@ class GuardConfig:
     #                                     the side the vehicle moves to, else the command's, else left): a goal
     #                                     straight behind a pillar left the vehicle pressed against it
     slide_below_m_s: float = 0.1        # ... once the vehicle moves toward the obstacle slower than this
+    floor_extra_m: float = 0.1          # the floor's margin is this much wider (a crowd's downwash pushes down)
+    fence_in_passes: bool = True        # the arena's limits in each pass too, not only last
+    passes: int = 5                     # sweeps over the vehicle, obstacle (and arena) limits
 
 
 @dataclass
@@ -93,6 +102,7 @@ def guard_velocities(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: n
     else:
         lo, hi = (np.ascontiguousarray(np.broadcast_to(np.asarray(b, dtype=float), (e_n, 3))) for b in arena)
         lo, hi = lo + c.fence_margin_m, hi - c.fence_margin_m
+        lo[:, 2] += c.floor_extra_m
     out = np.empty_like(cmd)
     sep = np.zeros((e_n, a_n), dtype=bool)
     obs_hit = np.zeros_like(sep)
@@ -100,7 +110,7 @@ def guard_velocities(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: n
     guard_kernel(cmd, pos, vel, alive, age, rows, arena is not None, lo, hi, float(max_speed_m_s),
                  float(max_climb_m_s), float(latency_s), c.guard_distance_m, c.brake_accel_m_s2, c.response_s,
                  c.ease_m_s, c.obstacle_guard_m, c.climb_brake_m_s2, c.slide_around, c.slide_below_m_s,
-                 out, sep, obs_hit, fence)
+                 c.fence_in_passes, c.passes, out, sep, obs_hit, fence)
     return GuardResult(out, sep, obs_hit, fence)
 
 
