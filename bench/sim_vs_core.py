@@ -253,10 +253,50 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
 TRAINING = (("goto", 64, {}), ("swap-8", 8, {"n_agents": 8}), ("swarm_goto-16", 8, "preset"))   # preset: swarm train's
 
 
+def floor_in_world(world, sim_seconds: float) -> float:
+    """us per vehicle-tick of the PyBullet calls a tick of `world` makes, with no Python around them: in that
+    world itself (its vehicles where the env put them, its obstacles), each vehicle held up by its weight: 2
+    state reads + force + torque per vehicle, one step, one contact query, ray batches at 20 Hz only if the
+    world casts them. The world is a copy built for this; the env's own is not touched."""
+    import numpy as np
+    import pybullet as p
+    c, bodies, n = world.cid, world.bodies, world.n
+    points = world.state.pos_m.tolist()
+    weights = [[0.0, 0.0, m.weight_n] for m in world.models]
+    zero = [0.0, 0.0, 0.0]
+    rays = world.range_finders
+    if rays:
+        from sitl.sensors import RANGE_DIRECTIONS
+        from sitl.world import ray_endpoints
+        start, end = np.empty((n * 6, 3)), np.empty((n * 6, 3))
+        ray_endpoints(world.state.pos_m, world.state.rot, RANGE_DIRECTIONS, world.range_offset, world.range_max,
+                      start, end)
+        ray_from, ray_to = start.tolist(), end.tolist()
+    get_pose, get_vel = p.getBasePositionAndOrientation, p.getBaseVelocity
+    force, torque, wf = p.applyExternalForce, p.applyExternalTorque, p.WORLD_FRAME
+    every = max(1, round(world.physics_hz / 20))
+    ticks = int(round(sim_seconds * world.physics_hz))
+    t0 = time.perf_counter()
+    for k in range(ticks):
+        for b, f, at in zip(bodies, weights, points, strict=True):
+            force(b, -1, f, at, wf, c)
+            torque(b, -1, zero, wf, c)
+        p.stepSimulation(c)
+        for b in bodies:
+            get_pose(b, c)
+            get_vel(b, c)
+        p.getContactPoints(-1, -1, -1, -1, c)
+        if rays and k % every == 0:
+            p.rayTestBatch(ray_from, ray_to, physicsClientId=c)
+    return (time.perf_counter() - t0) / ticks / n * 1e6
+
+
 def training_path(label: str, rounds: int = 4, seconds: float = 2.0) -> dict:
-    """Agent-steps/s of the packed training env (random actions) against the PyBullet-only floor of
-    bench/speed_vs_pyflyt.py for the same vehicles, as vehicle-ticks per second, in one process: `rounds`
-    alternations of `seconds` of the env and half that of the floor, so both see the same machine load."""
+    """Agent-steps/s of the packed training env (random actions) against two PyBullet-only floors for the same
+    vehicles, as vehicle-ticks per second, in one process: bench/speed_vs_pyflyt.py's (that many vehicles in
+    an empty world, rays at 20 Hz) and the same calls in a copy of the env's own world (its obstacles, its
+    parked vehicles, rays only if it casts them: `floor_in_world`). `rounds` alternations of `seconds` of the
+    env and half that of each floor, so all see the same machine load."""
     import numpy as np
 
     from rl_agents.registry import make_vec_env
@@ -267,6 +307,8 @@ def training_path(label: str, rounds: int = 4, seconds: float = 2.0) -> dict:
         from rl_agents.registry import resolve_task
         opts = dict(resolve_task(task).preset.task)
     env = make_vec_env(task, num_envs=num_envs, seed=0, **opts)
+    twin = make_vec_env(task, num_envs=num_envs, seed=0, **opts)        # the world the second floor flies
+    twin.reset()
     vehicles = num_envs * (env.num_agents + env.core.task.n_npcs)
     ticks = env.core.sim.cfg.ticks_per_step
     rng = np.random.default_rng(0)
@@ -274,7 +316,7 @@ def training_path(label: str, rounds: int = 4, seconds: float = 2.0) -> dict:
     act = lambda: rng.uniform(-1, 1, (num_envs, env.num_agents, env.act_dim))   # noqa: E731
     for _ in range(10):
         env.step(act())
-    steps, wall, floor_us = 0, 0.0, []
+    steps, wall, floor_us, world_us = 0, 0.0, [], []
     for _ in range(rounds):
         t0 = time.perf_counter()
         while time.perf_counter() - t0 < seconds:
@@ -282,10 +324,13 @@ def training_path(label: str, rounds: int = 4, seconds: float = 2.0) -> dict:
             steps += 1
         wall += time.perf_counter() - t0
         floor_us.append(pybullet_floor(vehicles, seconds / 2)["us_per_vehicle_tick"])
+        world_us.append(floor_in_world(twin.core.sim.world, seconds / 2))
+    twin.close()
     ours_vt = steps * ticks * vehicles / wall
-    floor_vt = 1e6 / statistics.mean(floor_us)
+    floor_vt, world_vt = 1e6 / statistics.mean(floor_us), 1e6 / statistics.mean(world_us)
     return {"label": label, "vehicles": vehicles, "agent_steps_per_s": steps * num_envs * env.num_agents / wall,
-            "vehicle_ticks_per_s": ours_vt, "floor_vehicle_ticks_per_s": floor_vt, "ratio": ours_vt / floor_vt}
+            "vehicle_ticks_per_s": ours_vt, "floor_vehicle_ticks_per_s": floor_vt, "ratio": ours_vt / floor_vt,
+            "world_floor_vehicle_ticks_per_s": world_vt, "world_ratio": ours_vt / world_vt}
 
 
 # ---- start-up -----------------------------------------------------------------------------------
@@ -417,8 +462,9 @@ def main() -> int:
             r = child(["--train-worker", label])
             print(f"training path {label}: {r['agent_steps_per_s']:.0f} agent-steps/s, {r['vehicles']} vehicles, "
                   f"{r['vehicle_ticks_per_s']:.0f} vehicle-ticks/s = {100 * r['ratio']:.0f} % of the PyBullet-only "
-                  f"floor ({r['floor_vehicle_ticks_per_s']:.0f}) (goal >= 60 %: "
-                  f"{'met' if r['ratio'] >= 0.6 else 'NOT met'})", flush=True)
+                  f"floor ({r['floor_vehicle_ticks_per_s']:.0f}), {100 * r['world_ratio']:.0f} % of the floor in "
+                  f"its own world ({r['world_floor_vehicle_ticks_per_s']:.0f}) (goal >= 60 %: "
+                  f"{'met' if min(r['ratio'], r['world_ratio']) >= 0.6 else 'NOT met'} on both)", flush=True)
         return 0
     if args.worker is not None:
         if args.realtime in ("core", "core_landed"):
