@@ -33,7 +33,7 @@ from rl_agents.runtime.features import StepContext, TaskFeatures
 from rl_agents.runtime.meta import PolicyError
 from rl_agents.runtime.observations import OBSTACLE_COLS, build_observations, obstacle_array
 from rl_agents.runtime.policy import Policy
-from rl_agents.runtime.safety import GuardConfig, guard_velocities
+from rl_agents.runtime.safety import GuardConfig, guard_velocities, warm_guard
 from rl_agents.runtime.tasks import task_features
 
 RANGE_RATE_HZ = 20.0     # DISTANCE_SENSOR rate asked for when the policy sees range finders (the sim's rate)
@@ -123,6 +123,7 @@ class Planner:
         self._alive_all = np.ones(len(self._pos_all), dtype=bool)
         self._age_all = np.zeros(len(self._pos_all))    # sim seconds since each vehicle's position sample
         self._next_goal_event = -np.inf
+        warm_guard()                  # the guard's kernel compiled / loaded now, not at the first tick of a flight
 
     # ---- one tick -------------------------------------------------------------------------------
     def sim_now(self) -> float:

@@ -53,6 +53,8 @@ def compiled_stream_kernel() -> None:
     test's start-up timeout would count."""
     from autopilot.mavlink.stream_kernel import warm
     warm()
+    from rl_agents.runtime.safety import warm_guard
+    warm_guard()                     # the planner's guard, which a ground station in a test compiles otherwise
 
 
 # ---- waiting ------------------------------------------------------------------------------------

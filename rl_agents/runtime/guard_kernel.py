@@ -132,8 +132,8 @@ def guard_kernel(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: np.nd
                     if sweep == 0 and slide_around:
                         braked = 1.0 if _dot(vx, vy, vz, ux, uy, uz) <= slide_below else 0.0
                         sx, sy, sz = _round_the_side(ox, oy, oz, vx, vy, vz, ux, uy, uz)
-                        k = cut * braked
-                        ox, oy, oz = ox + k * sx, oy + k * sy, oz + k * sz
+                        slide = cut * braked
+                        ox, oy, oz = ox + slide * sx, oy + slide * sy, oz + slide * sz
                     if fix:
                         obs_hit[e, i] = True
                 if fence_in_passes and use_arena and live:
