@@ -1,10 +1,11 @@
 """The safety guard between a policy and the autopilot: velocity commands that would end in a collision, an
 obstacle or outside the arena are changed before they are flown.
 
-One vectorised function, `guard_velocities`, used by the training / evaluation env (`rl_agents.envs.core`, task
-option ``safety_guard``) and by the planner over MAVLink (`ground_station.planner`), so a policy flies the same
-guarded dynamics in process and on the network. It sees only what both have: positions and velocities of the
-vehicles, the map's obstacle rows and the arena box, and how old each position is.
+One function, `guard_velocities` (compiled: `guard_kernel`), used by the training / evaluation env
+(`rl_agents.envs.core`, task option ``safety_guard``) and by the planner over MAVLink (`ground_station.planner`),
+so a policy flies the same guarded dynamics in process and on the network. It sees only what both have:
+positions and velocities of the vehicles, the map's obstacle rows and the arena box, and how old each position
+is.
 
 Per flown vehicle, in order:
 
