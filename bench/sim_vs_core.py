@@ -253,55 +253,17 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
 TRAINING = (("goto", 64, {}), ("swap-8", 8, {"n_agents": 8}), ("swarm_goto-16", 8, "preset"))   # preset: swarm train's
 
 
-def floor_in_world(world, sim_seconds: float) -> float:
-    """us per vehicle-tick of the PyBullet calls a tick of `world` makes, with no Python around them: in that
-    world itself (its vehicles where the env put them, its obstacles), each vehicle held up by its weight: 2
-    state reads + force + torque per vehicle, one step, one contact query, ray batches at 20 Hz only if the
-    world casts them. The world is a copy built for this; the env's own is not touched."""
-    import numpy as np
-    import pybullet as p
-    c, bodies, n = world.cid, world.bodies, world.n
-    points = world.state.pos_m.tolist()
-    weights = [[0.0, 0.0, m.weight_n] for m in world.models]
-    zero = [0.0, 0.0, 0.0]
-    rays = world.range_finders
-    if rays:
-        from sitl.sensors import RANGE_DIRECTIONS
-        from sitl.world import ray_endpoints
-        start, end = np.empty((n * 6, 3)), np.empty((n * 6, 3))
-        ray_endpoints(world.state.pos_m, world.state.rot, RANGE_DIRECTIONS, world.range_offset, world.range_max,
-                      start, end)
-        ray_from, ray_to = start.tolist(), end.tolist()
-    get_pose, get_vel = p.getBasePositionAndOrientation, p.getBaseVelocity
-    force, torque, wf = p.applyExternalForce, p.applyExternalTorque, p.WORLD_FRAME
-    every = max(1, round(world.physics_hz / 20))
-    ticks = int(round(sim_seconds * world.physics_hz))
-    t0 = time.perf_counter()
-    for k in range(ticks):
-        for b, f, at in zip(bodies, weights, points, strict=True):
-            force(b, -1, f, at, wf, c)
-            torque(b, -1, zero, wf, c)
-        p.stepSimulation(c)
-        for b in bodies:
-            get_pose(b, c)
-            get_vel(b, c)
-        p.getContactPoints(-1, -1, -1, -1, c)
-        if rays and k % every == 0:
-            p.rayTestBatch(ray_from, ray_to, physicsClientId=c)
-    return (time.perf_counter() - t0) / ticks / n * 1e6
-
-
 def training_path(label: str, rounds: int = 4, seconds: float = 2.0) -> dict:
     """Agent-steps/s of the packed training env (random actions) against two PyBullet-only floors for the same
     vehicles, as vehicle-ticks per second, in one process: bench/speed_vs_pyflyt.py's (that many vehicles in
     an empty world, rays at 20 Hz) and the same calls in a copy of the env's own world (its obstacles, its
-    parked vehicles, rays only if it casts them: `floor_in_world`). `rounds` alternations of `seconds` of the
-    env and half that of each floor, so all see the same machine load."""
+    parked vehicles, rays only if it casts them: `speed_vs_pyflyt.floor_in_world`). `rounds` alternations of
+    `seconds` of the env and half that of each floor, so all see the same machine load."""
     import numpy as np
 
     from rl_agents.registry import make_vec_env
     sys.path.insert(0, str(ROOT / "bench"))
-    from speed_vs_pyflyt import pybullet_floor
+    from speed_vs_pyflyt import floor_in_world, pybullet_floor
     task, num_envs, opts = next((t.split("-")[0], e, o) for t, e, o in TRAINING if t == label)
     if opts == "preset":                        # what `swarm train TASK` flies (16 slots, 2-16 flying, 120 Hz)
         from rl_agents.registry import resolve_task
@@ -324,7 +286,8 @@ def training_path(label: str, rounds: int = 4, seconds: float = 2.0) -> dict:
             steps += 1
         wall += time.perf_counter() - t0
         floor_us.append(pybullet_floor(vehicles, seconds / 2)["us_per_vehicle_tick"])
-        world_us.append(floor_in_world(twin.core.sim.world, seconds / 2))
+        world = twin.core.sim.world
+        world_us.append(floor_in_world(world, seconds / 2, rays=world.range_finders))
     twin.close()
     ours_vt = steps * ticks * vehicles / wall
     floor_vt, world_vt = 1e6 / statistics.mean(floor_us), 1e6 / statistics.mean(world_us)

@@ -118,39 +118,51 @@ def pybullet_floor(n: int, sim_seconds: float) -> dict:
     force, 2 state reads + force + torque per body, one step, one contact query, 20 Hz ray batches."""
     sys.path.insert(0, str(ROOT))
     import numpy as np
-    import pybullet as p
 
-    from sitl.sensors import RANGE_DIRECTIONS
-    from sitl.world import World, ray_endpoints
+    from sitl.world import World
 
     w = World(n, scenario="empty", model="crazyflie2x")
     poses = np.array([w.scenario.start_pose(i, n) for i in range(n)])
     poses[:, 2] = 1.0
     w.reset(poses=poses)
-    c, bodies, st = w.cid, w.bodies, w.state
+    us = floor_in_world(w, sim_seconds, rays=True)
+    w.close()
+    return {"vehicles": n, "rtf": round(1e6 / us / n * w.dt, 3), "us_per_vehicle_tick": round(us, 3)}
+
+
+def floor_in_world(world, sim_seconds: float, rays: bool) -> float:
+    """us per vehicle-tick of the PyBullet calls a tick of `world` makes, with no Python around them, on its
+    bodies where they are: each vehicle held up by its weight, 2 state reads + force + torque per vehicle, one
+    step, one contact query, and with `rays` the range finders' ray batch at 20 Hz."""
+    import numpy as np
+    import pybullet as p
+
+    from sitl.sensors import RANGE_DIRECTIONS
+    from sitl.world import ray_endpoints
+
+    c, bodies, n, st = world.cid, world.bodies, world.n, world.state
     start, end = np.empty((n * 6, 3)), np.empty((n * 6, 3))
-    ray_endpoints(st.pos_m, st.rot, RANGE_DIRECTIONS, w.range_offset, w.range_max, start, end)
+    ray_endpoints(st.pos_m, st.rot, RANGE_DIRECTIONS, world.range_offset, world.range_max, start, end)
     ray_from, ray_to, points = start.tolist(), end.tolist(), st.pos_m.tolist()
+    weights = [[0.0, 0.0, m.weight_n] for m in world.models]
+    zero = [0.0, 0.0, 0.0]
     get_pose, get_vel = p.getBasePositionAndOrientation, p.getBaseVelocity
     force, torque, wf = p.applyExternalForce, p.applyExternalTorque, p.WORLD_FRAME
-    weight, zero = [0.0, 0.0, w.models[0].weight_n], [0.0, 0.0, 0.0]
-    ticks = int(round(sim_seconds * w.physics_hz))
+    every = max(1, round(world.physics_hz / 20))
+    ticks = int(round(sim_seconds * world.physics_hz))
     t0 = time.perf_counter()
     for k in range(ticks):
-        for b, at in zip(bodies, points, strict=True):
-            force(b, -1, weight, at, wf, c)
+        for b, f, at in zip(bodies, weights, points, strict=True):
+            force(b, -1, f, at, wf, c)
             torque(b, -1, zero, wf, c)
         p.stepSimulation(c)
         for b in bodies:
             get_pose(b, c)
             get_vel(b, c)
         p.getContactPoints(-1, -1, -1, -1, c)
-        if k % 12 == 0:
+        if rays and k % every == 0:
             p.rayTestBatch(ray_from, ray_to, physicsClientId=c)
-    wall_s = time.perf_counter() - t0
-    w.close()
-    return {"vehicles": n, "rtf": round(ticks * w.dt / wall_s, 3),
-            "us_per_vehicle_tick": round(wall_s / ticks / n * 1e6, 3)}
+    return (time.perf_counter() - t0) / ticks / n * 1e6
 
 
 def profile(n: int, sim_seconds: float) -> None:
