@@ -48,10 +48,9 @@ def guard_kernel(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: np.nd
     lo, hi (E, 3) the arena less the fence margin (used when use_arena); sep, obs_hit, fence (E, A) bool out."""
     e_n, a_n = cmd.shape[0], cmd.shape[1]
     v_n, m_n = pos.shape[1], obstacles.shape[1]
-    # per other vehicle j: applies, must ease apart, unit vector i -> j, allowed closing speed (< 0: a vehicle that
+    # per other vehicle j: applies, unit vector i -> j, allowed closing speed (< 0: a vehicle that
     # does not give way also moves off its path); per obstacle m: applies, unit vector to the surface, allowed speed
     near = np.zeros(v_n, dtype=np.bool_)
-    trig = np.zeros(v_n, dtype=np.bool_)
     uj = np.zeros((v_n, 3))
     allowed_j = np.zeros(v_n)
     ok_m = np.zeros(m_n, dtype=np.bool_)
@@ -65,7 +64,6 @@ def guard_kernel(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: np.nd
             live = alive[e, i]
             for j in range(v_n):
                 near[j] = False
-                trig[j] = False
                 rx, ry, rz = pos[e, j, 0] - px, pos[e, j, 1] - py, pos[e, j, 2] - pz
                 d = _norm(rx, ry, rz)
                 if not (live and alive[e, j] and i != j and d > 1e-6):
@@ -80,13 +78,13 @@ def guard_kernel(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: np.nd
                 braking = w2 / ((4.0 if j < a_n else 2.0) * brake)
                 course = moving and t_cpa > 0 and miss < guard_d and (
                     t_cpa * speed < speed * delay + braking + guard_d)
-                trig[j] = d < guard_d or course
-                near[j] = d < guard_d + 1.0 or trig[j]
+                trig = d < guard_d or course
+                near[j] = d < guard_d + 1.0 or trig
                 if not near[j]:
                     continue
                 uj[j, 0], uj[j, 1], uj[j, 2] = rx / d, ry / d, rz / d
                 gap = d - guard_d
-                if trig[j]:
+                if trig:
                     allowed_j[j] = -ease
                 elif j < a_n:
                     allowed_j[j] = 0.5 * approach(gap, delay, 2.0 * brake)
@@ -137,25 +135,27 @@ def guard_kernel(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: np.nd
                     if fix:
                         obs_hit[e, i] = True
                 if fence_in_passes and use_arena and live:
-                    cx = min(max(ox, floor3[0]), ceil3[0])
-                    cy = min(max(oy, floor3[1]), ceil3[1])
-                    cz = min(max(oz, floor3[2]), ceil3[2])
-                    if cx != ox or cy != oy or cz != oz:
-                        fence[e, i] = True
-                    ox, oy, oz = cx, cy, cz
+                    ox, oy, oz, hit = _into_arena(ox, oy, oz, floor3, ceil3)
+                    fence[e, i] |= hit
             h = math.sqrt(ox * ox + oy * oy)
             f = max_speed / max(h, 1e-12) if h > max_speed else 1.0
             ox, oy = ox * f, oy * f
             oz = min(max(oz, -max_climb), max_climb)
-            if use_arena:
-                o3 = [ox, oy, oz]
-                for k in range(3):
-                    limited = min(max(o3[k], floor3[k]), ceil3[k])
-                    if limited != o3[k] and live:
-                        o3[k] = limited
-                        fence[e, i] = True
-                ox, oy, oz = o3[0], o3[1], o3[2]
+            if use_arena and live:
+                ox, oy, oz, hit = _into_arena(ox, oy, oz, floor3, ceil3)
+                fence[e, i] |= hit
             out[e, i, 0], out[e, i, 1], out[e, i, 2] = ox, oy, oz
+
+
+@njit(cache=True, inline="always")
+def _into_arena(ox: float, oy: float, oz: float, floor3: np.ndarray,
+                ceil3: np.ndarray) -> tuple[float, float, float, bool]:
+    """The command clamped per axis to [floor3, ceil3] (the speeds toward the arena's faces that stop short), and
+    whether that changed it."""
+    cx = min(max(ox, floor3[0]), ceil3[0])
+    cy = min(max(oy, floor3[1]), ceil3[1])
+    cz = min(max(oz, floor3[2]), ceil3[2])
+    return cx, cy, cz, cx != ox or cy != oy or cz != oz
 
 
 @njit(cache=True)

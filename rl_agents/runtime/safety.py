@@ -35,8 +35,8 @@ Per flown vehicle, in order:
 The arena inside the passes, five passes and the extra 0.1 m above the floor came from 32-vehicle crowds
 (2026-12-22): with the arena only last and three passes, vehicles that dived to let others pass met at the
 floor, where the arena took out the vertical part of the way apart the passes had found and left pairs closing
-at 0.2 m (107 guarded commands closing inside 0.3 m over 100 episodes; 0 with the arena in the passes); a
-crowd's downwash pushed some on through the floor.
+at 0.2 m (107 guarded commands closing inside 0.3 m over 100 episodes; 26 with the arena in 5 passes, 0 in
+20); a crowd's downwash pushed some on through the floor.
 """
 
 from __future__ import annotations
