@@ -183,6 +183,9 @@ def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, g
                  thrust_ratio: np.ndarray, att_target: np.ndarray, acc_cmd: np.ndarray, motor_out: np.ndarray) -> None:
     n = pos.shape[0]
     g = GRAVITY_M_S2
+    # scratch, written in full for each vehicle before it is read: allocated once, not per vehicle
+    a, rate_cmd, alpha = np.empty(3), np.empty(3), np.empty(3)
+    rd, m = np.empty((3, 3)), np.empty((3, 3))
     for i in range(n):
         gi = gains[i]
         yaw_now = math.atan2(rot[i, 1, 0], rot[i, 0, 0])
@@ -240,9 +243,7 @@ def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, g
         else:
             vel_shaped[i, 2] = vel[i, 2]
             acc_shaped[i, 2] = acc_t[i, 2]
-        ax_ff, ay_ff, az_ff = acc_shaped[i, 0], acc_shaped[i, 1], acc_shaped[i, 2]
         # ---- velocity PID -> acceleration command (world ENU) -----------------------------------
-        a = np.zeros(3)
         freeze = saturated[i]
         for r in range(3):
             kp = gi[20] if r < 2 else gi[25]
@@ -258,7 +259,7 @@ def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, g
                 if not freeze:
                     vel_i[i, r] = min(max(vel_i[i, r] + ki * e * dt, -imax), imax)
                 a[r] = kp * e + vel_i[i, r] + kd * (e - vel_err_prev[i, r]) / dt
-                a[r] += (ax_ff, ay_ff, az_ff)[r] + acc_t[i, r]
+                a[r] += acc_shaped[i, r] + acc_t[i, r]       # the shaped acceleration feed-forward
                 if r < 2:
                     a[r] += gi[34] * vel_shaped[i, r]     # velocity feed-forward (rotor drag)
             vel_err_prev[i, r] = e
@@ -288,7 +289,6 @@ def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, g
         b2n = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
         b2x, b2y, b2z = b2x / b2n, b2y / b2n, b2z / b2n
         b1x, b1y, b1z = b2y * b3z - b2z * b3y, b2z * b3x - b2x * b3z, b2x * b3y - b2y * b3x
-        rd = np.empty((3, 3))
         rd[0, 0], rd[1, 0], rd[2, 0] = b1x, b1y, b1z
         rd[0, 1], rd[1, 1], rd[2, 1] = b2x, b2y, b2z
         rd[0, 2], rd[1, 2], rd[2, 2] = b3x, b3y, b3z
@@ -298,7 +298,6 @@ def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, g
         thrust = fx * rot[i, 0, 2] + fy * rot[i, 1, 2] + fz * rot[i, 2, 2]
         thrust = max(thrust, 0.0)
         # ---- attitude error e_R = 0.5 vee(Rd^T R - R^T Rd), in the body frame -----------------
-        m = np.zeros((3, 3))
         for r in range(3):
             for c in range(3):
                 s1 = 0.0
@@ -306,14 +305,12 @@ def cascade_step(dt: float, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, g
                     s1 += rd[k, r] * rot[i, k, c] - rot[i, k, r] * rd[k, c]
                 m[r, c] = s1
         e_r = (0.5 * m[2, 1], 0.5 * m[0, 2], 0.5 * m[1, 0])
-        rate_cmd = np.empty(3)
         for r in range(3):
             rc = -gi[12 + r] * e_r[r]
             if r == 2 and yaw_mode[i] == 1:
                 rc += min(max(yaw_rate_t[i], -ymax), ymax)
             rate_cmd[r] = min(max(rc, -gi[15 + r]), gi[15 + r])
         # ---- rate PID -> torque ----------------------------------------------------------------
-        alpha = np.empty(3)
         for r in range(3):
             e = rate_cmd[r] - gyro[i, r]
             if not freeze:

@@ -73,14 +73,16 @@ def _admit(vehicles: Sequence[VehicleAutopilot], problems: list[str],
     """Readiness first (not GUIDED / not flying: ignored), then the setpoint's own problems (refused, and a
     vehicle flying in GUIDED stops). Returns the reasons, the indices (into `vehicles`) to fly and their target rows."""
     reasons = [""] * len(vehicles)
+    ok: list[int] = []
     for k, v in enumerate(vehicles):
         why = v.guided_refusal()
         if why is not None:
             reasons[k] = why
         elif problems[k]:
             reasons[k] = v.reject_setpoint(problems[k] if problems[k] != "non-finite" else what)[1]
-    ok = np.flatnonzero(np.array([not r for r in reasons], dtype=bool))
-    return reasons, ok, np.array([vehicles[int(k)].i for k in ok], dtype=int)
+        else:
+            ok.append(k)
+    return reasons, np.array(ok, dtype=int), np.array([vehicles[k].i for k in ok], dtype=int)
 
 
 def _finish(vehicles: Sequence[VehicleAutopilot], ok: np.ndarray, rows: np.ndarray, yaw: np.ndarray | None,
@@ -94,8 +96,12 @@ def _finish(vehicles: Sequence[VehicleAutopilot], ok: np.ndarray, rows: np.ndarr
         t.yaw_mode[rows] = YAW_ANGLE
         if yaw is not None:
             t.yaw[rows] = yaw[ok, 0]
-    for k in ok:
-        vehicles[int(k)].guided_started(kind, speed_limits=speed_limits)
+    accepted = [vehicles[k] for k in ok.tolist()]
+    for v in accepted:
+        v.guided_kind, v.guided_last_s = kind, v.time_s
+    if speed_limits:
+        limits = np.array([v.default_speed_limits() for v in accepted])
+        t.speed_xy[rows], t.speed_up[rows], t.speed_dn[rows] = limits[:, 0], limits[:, 1], limits[:, 2]
 
 
 def command_velocity(vehicles: Sequence[VehicleAutopilot], vel_enu_m_s: ArrayLike,

@@ -56,6 +56,7 @@ ARMABLE_MODES = {Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD, Mode.
 TAKEOFF_MODES = {Mode.GUIDED, Mode.LOITER, Mode.ALT_HOLD, Mode.POSHOLD}
 HOLD_MODES = {Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD, Mode.BRAKE}
 FORCE_ARM, FORCE_DISARM = 2989, 21196
+CRASH_TILT_RAD = math.radians(60)      # thrust direction this far from the body axis for 1 s: a crash
 
 EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = (
     Severity.EMERGENCY, Severity.ALERT, Severity.CRITICAL, Severity.ERROR, Severity.WARNING, Severity.NOTICE,
@@ -159,11 +160,17 @@ class VehicleAutopilot:
 
     def speed_limits(self, xy_m_s: float | None = None, dn_m_s: float | None = None) -> None:
         """Horizontal, climb and descent limits of the targets: WPNAV_SPEED (or DO_CHANGE_SPEED's) unless given."""
-        p, t, i = self.params, self.t, self.i
-        default_xy = self.speed_override_m_s or p["WPNAV_SPEED"] / 100.0
+        t, i = self.t, self.i
+        default_xy, up, default_dn = self.default_speed_limits()
         t.speed_xy[i] = xy_m_s if xy_m_s is not None else default_xy
-        t.speed_up[i] = p["WPNAV_SPEED_UP"] / 100.0
-        t.speed_dn[i] = dn_m_s if dn_m_s is not None else p["WPNAV_SPEED_DN"] / 100.0
+        t.speed_up[i] = up
+        t.speed_dn[i] = dn_m_s if dn_m_s is not None else default_dn
+
+    def default_speed_limits(self) -> tuple[float, float, float]:
+        """Horizontal, climb and descent speed limits (m/s) from WPNAV_SPEED* (or DO_CHANGE_SPEED's)."""
+        p = self.params.values
+        return (self.speed_override_m_s or p["WPNAV_SPEED"] / 100.0, p["WPNAV_SPEED_UP"] / 100.0,
+                p["WPNAV_SPEED_DN"] / 100.0)
 
     def stopping_point(self) -> np.ndarray:
         """Where the vehicle can stop with the horizontal accel limit (ArduPilot's stopping point)."""
@@ -357,12 +364,6 @@ class VehicleAutopilot:
             self.hold_here()
         return False, f"bad {what} setpoint (NaN or out of range): stopping"
 
-    def guided_started(self, kind: GuidedKind, speed_limits: bool = True) -> None:
-        """Bookkeeping after `autopilot.guided` wrote this vehicle's targets."""
-        self.guided_kind, self.guided_last_s = kind, self.time_s
-        if speed_limits:
-            self.speed_limits()
-
     @staticmethod
     def _result(reasons: list[str]) -> Result:
         return (not reasons[0], reasons[0])
@@ -524,29 +525,39 @@ class VehicleAutopilot:
     # ---- the mode tick ----------------------------------------------------------------------
     def update(self, time_s: float, dt_s: float, pos: np.ndarray, vel: np.ndarray, yaw: float, tilt_rad: float,
                thrust_ratio: float, tilt_error_rad: float) -> None:
+        """The mode tick. It runs for every vehicle at the mode rate, so the checks that cannot act now are
+        skipped here rather than entered: a GCS failsafe that is off, a battery already at its critical level,
+        a fence that is off and not breached."""
         self.time_s, self.pos, self.vel, self.yaw = time_s, pos, vel, yaw
         self.tilt_rad, self.thrust_ratio, self.has_position = tilt_rad, thrust_ratio, True
-        self.battery.update(dt_s, thrust_ratio, self.armed and not self.landed, self.params["SIM_BATT_DRAIN"])
-        self._check_gcs()
-        self._check_battery()
-        self._check_fence()
+        p = self.params.values                  # canonical names: a dict read, not ParamTable's aliasing
+        motors_on = self.armed and self.landed_state != LandedState.ON_GROUND
+        self.battery.update(dt_s, thrust_ratio, motors_on, p["SIM_BATT_DRAIN"])
+        if p["FS_GCS_ENABLE"] and self.gcs_last_heartbeat_s is not None:
+            self._check_gcs()
+        if self.batt_failsafe < 2:
+            self._check_battery()
+        if p["FENCE_ENABLE"] or self.fence_breached:
+            self._check_fence()
         if not self.armed:
             return
-        if self.landed:
-            delay = self.params["DISARM_DELAY"]
+        if self.landed_state == LandedState.ON_GROUND:
+            delay = p["DISARM_DELAY"]
             if delay > 0 and time_s - self.armed_on_ground_since > delay:
                 self.disarm(reason="disarm delay")
             return
-        self._check_crash(tilt_error_rad, dt_s)
-        if not self.armed:
-            return
+        if tilt_error_rad > CRASH_TILT_RAD or self.crash_since is not None:
+            self._check_crash(tilt_error_rad, dt_s)
+            if not self.armed:
+                return
         if self.phase == Phase.TAKEOFF:
             self._update_takeoff()
         else:
             self.flight_modes[self.mode].run(self)
         if self.landed_state == LandedState.LANDING:
             self._land_speed()
-        self._detect_landing()
+        if self.t.z_mode[self.i] == VEL or self.land_detect_since is not None:
+            self._detect_landing()
 
     def _update_takeoff(self) -> None:
         remaining = self.takeoff_alt - self.pos[2]
@@ -584,7 +595,7 @@ class VehicleAutopilot:
             self._set_idle_targets()
 
     def _check_crash(self, tilt_error_rad: float, dt_s: float) -> None:
-        if tilt_error_rad > math.radians(60):
+        if tilt_error_rad > CRASH_TILT_RAD:
             if self.crash_since is None:
                 self.crash_since = self.time_s
             elif self.time_s - self.crash_since > 1.0:

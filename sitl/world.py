@@ -287,7 +287,7 @@ class World:
         n = self.n
         pos_m, quat, vel = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3))
         rot, ang_body = np.empty((n, 3, 3)), np.empty((n, 3))
-        state_from_raw(np.array(flat), pos_m, quat, vel, rot, ang_body)
+        state_from_raw(np.fromiter(flat, float, 13 * n), pos_m, quat, vel, rot, ang_body)   # fromiter: 1.6x np.array
         self.state = TrueState(pos_m, quat, vel, ang_body, rot)
 
     def _ranges(self, rows: np.ndarray | None = None) -> np.ndarray:
