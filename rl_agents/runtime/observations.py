@@ -40,7 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from rl_agents.runtime.obstacle_kernel import nearest_points
+from rl_agents.runtime.neighbor_kernel import neighbor_features
+from rl_agents.runtime.obstacle_kernel import nearest_obstacle_features, nearest_points
 
 OBS_FORMAT_VERSION = 1
 OBS_BOUND = 10.0        # every feature is clipped to +-OBS_BOUND (the observation space's bounds)
@@ -280,35 +281,41 @@ def _need(x: np.ndarray | None, name: str) -> np.ndarray:
 
 def _neighbor_features(c: ObservationConfig, pos: np.ndarray, vel: np.ndarray,
                        alive: np.ndarray | None) -> np.ndarray:
+    """Per agent, its k nearest live others (`nearest_neighbors`' choice): relative position and velocity, and a
+    1.0 mask, zeros for none; compiled (`neighbor_kernel`), the NumPy form's numbers bit for bit."""
     d, k = c.dims, c.k_neighbors
-    idx, mask = nearest_neighbors(pos, k, alive, c.neighbor_range_m, d)
-    lead = pos.shape[:-2]
-    a = pos.shape[-2]
-    flat = idx.reshape(lead + (a * k,))
-    other_pos = np.take_along_axis(pos[..., :d], flat[..., None], axis=-2).reshape(lead + (a, k, d))
-    other_vel = np.take_along_axis(vel[..., :d], flat[..., None], axis=-2).reshape(lead + (a, k, d))
-    m = mask[..., None]
-    rel_p = (other_pos - pos[..., None, :d]) / c.pos_scale_m * m
-    rel_v = (other_vel - vel[..., None, :d]) / c.vel_scale_m_s * m
-    feats = np.concatenate([rel_p, rel_v, m.astype(float)], axis=-1)
-    return feats.reshape(lead + (a, k * (2 * d + 1)))
+    lead, a = pos.shape[:-2], pos.shape[-2]
+    flat_pos = np.ascontiguousarray(pos, dtype=float).reshape(-1, a, pos.shape[-1])
+    flat_vel = np.ascontiguousarray(np.broadcast_to(vel, pos.shape), dtype=float).reshape(-1, a, pos.shape[-1])
+    live = np.ones(lead + (a,), dtype=bool) if alive is None else np.broadcast_to(alive, lead + (a,))
+    out = np.empty((flat_pos.shape[0], a, k * (2 * d + 1)))
+    neighbor_features(flat_pos, flat_vel, np.ascontiguousarray(live).reshape(-1, a), k, d,
+                      c.neighbor_range_m * c.neighbor_range_m, c.pos_scale_m, c.vel_scale_m_s, out)
+    return out.reshape(lead + (a, k * (2 * d + 1)))
 
 
 def _obstacle_features(c: ObservationConfig, pos: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+    """Per agent, its k nearest obstacles' nearest surface points relative to it and a 1.0 mask (zeros beyond
+    obstacle_range_m or past the obstacles there are); horizontal distances rank them when dims == 2. Compiled
+    (`obstacle_kernel.nearest_obstacle_features`), the NumPy form's numbers bit for bit."""
     d, k = c.dims, c.k_obstacles
     lead, a = pos.shape[:-2], pos.shape[-2]
     m_count = obstacles.shape[-2]
-    feats = np.zeros(lead + (a, k, d + 1))
     if m_count == 0:
-        return feats.reshape(lead + (a, k * (d + 1)))
+        return np.zeros(lead + (a, k * (d + 1)))
     points, dist = nearest_obstacle_points(pos, obstacles)
-    if d == 2:   # fixed altitude: horizontal distance decides
-        dist = np.linalg.norm(points[..., :2] - pos[..., None, :2], axis=-1)
-    kk = min(k, m_count)
-    order = np.argsort(dist, axis=-1, kind="stable")[..., :kk]
-    near = np.take_along_axis(points, order[..., None], axis=-2)[..., :d]
-    dsel = np.take_along_axis(dist, order, axis=-1)
-    mask = (dsel <= c.obstacle_range_m)[..., None]
-    feats[..., :kk, :d] = (near - pos[..., None, :d]) / c.pos_scale_m * mask
-    feats[..., :kk, d] = mask[..., 0]
+    lead = points.shape[:-3]
+    flat_pos = np.ascontiguousarray(np.broadcast_to(pos, lead + pos.shape[-2:]), dtype=float).reshape(-1, a, 3)
+    feats = np.zeros((flat_pos.shape[0], a, k, d + 1))
+    nearest_obstacle_features(flat_pos, points.reshape(-1, a, m_count, 3), dist.reshape(-1, a, m_count), k, d,
+                              c.obstacle_range_m, c.pos_scale_m, feats)
     return feats.reshape(lead + (a, k * (d + 1)))
+
+
+def warm_observation_kernels() -> None:
+    """Compile the neighbour and obstacle feature kernels, or load them from numba's cache, now rather than at the
+    first observation (see `rl_agents.runtime.safety.warm_guard`)."""
+    c = ObservationConfig(k_neighbors=1, k_obstacles=1)
+    pos = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
+    _neighbor_features(c, pos, np.zeros_like(pos), np.ones(2, dtype=bool))
+    _obstacle_features(c, pos, np.zeros((1, OBSTACLE_COLS)))

@@ -62,3 +62,43 @@ def nearest_points(pos: np.ndarray, rows: np.ndarray, points: np.ndarray, dist: 
                 points[bi, i, m, 1] = y
                 points[bi, i, m, 2] = z
                 dist[bi, i, m] = d
+
+
+@njit(cache=True, inline="always")
+def _before(a: float, b: float) -> bool:
+    """a sorts strictly before b in NumPy's order (NaN after everything)."""
+    return a < b or (math.isnan(b) and not math.isnan(a))
+
+
+@njit(cache=True)
+def nearest_obstacle_features(pos: np.ndarray, points: np.ndarray, dist: np.ndarray, k: int, dims: int,
+                              range_m: float, pos_scale: float, out: np.ndarray) -> None:
+    """out[b, i, s] = (the s-th nearest obstacle point - pos) / pos_scale (first `dims` axes) and 1.0, for the
+    min(k, M) nearest (as a stable argsort of the distances ranks them; horizontal distances when dims == 2),
+    multiplied by 0.0 beyond range_m; out (B, A, k, dims + 1) must start zeroed (slots past M stay 0)."""
+    n_b, a, m_n = points.shape[0], points.shape[1], points.shape[2]
+    kk = min(k, m_n)
+    best_d = np.empty(max(kk, 1))
+    best_m = np.empty(max(kk, 1), dtype=np.int64)
+    for b in range(n_b):
+        for i in range(a):
+            count = 0
+            for m in range(m_n if kk > 0 else 0):
+                if dims == 2:
+                    dx, dy = points[b, i, m, 0] - pos[b, i, 0], points[b, i, m, 1] - pos[b, i, 1]
+                    d = math.sqrt(dx * dx + dy * dy)
+                else:
+                    d = dist[b, i, m]
+                if count == kk and not _before(d, best_d[kk - 1]):
+                    continue
+                p = count if count < kk else kk - 1                 # append, or replace the farthest kept
+                while p > 0 and _before(d, best_d[p - 1]):          # strictly before: ties keep index order
+                    best_d[p], best_m[p] = best_d[p - 1], best_m[p - 1]
+                    p -= 1
+                best_d[p], best_m[p] = d, m
+                count = min(count + 1, kk)
+            for s in range(kk):
+                f = 1.0 if best_d[s] <= range_m else 0.0
+                for r in range(dims):
+                    out[b, i, s, r] = (points[b, i, best_m[s], r] - pos[b, i, r]) / pos_scale * f
+                out[b, i, s, dims] = f

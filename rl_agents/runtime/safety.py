@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rl_agents.runtime.guard_kernel import guard_kernel
-from rl_agents.runtime.observations import nearest_obstacle_points
+from rl_agents.runtime.observations import warm_observation_kernels
 
 
 @dataclass(frozen=True)
@@ -117,13 +117,13 @@ def guard_velocities(cmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, alive: n
 
 
 def warm_guard() -> None:
-    """Compile the guard's and the obstacle features' kernels, or load them from numba's cache, now: on a fresh
+    """Compile the guard's and the observation features' kernels, or load them from numba's cache, now: on a fresh
     install the first call compiles for about 3 s, which a planner's first tick would spend with the swarm flying
     its last setpoints."""
     guard_velocities(np.zeros((1, 2, 3)), np.array([[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]]]), np.zeros((1, 2, 3)),
                      np.ones((1, 2), dtype=bool), max_speed_m_s=1.0, max_climb_m_s=1.0, latency_s=0.1,
                      obstacles=np.zeros((1, 1, 7)), arena=(np.full(3, -5.0), np.full(3, 5.0)))
-    nearest_obstacle_points(np.zeros((1, 3)), np.zeros((1, 7)))       # the observations' obstacle features
+    warm_observation_kernels()                    # the observations' neighbour and obstacle features
 
 
 def approach_speed(gap_m: np.ndarray, delay_s: np.ndarray | float, brake_m_s2: np.ndarray | float) -> np.ndarray:
