@@ -58,7 +58,7 @@ class HoldMode(FlightMode):
 class GuidedMode(FlightMode):
     def run(self, v: VehicleAutopilot) -> None:
         if v.guided_kind in (GuidedKind.VELOCITY, GuidedKind.ACCELERATION) and \
-                v.time_s - v.guided_last_s > v.params["GUID_TIMEOUT"]:
+                v.time_s - v.guided_last_s > v.params.values["GUID_TIMEOUT"]:
             v.guided_kind = GuidedKind.BRAKE
             v.brake_targets()
         elif v.guided_kind == GuidedKind.BRAKE and np.linalg.norm(v.vel) < 0.1:

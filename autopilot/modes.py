@@ -461,7 +461,7 @@ class VehicleAutopilot:
             self.say(INFO, "GCS Failsafe Cleared")
 
     def _check_battery(self) -> None:
-        p, v = self.params, self.battery.voltage_v
+        p, v = self.params.values, self.battery.voltage_v
         level = 2 if v < p["BATT_CRT_VOLT"] else 1 if v < p["BATT_LOW_VOLT"] else 0
         if level > self.batt_failsafe:
             self.batt_failsafe = level

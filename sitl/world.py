@@ -228,8 +228,8 @@ class World:
         if self._sleep_at_rest:
             self.parking.before_forces(cmd, self.rpm, self.force, self.torque)
         c, wf, apply_force, apply_torque = self.cid, p.WORLD_FRAME, p.applyExternalForce, p.applyExternalTorque
-        forces, torques, points = self.force.tolist(), self.torque.tolist(), st.pos_m.tolist()
-        for body, f, t, at in zip(self.bodies, forces, torques, points, strict=True):
+        forces, torques = self.force.tolist(), self.torque.tolist()
+        for body, f, t, at in zip(self.bodies, forces, torques, self._force_points, strict=True):
             apply_force(body, -1, f, at, wf, c)
             apply_torque(body, -1, t, wf, c)
         p.stepSimulation(c)
@@ -273,10 +273,12 @@ class World:
         return out
 
     def _read_state(self) -> None:
-        """Two PyBullet calls per vehicle (the floor), gathered into one flat list and split by one kernel."""
+        """Two PyBullet calls per vehicle (the floor), gathered into one flat list and split by one kernel; the
+        position tuples are kept as they came for the next tick's applyExternalForce (state.pos_m as a list)."""
         c, get_pose, get_vel = self.cid, p.getBasePositionAndOrientation, p.getBaseVelocity
         flat: list[float] = []
-        add = flat.extend
+        points: list[tuple[float, float, float]] = []
+        add, keep = flat.extend, points.append
         for b in self.bodies:
             pos, orn = get_pose(b, c)
             lin, ang = get_vel(b, c)
@@ -284,6 +286,8 @@ class World:
             add(orn)
             add(lin)
             add(ang)
+            keep(pos)
+        self._force_points = points
         n = self.n
         pos_m, quat, vel = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3))
         rot, ang_body = np.empty((n, 3, 3)), np.empty((n, 3))
