@@ -54,6 +54,8 @@ class FlightController:
         self._mode_in = np.zeros((self.n, 3))
         self.ticks = 0
         self._mode_turns: list[list[int]] | None = None    # set_mode_turns
+        self._suspended = np.zeros(self.n, dtype=bool)      # suspend_mode_logic
+        self._mode_rows: list[int] | None = None            # the rows not suspended (None: all of them)
 
     def set_mode_turns(self, turns: Sequence[Sequence[int]] | None) -> None:
         """Run the mode logic in groups: `turns[k]` are the vehicles whose modes run at ticks k, k + mode_every, ...
@@ -62,6 +64,18 @@ class FlightController:
         if turns is not None and len(turns) != self.mode_every:
             raise ValueError(f"mode turns: {len(turns)} given, one per tick of the {self.mode_every}-tick period")
         self._mode_turns = None if turns is None else [list(t) for t in turns]
+
+    def suspend_mode_logic(self, rows: np.ndarray | Sequence[int], suspended: bool = True) -> None:
+        """Stop (or, with suspended=False, restart) the mode logic of vehicles `rows`. For vehicles an environment
+        has taken out of play (`rl_agents`' parked vehicles, holding a position target far from everyone until
+        their slot resets): their modes, failsafes and timers stand still; the cascade keeps flying their targets."""
+        self._suspended[np.asarray(rows, dtype=int)] = suspended
+        self._mode_rows = np.flatnonzero(~self._suspended).tolist() if self._suspended.any() else None
+
+    @property
+    def suspended(self) -> np.ndarray:
+        """(N,) bool: whose mode logic is suspended (a copy)."""
+        return self._suspended.copy()
 
     def reset_rows(self, rows: np.ndarray, vel_enu_m_s: np.ndarray, yaw_rad: np.ndarray) -> None:
         """Clear the controller memory of vehicles `rows` (integrators, shaped commands), as at a fresh hover
@@ -145,7 +159,9 @@ class FlightController:
         cascade_step(*copies)
 
     def _mode_tick(self, time_s: float, pos: np.ndarray, vel: np.ndarray, which: list[int] | None = None) -> None:
-        """The mode logic of the vehicles `which` (all if None)."""
+        """The mode logic of the vehicles `which` (all if None), but for those suspended."""
+        if self._mode_rows is not None:
+            which = self._mode_rows if which is None else [i for i in which if not self._suspended[i]]
         if which is not None and not which:
             return
         self._refresh_gains()

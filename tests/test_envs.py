@@ -171,6 +171,9 @@ def test_death_masking_parks_the_crashed_agents_and_the_others_fly_on() -> None:
     assert rewards[0, 0] == 0 and rewards[0, 1] == 0 and (obs[0, :2] == 0).all()
     assert core.sim.true_pos()[0, :2, 2].min() > 30                     # parked out of the way
     assert core.collisions[0] == 2
+    assert core.sim.fc.suspended.tolist() == [True, True, False]   # the parked ones' mode logic stands still
+    env.reset(seed=1)
+    assert not core.sim.fc.suspended.any()                 # placed again: every vehicle's mode logic runs
     env.close()
 
 

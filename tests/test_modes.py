@@ -125,6 +125,23 @@ def test_guid_timeout_brakes_and_stays_guided(swarm: SimSwarm) -> None:
     assert pos(s)[2] == pytest.approx(1.0, abs=0.05)
 
 
+def test_a_suspended_vehicle_flies_its_targets_with_its_mode_logic_stood_still(swarm: SimSwarm) -> None:
+    """suspend_mode_logic (the training envs' parked vehicles): the GUID_TIMEOUT brake, a mode-logic decision,
+    does not come while suspended, the cascade keeps flying the velocity; resumed, the next mode tick brakes."""
+    s = swarm
+    v = take_off(s, 1.0)
+    s.params[0].set("GUID_TIMEOUT", 0.5)
+    assert v.guided_velocity([0.5, 0.0, 0.0]) == (True, "")
+    s.fc.suspend_mode_logic([0])
+    x0 = pos(s)[0]
+    s.run_for(1.5)
+    assert v.guided_kind == GuidedKind.VELOCITY                      # past the timeout, not braked
+    assert pos(s)[0] - x0 > 0.4 and s.world.state.vel_m_s[0, 0] > 0.4  # still flying the setpoint
+    s.fc.suspend_mode_logic([0], False)
+    s.run_for(0.1)
+    assert v.guided_kind in (GuidedKind.BRAKE, GuidedKind.HOLD)
+
+
 def test_renewed_velocity_setpoint_keeps_moving(swarm: SimSwarm) -> None:
     s = swarm
     v = take_off(s, 1.0)

@@ -9,7 +9,8 @@ finders 4 m, and nothing crosses the spacing.
 Hover reset (the documented choice): vehicles are teleported to their start pose, hovering, rotors at the
 true hover rpm, autopilot armed in GUIDED and in the air, cascade integrators cleared. No arm/takeoff
 sequence runs, so an episode starts at its first policy step. Dead agents are parked 40 m up over their
-slot, holding position, out of everyone's way, until the slot resets.
+slot, holding position, out of everyone's way, until the slot resets; their cascade flies on, their mode
+logic is suspended (`FlightController.suspend_mode_logic`: nothing there for it to decide).
 
 The autopilot is driven through its public GUIDED command interface (`FlightController.command_velocity` /
 `command_acceleration`, the same code MAVLink setpoints go through, GUID_TIMEOUT and setpoint limits
@@ -149,6 +150,7 @@ class PackedSim:
         self.motor_cmd[rows] = self.hover_frac[rows, None]
         for k, i in enumerate(rows):
             self.swarm.vehicles[i].start_in_air(pos_w[k], vel[k], float(rpy[k, 2]), w.time_s)
+        self.fc.suspend_mode_logic(rows, False)
         self.active[rows] = True
         self.alt_hold[rows] = np.nan
         self.min_sep[slot] = np.inf
@@ -188,6 +190,7 @@ class PackedSim:
             self.swarm.vehicles[i].start_in_air(spot, np.zeros(3), 0.0, w.time_s)
             self.swarm.vehicles[i].guided_position(spot, yaw=0.0)
             self.motor_cmd[i] = self.hover_frac[i]
+        self.fc.suspend_mode_logic(rows)       # nothing for its modes to decide up there until the slot resets
         self.active[rows] = False
 
     def set_obstacles(self, slot: int, centres: np.ndarray) -> None:
