@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 CELL_FULL_V, CELL_EMPTY_V = 4.2, 3.3
+CELL_RANGE_V = CELL_FULL_V - CELL_EMPTY_V
 
 
 @dataclass
@@ -27,6 +28,11 @@ class Battery:
 
     @property
     def voltage_v(self) -> float:
-        rest = CELL_EMPTY_V + (CELL_FULL_V - CELL_EMPTY_V) * self.remaining_frac
-        sag = 0.02 * self.current_a / max(self.hover_current_a, 1e-6)
-        return self.cells * max(rest - sag, 0.0)
+        # remaining_frac and max() written out: the mode logic of every vehicle reads this at the mode rate
+        cap = self.capacity_mah
+        frac = 1.0 - self.used_mah / cap if cap > 0 else 1.0
+        rest = CELL_EMPTY_V + CELL_RANGE_V * (frac if frac > 0.0 else 0.0)
+        hover = self.hover_current_a
+        sag = 0.02 * self.current_a / (1e-6 if hover < 1e-6 else hover)
+        v = rest - sag
+        return self.cells * (0.0 if v < 0.0 else v)

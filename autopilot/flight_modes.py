@@ -55,13 +55,17 @@ class HoldMode(FlightMode):
     """STABILIZE, ALT_HOLD, LOITER, POSHOLD and BRAKE: no pilot sticks in SITL, so each holds position."""
 
 
+_TIMED_OUT_KINDS = (GuidedKind.VELOCITY, GuidedKind.ACCELERATION)     # what GUID_TIMEOUT stops
+_BRAKE = GuidedKind.BRAKE
+
+
 class GuidedMode(FlightMode):
     def run(self, v: VehicleAutopilot) -> None:
-        if v.guided_kind in (GuidedKind.VELOCITY, GuidedKind.ACCELERATION) and \
-                v.time_s - v.guided_last_s > v.params.values["GUID_TIMEOUT"]:
+        kind = v.guided_kind
+        if kind in _TIMED_OUT_KINDS and v.time_s - v.guided_last_s > v.params.values["GUID_TIMEOUT"]:
             v.guided_kind = GuidedKind.BRAKE
             v.brake_targets()
-        elif v.guided_kind == GuidedKind.BRAKE and np.linalg.norm(v.vel) < 0.1:
+        elif kind is _BRAKE and np.linalg.norm(v.vel) < 0.1:
             v.guided_kind = GuidedKind.HOLD
             v.hold_here()
 

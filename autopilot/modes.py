@@ -57,6 +57,10 @@ TAKEOFF_MODES = {Mode.GUIDED, Mode.LOITER, Mode.ALT_HOLD, Mode.POSHOLD}
 HOLD_MODES = {Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD, Mode.BRAKE}
 FORCE_ARM, FORCE_DISARM = 2989, 21196
 CRASH_TILT_RAD = math.radians(60)      # thrust direction this far from the body axis for 1 s: a crash
+# the enum members the per-vehicle mode tick compares against, as plain names (an Enum member read off its
+# class costs 100-150 ns in CPython 3.11, several times per vehicle per tick)
+ON_GROUND, LANDING, IN_AIR = LandedState.ON_GROUND, LandedState.LANDING, LandedState.IN_AIR
+TAKEOFF_PHASE, GUIDED = Phase.TAKEOFF, Mode.GUIDED
 
 EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = (
     Severity.EMERGENCY, Severity.ALERT, Severity.CRITICAL, Severity.ERROR, Severity.WARNING, Severity.NOTICE,
@@ -130,11 +134,11 @@ class VehicleAutopilot:
 
     @property
     def landed(self) -> bool:
-        return self.landed_state == LandedState.ON_GROUND
+        return self.landed_state == ON_GROUND
 
     @property
     def flying(self) -> bool:
-        return self.armed and not self.landed
+        return self.armed and self.landed_state != ON_GROUND
 
     @property
     def taking_off(self) -> bool:
@@ -347,13 +351,13 @@ class VehicleAutopilot:
     # ---- GUIDED -----------------------------------------------------------------------------
     def guided_refusal(self) -> str | None:
         """None if GUIDED setpoints are accepted now, else why they are ignored; accepting ends a takeoff."""
-        if self.mode != Mode.GUIDED:
+        if self.mode != GUIDED:
             return "not in GUIDED"
         if not self.flying:
             return "not flying (take off first)"
-        if self.phase == Phase.TAKEOFF:
+        if self.phase == TAKEOFF_PHASE:
             self.phase = Phase.NONE
-            self.landed_state = LandedState.IN_AIR
+            self.landed_state = IN_AIR
         return None
 
     def reject_setpoint(self, what: str) -> Result:
@@ -531,7 +535,7 @@ class VehicleAutopilot:
         self.time_s, self.pos, self.vel, self.yaw = time_s, pos, vel, yaw
         self.tilt_rad, self.thrust_ratio, self.has_position = tilt_rad, thrust_ratio, True
         p = self.params.values                  # canonical names: a dict read, not ParamTable's aliasing
-        motors_on = self.armed and self.landed_state != LandedState.ON_GROUND
+        motors_on = self.armed and self.landed_state != ON_GROUND
         self.battery.update(dt_s, thrust_ratio, motors_on, p["SIM_BATT_DRAIN"])
         if p["FS_GCS_ENABLE"] and self.gcs_last_heartbeat_s is not None:
             self._check_gcs()
@@ -541,7 +545,7 @@ class VehicleAutopilot:
             self._check_fence()
         if not self.armed:
             return
-        if self.landed_state == LandedState.ON_GROUND:
+        if self.landed_state == ON_GROUND:
             delay = p["DISARM_DELAY"]
             if delay > 0 and time_s - self.armed_on_ground_since > delay:
                 self.disarm(reason="disarm delay")
@@ -550,11 +554,11 @@ class VehicleAutopilot:
             self._check_crash(tilt_error_rad, dt_s)
             if not self.armed:
                 return
-        if self.phase == Phase.TAKEOFF:
+        if self.phase == TAKEOFF_PHASE:
             self._update_takeoff()
         else:
             self.flight_modes[self.mode].run(self)
-        if self.landed_state == LandedState.LANDING:
+        if self.landed_state == LANDING:
             self._land_speed()
         if self.t.z_mode[self.i] == VEL or self.land_detect_since is not None:
             self._detect_landing()

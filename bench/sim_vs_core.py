@@ -253,12 +253,14 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
 TRAINING = (("goto", 64, {}), ("swap-8", 8, {"n_agents": 8}), ("swarm_goto-16", 8, "preset"))   # preset: swarm train's
 
 
-def training_path(label: str, rounds: int = 4, seconds: float = 2.0) -> dict:
+def training_path(label: str, rounds: int = 16, seconds: float = 1.0) -> dict:
     """Agent-steps/s of the packed training env (random actions) against two PyBullet-only floors for the same
     vehicles, as vehicle-ticks per second, in one process: bench/speed_vs_pyflyt.py's (that many vehicles in
     an empty world, rays at 20 Hz) and the same calls in a copy of the env's own world (its obstacles, its
     parked vehicles, rays only if it casts them: `speed_vs_pyflyt.floor_in_world`). `rounds` alternations of
-    `seconds` of the env and half that of each floor, so all see the same machine load."""
+    `seconds` of the env and half that of each floor, so all see the same machine load; each round's own share
+    (its env rate over the floors measured right after it) is returned too, since one slow second of the VM
+    moves a whole run's share by several points."""
     import numpy as np
 
     from rl_agents.registry import make_vec_env
@@ -278,22 +280,27 @@ def training_path(label: str, rounds: int = 4, seconds: float = 2.0) -> dict:
     act = lambda: rng.uniform(-1, 1, (num_envs, env.num_agents, env.act_dim))   # noqa: E731
     for _ in range(10):
         env.step(act())
-    steps, wall, floor_us, world_us = 0, 0.0, [], []
+    steps, wall, floor_us, world_us, round_ratios, round_world_ratios = 0, 0.0, [], [], [], []
     for _ in range(rounds):
-        t0 = time.perf_counter()
+        t0, n = time.perf_counter(), 0
         while time.perf_counter() - t0 < seconds:
             env.step(act())
-            steps += 1
-        wall += time.perf_counter() - t0
+            n += 1
+        took = time.perf_counter() - t0
+        steps, wall = steps + n, wall + took
         floor_us.append(pybullet_floor(vehicles, seconds / 2)["us_per_vehicle_tick"])
         world = twin.core.sim.world
         world_us.append(floor_in_world(world, seconds / 2, rays=world.range_finders))
+        round_us = took / (n * ticks * vehicles) * 1e6
+        round_ratios.append(floor_us[-1] / round_us)
+        round_world_ratios.append(world_us[-1] / round_us)
     twin.close()
     ours_vt = steps * ticks * vehicles / wall
     floor_vt, world_vt = 1e6 / statistics.mean(floor_us), 1e6 / statistics.mean(world_us)
     return {"label": label, "vehicles": vehicles, "agent_steps_per_s": steps * num_envs * env.num_agents / wall,
             "vehicle_ticks_per_s": ours_vt, "floor_vehicle_ticks_per_s": floor_vt, "ratio": ours_vt / floor_vt,
-            "world_floor_vehicle_ticks_per_s": world_vt, "world_ratio": ours_vt / world_vt}
+            "world_floor_vehicle_ticks_per_s": world_vt, "world_ratio": ours_vt / world_vt,
+            "round_ratios": round_ratios, "round_world_ratios": round_world_ratios}
 
 
 # ---- start-up -----------------------------------------------------------------------------------
@@ -396,6 +403,11 @@ def server_at_1x(n: int, sim_s: float, gcs: bool = False) -> dict:
     return res
 
 
+def _spread(ratios: list[float]) -> str:
+    """min / median / max of per-round shares, in %."""
+    return "/".join(f"{100 * x:.0f}" for x in (min(ratios), statistics.median(ratios), max(ratios))) + " %"
+
+
 def child(args: list[str]) -> dict:
     proc = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True)
     if proc.returncode != 0:
@@ -427,7 +439,9 @@ def main() -> int:
                   f"{r['vehicle_ticks_per_s']:.0f} vehicle-ticks/s = {100 * r['ratio']:.0f} % of the PyBullet-only "
                   f"floor ({r['floor_vehicle_ticks_per_s']:.0f}), {100 * r['world_ratio']:.0f} % of the floor in "
                   f"its own world ({r['world_floor_vehicle_ticks_per_s']:.0f}) (goal >= 60 %: "
-                  f"{'met' if min(r['ratio'], r['world_ratio']) >= 0.6 else 'NOT met'} on both)", flush=True)
+                  f"{'met' if min(r['ratio'], r['world_ratio']) >= 0.6 else 'NOT met'} on both); rounds: "
+                  f"{_spread(r['round_ratios'])} of the floor, {_spread(r['round_world_ratios'])} of its own world's",
+                  flush=True)
         return 0
     if args.worker is not None:
         if args.realtime in ("core", "core_landed"):
