@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pybullet as p
+from numba import njit
 
 REST_S = 0.5                 # at rest this long before parking
 CHECK_EVERY_TICKS = 24       # rest is looked at every this many ticks (0.1 s at 240 Hz), waking every tick
@@ -39,10 +40,6 @@ class Parking:
         self.calm_checks = np.zeros(n, dtype=np.int64)   # consecutive checks found at rest
         self.n_parked = 0
 
-    @staticmethod
-    def _quiet(cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray) -> np.ndarray:
-        return ((cmd == 0.0).all(axis=1) & (rpm < QUIET_RPM).all(axis=1)
-                & (np.abs(force) < QUIET_FORCE_N).all(axis=1) & (np.abs(torque) < QUIET_TORQUE_N_M).all(axis=1))
 
     def wake(self, rows: np.ndarray | list[int]) -> None:
         for i in rows:
@@ -59,20 +56,69 @@ class Parking:
     def before_forces(self, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray) -> None:
         """Wake the parked vehicles that are about to be pushed (call before applying this tick's forces)."""
         if self.n_parked:
-            rows = self.parked & ~self._quiet(cmd, rpm, force, torque)
-            if rows.any():
-                self.wake(np.flatnonzero(rows))
+            rows = np.empty(len(self.bodies), dtype=np.int64)
+            k = _pushed(self.parked, cmd, rpm, force, torque, rows)
+            if k:
+                self.wake(rows[:k].tolist())
 
     def after_step(self, tick: int, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray,
                    vel_m_s: np.ndarray, ang_vel_rad_s: np.ndarray) -> None:
         """Every CHECK_EVERY_TICKS ticks: count who is at rest, and park those at rest for REST_S."""
         if tick % CHECK_EVERY_TICKS:
             return
-        calm = (self._quiet(cmd, rpm, force, torque) & (np.abs(vel_m_s) < REST_SPEED_M_S).all(axis=1)
-                & (np.abs(ang_vel_rad_s) < REST_RATE_RAD_S).all(axis=1) & ~self.parked)
-        self.calm_checks = np.where(calm, self.calm_checks + 1, 0)
-        for i in np.flatnonzero(self.calm_checks >= self.rest_checks).tolist():
+        rows = np.empty(len(self.bodies), dtype=np.int64)
+        k = _count_calm(self.parked, cmd, rpm, force, torque, vel_m_s, ang_vel_rad_s, self.calm_checks,
+                        self.rest_checks, rows)
+        for i in rows[:k].tolist():
             p.changeDynamics(self.bodies[i], -1, activationState=_SLEEP, physicsClientId=self.cid)
             self.parked[i] = True
             self.n_parked += 1
             self.calm_checks[i] = 0
+
+
+# The rule's checks, compiled: one pass over the vehicles instead of a dozen NumPy calls on (N, 4) arrays
+# (2 % of an 8-vehicle `swarm sim` loop, every CHECK_EVERY_TICKS ticks). NaN is never quiet nor at rest.
+@njit(cache=True)
+def _quiet(i: int, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray) -> bool:
+    """Vehicle i's command and rotors stopped, and no force or torque on it but gravity."""
+    for k in range(cmd.shape[1]):
+        if not cmd[i, k] == 0.0:
+            return False
+    for k in range(rpm.shape[1]):
+        if not rpm[i, k] < QUIET_RPM:
+            return False
+    for r in range(3):
+        if not abs(force[i, r]) < QUIET_FORCE_N or not abs(torque[i, r]) < QUIET_TORQUE_N_M:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _pushed(parked: np.ndarray, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray,
+            out: np.ndarray) -> int:
+    """The parked vehicles not quiet, into out[:k]; returns k."""
+    k = 0
+    for i in range(parked.shape[0]):
+        if parked[i] and not _quiet(i, cmd, rpm, force, torque):
+            out[k] = i
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def _count_calm(parked: np.ndarray, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray,
+                vel: np.ndarray, ang_vel: np.ndarray, calm_checks: np.ndarray, rest_checks: int,
+                out: np.ndarray) -> int:
+    """Count one more check at rest for each vehicle quiet, still and not parked (zero for the others); the ones
+    at rest for rest_checks checks into out[:k]; returns k."""
+    k = 0
+    for i in range(parked.shape[0]):
+        still = not parked[i] and _quiet(i, cmd, rpm, force, torque)
+        for r in range(3):
+            if not abs(vel[i, r]) < REST_SPEED_M_S or not abs(ang_vel[i, r]) < REST_RATE_RAD_S:
+                still = False
+        calm_checks[i] = calm_checks[i] + 1 if still else 0
+        if calm_checks[i] >= rest_checks:
+            out[k] = i
+            k += 1
+    return k
