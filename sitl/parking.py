@@ -41,6 +41,14 @@ class Parking:
         self.n_parked = 0
 
 
+    def warm(self, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray, vel_m_s: np.ndarray,
+             ang_vel_rad_s: np.ndarray) -> None:
+        """Load the rule's compiled kernels (numba's cache) now, on copies: nothing here changes."""
+        rows = np.empty(len(self.bodies), dtype=np.int64)
+        _pushed(self.parked.copy(), cmd, rpm, force, torque, rows)
+        _count_calm(self.parked.copy(), cmd, rpm, force, torque, vel_m_s, ang_vel_rad_s, self.calm_checks.copy(),
+                    self.rest_checks, rows)
+
     def wake(self, rows: np.ndarray | list[int]) -> None:
         for i in rows:
             if self.parked[i]:

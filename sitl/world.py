@@ -254,11 +254,13 @@ class World:
                 SPIN, self.effect_flags, self.crashed, self.force, self.torque)
 
     def warm(self) -> None:
-        """Load the rotor kernel (from numba's cache) now, not at the first step (about 7 ms), by running it on
-        copies of this world's arrays: nothing here changes."""
+        """Load the rotor kernel and the parking rule's (from numba's cache) now, not at the first step (about 7 ms),
+        by running them on copies of this world's arrays: nothing here changes."""
         args = self._physics_args(np.zeros((self.n, 4)))
         copies: tuple[Any, ...] = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
         physics_step(*copies)
+        st = self.state
+        self.parking.warm(np.zeros((self.n, 4)), self.rpm, self.force, self.torque, st.vel_m_s, st.ang_vel_body_rad_s)
 
     def _record_contacts(self, contacts) -> None:
         new_events = self.collisions_tracker.update(contacts, self.time_s, self.vel_prev, self.crash_speed)
