@@ -4,8 +4,8 @@ of a `swarm_goto` observation).
 
 The arithmetic and the order are the NumPy form's, so the features are the same bit for bit
 (`tests/test_observations_kernel.py` compares the two): squared distances summed as `np.einsum` sums a 3-vector,
-(x^2 + z^2) + y^2; neighbours ranked as a stable argsort ranks them (nearer first, ties by index, NaN last);
-padding and masked slots computed from agent 0 and multiplied by 0.0, as the NumPy form does.
+(x^2 + z^2) + y^2; neighbours ranked as a stable argsort ranks them (`ranking_kernel`: nearer first, ties by
+index, NaN last); padding and masked slots computed from agent 0 and multiplied by 0.0, as the NumPy form does.
 """
 
 from __future__ import annotations
@@ -15,11 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
-
-@njit(cache=True, inline="always")
-def _before(a: float, b: float) -> bool:
-    """a sorts strictly before b in NumPy's order (NaN after everything)."""
-    return a < b or (math.isnan(b) and not math.isnan(a))
+from rl_agents.runtime.ranking_kernel import keep_nearest
 
 
 @njit(cache=True)
@@ -43,14 +39,7 @@ def neighbor_features(pos: np.ndarray, vel: np.ndarray, alive: np.ndarray, k: in
                     d2 = math.inf + _dist2(pos, b, i, j, dims)      # NumPy's d2 + inf on the diagonal: NaN stays
                 else:
                     d2 = _dist2(pos, b, i, j, dims)
-                if count == kk and not _before(d2, best_d[kk - 1]):
-                    continue
-                p = count if count < kk else kk - 1                 # append, or replace the farthest kept
-                while p > 0 and _before(d2, best_d[p - 1]):         # strictly before: ties keep index order
-                    best_d[p], best_j[p] = best_d[p - 1], best_j[p - 1]
-                    p -= 1
-                best_d[p], best_j[p] = d2, j
-                count = min(count + 1, kk)
+                count = keep_nearest(d2, j, best_d, best_j, count, kk)
             for s in range(k):
                 near = s < kk and best_d[s] <= range2
                 j = best_j[s] if near else 0

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
+from rl_agents.runtime.ranking_kernel import keep_nearest
+
 BOX, CYLINDER = 0.0, 1.0           # the kind codes of `observations.OBSTACLE_BOX` / `OBSTACLE_CYLINDER`; else sphere
 
 
@@ -64,12 +66,6 @@ def nearest_points(pos: np.ndarray, rows: np.ndarray, points: np.ndarray, dist: 
                 dist[bi, i, m] = d
 
 
-@njit(cache=True, inline="always")
-def _before(a: float, b: float) -> bool:
-    """a sorts strictly before b in NumPy's order (NaN after everything)."""
-    return a < b or (math.isnan(b) and not math.isnan(a))
-
-
 @njit(cache=True)
 def nearest_obstacle_features(pos: np.ndarray, points: np.ndarray, dist: np.ndarray, k: int, dims: int,
                               range_m: float, pos_scale: float, out: np.ndarray) -> None:
@@ -89,14 +85,7 @@ def nearest_obstacle_features(pos: np.ndarray, points: np.ndarray, dist: np.ndar
                     d = math.sqrt(dx * dx + dy * dy)
                 else:
                     d = dist[b, i, m]
-                if count == kk and not _before(d, best_d[kk - 1]):
-                    continue
-                p = count if count < kk else kk - 1                 # append, or replace the farthest kept
-                while p > 0 and _before(d, best_d[p - 1]):          # strictly before: ties keep index order
-                    best_d[p], best_m[p] = best_d[p - 1], best_m[p - 1]
-                    p -= 1
-                best_d[p], best_m[p] = d, m
-                count = min(count + 1, kk)
+                count = keep_nearest(d, m, best_d, best_m, count, kk)
             for s in range(kk):
                 f = 1.0 if best_d[s] <= range_m else 0.0
                 for r in range(dims):
