@@ -100,7 +100,7 @@ def _finish(vehicles: Sequence[VehicleAutopilot], ok: np.ndarray, rows: np.ndarr
     for v in accepted:
         v.guided_kind, v.guided_last_s = kind, v.time_s
     if speed_limits:
-        limits = np.array([v.default_speed_limits() for v in accepted])
+        limits = np.array([v.default_speed_limits() for v in accepted], dtype=float).reshape(-1, 3)
         t.speed_xy[rows], t.speed_up[rows], t.speed_dn[rows] = limits[:, 0], limits[:, 1], limits[:, 2]
 
 
