@@ -24,15 +24,16 @@ class Battery:
 
     @property
     def remaining_frac(self) -> float:
-        return max(0.0, 1.0 - self.used_mah / self.capacity_mah) if self.capacity_mah > 0 else 1.0
+        # max() written out (max(0.0, x) returns 0.0 for NaN too): the mode logic of every vehicle reads this
+        # through voltage_v at the mode rate
+        cap = self.capacity_mah
+        frac = 1.0 - self.used_mah / cap if cap > 0 else 1.0
+        return frac if frac > 0.0 else 0.0
 
     @property
     def voltage_v(self) -> float:
-        # remaining_frac and max() written out: the mode logic of every vehicle reads this at the mode rate
-        cap = self.capacity_mah
-        frac = 1.0 - self.used_mah / cap if cap > 0 else 1.0
-        rest = CELL_EMPTY_V + CELL_RANGE_V * (frac if frac > 0.0 else 0.0)
+        rest = CELL_EMPTY_V + CELL_RANGE_V * self.remaining_frac
         hover = self.hover_current_a
-        sag = 0.02 * self.current_a / (1e-6 if hover < 1e-6 else hover)
+        sag = 0.02 * self.current_a / (1e-6 if hover < 1e-6 else hover)     # max(hover, 1e-6)
         v = rest - sag
-        return self.cells * (0.0 if v < 0.0 else v)
+        return self.cells * (0.0 if v < 0.0 else v)                          # max(v, 0.0)

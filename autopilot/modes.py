@@ -535,8 +535,7 @@ class VehicleAutopilot:
         self.time_s, self.pos, self.vel, self.yaw = time_s, pos, vel, yaw
         self.tilt_rad, self.thrust_ratio, self.has_position = tilt_rad, thrust_ratio, True
         p = self.params.values                  # canonical names: a dict read, not ParamTable's aliasing
-        motors_on = self.armed and self.landed_state != ON_GROUND
-        self.battery.update(dt_s, thrust_ratio, motors_on, p["SIM_BATT_DRAIN"])
+        self.battery.update(dt_s, thrust_ratio, self.flying, p["SIM_BATT_DRAIN"])
         if p["FS_GCS_ENABLE"] and self.gcs_last_heartbeat_s is not None:
             self._check_gcs()
         if self.batt_failsafe < 2:

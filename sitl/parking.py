@@ -38,13 +38,14 @@ class Parking:
         n = len(bodies)
         self.parked = np.zeros(n, dtype=bool)
         self.calm_checks = np.zeros(n, dtype=np.int64)   # consecutive checks found at rest
+        self._rows = np.empty(n, dtype=np.int64)         # the kernels' output: vehicles to wake or to park
         self.n_parked = 0
 
 
     def warm(self, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray, vel_m_s: np.ndarray,
              ang_vel_rad_s: np.ndarray) -> None:
         """Load the rule's compiled kernels (numba's cache) now, on copies: nothing here changes."""
-        rows = np.empty(len(self.bodies), dtype=np.int64)
+        rows = self._rows.copy()
         _pushed(self.parked.copy(), cmd, rpm, force, torque, rows)
         _count_calm(self.parked.copy(), cmd, rpm, force, torque, vel_m_s, ang_vel_rad_s, self.calm_checks.copy(),
                     self.rest_checks, rows)
@@ -64,20 +65,18 @@ class Parking:
     def before_forces(self, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray) -> None:
         """Wake the parked vehicles that are about to be pushed (call before applying this tick's forces)."""
         if self.n_parked:
-            rows = np.empty(len(self.bodies), dtype=np.int64)
-            k = _pushed(self.parked, cmd, rpm, force, torque, rows)
+            k = _pushed(self.parked, cmd, rpm, force, torque, self._rows)
             if k:
-                self.wake(rows[:k].tolist())
+                self.wake(self._rows[:k].tolist())
 
     def after_step(self, tick: int, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray,
                    vel_m_s: np.ndarray, ang_vel_rad_s: np.ndarray) -> None:
         """Every CHECK_EVERY_TICKS ticks: count who is at rest, and park those at rest for REST_S."""
         if tick % CHECK_EVERY_TICKS:
             return
-        rows = np.empty(len(self.bodies), dtype=np.int64)
         k = _count_calm(self.parked, cmd, rpm, force, torque, vel_m_s, ang_vel_rad_s, self.calm_checks,
-                        self.rest_checks, rows)
-        for i in rows[:k].tolist():
+                        self.rest_checks, self._rows)
+        for i in self._rows[:k].tolist():
             p.changeDynamics(self.bodies[i], -1, activationState=_SLEEP, physicsClientId=self.cid)
             self.parked[i] = True
             self.n_parked += 1
