@@ -7,7 +7,8 @@ in-process SimSwarm of bench/speed_vs_pyflyt.py (`airborne_swarm`: the same N, n
 bench's flight (GUIDED, airborne at 1 m, 0.5 m/s east renewed each round). It alternates half-second chunks,
 `server.run(0.5)` (the whole `swarm sim` loop: sockets, endpoints, telemetry) and `swarm.run_for(0.5)`, so both
 sides see the same machine load; the ratio of their RTFs is the share of the in-process RTF that `swarm sim`
-keeps, by wall clock and by this process's CPU time (the machine is shared).
+keeps, by wall clock and by this process's CPU time (the machine is shared; the CPU side counts `swarm sim`'s
+UDP sender thread too, autopilot.mavlink.udp_sender).
 - "no client": nobody listens on the push ports (a plain `swarm sim`);
 - "GCS 50 Hz": another process binds every vehicle's push port, sends a 1 Hz HEARTBEAT and asks each vehicle for
   LOCAL_POSITION_NED and ATTITUDE at 50 Hz (SET_MESSAGE_INTERVAL), and counts what arrives (the planner's load).
@@ -142,13 +143,14 @@ def gcs_main(base: int, n: int, ready, stop, start_ms, out, duty) -> None:
 
 
 # ---- one N: server chunks against core chunks ---------------------------------------------------
-def airborne_server(n: int, udp_base: int, speedup: float = 0.0):
+def airborne_server(n: int, udp_base: int, speedup: float = 0.0, send_thread: bool = True):
     """A SwarmServer built for `speedup` (its telemetry schedule: one batch at 0, each vehicle its own phase
     paced), every vehicle airborne at 1 m flying SETPOINT; the take-off runs flat out whatever `speedup`."""
     from autopilot.modes import LandedState, Mode
     from sitl_runner.server import SimConfig, SwarmServer
 
-    server = SwarmServer(SimConfig(vehicles=n, speedup=speedup, udp_base=udp_base, tcp_base=0, param_dir=None))
+    server = SwarmServer(SimConfig(vehicles=n, speedup=speedup, udp_base=udp_base, tcp_base=0, param_dir=None,
+                                   send_thread=send_thread))
     server.cfg.speedup = 0.0
     for v in server.swarm.vehicles:
         v.set_mode(Mode.GUIDED)

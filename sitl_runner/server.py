@@ -39,6 +39,8 @@ from autopilot.mavlink.links import TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S, TcpServ
 from autopilot.mavlink.stream_kernel import SwarmEncoder
 from autopilot.mavlink.stream_kernel import warm as warm_stream_kernel
 from autopilot.mavlink.telemetry import SwarmSnapshot
+from autopilot.mavlink.udp_sender import UdpSender
+from autopilot.mavlink.udp_sender import available as udp_sender_available
 from autopilot.params import ParamError, ParamTable
 from sitl_runner.control import ControlServer
 from sitl_runner.link_poller import LinkPoller
@@ -104,6 +106,7 @@ class SimConfig:
     control: bool = False           # open the control socket (sitl_runner.control) on 127.0.0.1, a free port
     param_values: dict[int, dict[str, float]] = field(default_factory=dict)   # sysid -> {name: value}, last word
     sleep_at_rest: bool = True      # vehicles at rest with motors stopped sleep in PyBullet (sitl.parking)
+    send_thread: bool = True        # UDP sends from a background thread (autopilot.mavlink.udp_sender; Linux)
 
 
 @dataclass(frozen=True)
@@ -185,7 +188,10 @@ class SwarmServer:
         self.endpoints: list[VehicleEndpoint] = []
         self.udp: list[UdpLink] = []
         self.tcp: list[TcpServerLink] = []
+        self.sender: UdpSender | None = None
         try:
+            if cfg.send_thread and udp_sender_available():
+                self.sender = UdpSender(max_links=max(1, cfg.vehicles))
             # as fast as possible there is no tick deadline to protect: every vehicle's streams on one phase and
             # all endpoints updated on the same ticks, so a rate's telemetry of the whole swarm is one batch (one
             # stream kernel call, the code hot): half the MAVLink CPU per vehicle of the spread-out schedule. Paced,
@@ -197,6 +203,8 @@ class SwarmServer:
                 push = [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i)] if cfg.udp_base else []
                 udp = UdpLink(cfg.bind, [*push, *cfg.outs], peer_timeout_s=cfg.udp_peer_timeout_s)
                 udp.on_overflow = lambda n, e=ep: e.count_link_drops("rx_overflow", n)
+                if self.sender is not None:
+                    udp.attach(self.sender)
                 self.udp.append(udp)
                 tcp = TcpServerLink(cfg.bind, cfg.tcp_base + PORT_STRIDE * i if cfg.tcp_base else 0,
                                     cfg.tcp_max_clients)
@@ -305,6 +313,8 @@ class SwarmServer:
     # ---- io ---------------------------------------------------------------------------------
     def _service_io(self, timeout_s: float) -> None:
         self.poller.poll(timeout_s)            # within this tick's receive budget (sitl_runner.link_poller)
+        if self.sender is not None:
+            self.sender.kick()                 # the replies to what was read
 
     # ---- control from other threads -------------------------------------------------------------
     def _wake(self) -> None:
@@ -507,6 +517,8 @@ class SwarmServer:
         end_tick = None if duration_s is None else self.stats.ticks + int(round(duration_s / dt))
         start_wall, start_sim, start_paused = time.perf_counter(), self.swarm.time_s, self.stats.paused_wall_s
         anchor_wall, anchor_tick = start_wall, self.stats.ticks    # the wall-clock schedule, reset after a pause
+        if self.sender is not None:
+            self.sender.batching = True        # kicked once a tick and after each poll
         self._update_endpoints()
         try:
             while self.running and (end_tick is None or self.stats.ticks < end_tick):
@@ -524,6 +536,9 @@ class SwarmServer:
                         deadline += behind - MAX_CATCH_UP_S
                 self._tick(deadline, period)
         finally:
+            if self.sender is not None:
+                self.sender.batching = False
+                self.sender.kick()
             with self._cond:
                 self.running = False
                 self._cond.notify_all()
@@ -559,6 +574,8 @@ class SwarmServer:
         if self.swarm.world.events:
             self._report_collisions()
         self._update_endpoints(self.stats.ticks)
+        if self.sender is not None:
+            self.sender.kick()
         if self.live_feed is not None:
             self.live_feed.publish()
         if period > 0:
@@ -596,6 +613,8 @@ class SwarmServer:
             log.error("parameters of vehicles %s could not be saved to %s", unsaved, self.cfg.param_dir)
 
     def _close_links(self) -> None:
+        if self.sender is not None:
+            self.sender.close()                # what is queued goes out before the sockets close
         for link in [*self.udp, *self.tcp]:
             link.close()
         if getattr(self, "control", None) is not None:

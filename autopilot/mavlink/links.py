@@ -15,6 +15,10 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from autopilot.mavlink.udp_sender import UdpSender
 
 log = logging.getLogger("swarm.links")
 Address = tuple[str, int]
@@ -113,7 +117,9 @@ class UdpLink:
         self.peer_timeout_s = peer_timeout_s
         self.heard: dict[Address, float] = {}        # sender -> monotonic time last heard
         self.peers: list[Address] = list(self.push_targets)
-        self.send_errors = 0
+        self._send_errors = 0
+        self.sender: UdpSender | None = None         # while set, datagrams are queued to its thread instead
+        self._sender_link = 0
         self.oversize_datagrams = 0                  # cut at UDP_MAX_DATAGRAM bytes
         self.kernel_drops = 0                        # datagrams the kernel dropped: the socket buffer was full
         self.on_overflow: Callable[[int], None] | None = None   # told how many more the kernel dropped
@@ -147,15 +153,31 @@ class UdpLink:
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    @property
+    def send_errors(self) -> int:
+        """Sends that failed (in this thread or in an attached sender's)."""
+        return self._send_errors + (int(self.sender.errors[self._sender_link]) if self.sender is not None else 0)
+
+    def attach(self, sender: UdpSender) -> None:
+        """Queue every datagram to `sender`'s thread from now on (for the rest of this link's life, so none
+        overtakes another)."""
+        if self.sender is not None:
+            raise RuntimeError("this link already has a sender")
+        self._sender_link = sender.new_link()
+        self.sender = sender
+
     def send(self, frame: bytes) -> None:
         now = time.monotonic()
         if now >= self._next_expiry:
             self._expire(now)
+        if self.sender is not None:
+            self._send_errors += self.sender.post(self._sender_link, self.sock.fileno(), frame, self.peers)
+            return
         for peer in self.peers:
             try:
                 self.sock.sendto(frame, peer)
             except OSError:
-                self.send_errors += 1   # e.g. ECONNREFUSED from an ICMP port-unreachable: nobody listening yet
+                self._send_errors += 1   # e.g. ECONNREFUSED from an ICMP port-unreachable: nobody listening yet
 
     def receive(self, on_data: Callable[[bytes, str], None], budget: RxBudget | None = None) -> int:
         """Hand waiting datagrams to `on_data` while `budget` lasts (default: one socket's share of a tick).

@@ -1,0 +1,219 @@
+"""UDP datagrams sent from a background thread, so the sim loop does not pay for them.
+
+On loopback a `sendto` that wakes a ground station costs 10-18 us inside the loop (the kernel delivers the
+datagram and wakes the reader in the sender's system call), and a GCS asking every vehicle for two messages at
+50 Hz makes that 50 calls per vehicle per sim second: the biggest single cost `swarm sim` has over its flight
+core. Here the loop only queues them (`post`), and once a tick hands the batch (`kick`) to a thread that makes
+the system calls on the machine's other core.
+
+That thread runs one compiled function which never holds the GIL: it blocks in `read` on an eventfd whose
+counter is the number of datagrams handed over, sends those from a ring the loop fills (one producer, one
+consumer: the loop writes only what the thread has finished with), and counts failed sends per link. So the
+loop never waits for the GIL either. Order is kept: datagrams go out in the order they were posted.
+
+Linux only (eventfd; the sockaddr layout). Elsewhere `available()` is False and links send in the loop, as they
+do when no sender is attached.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import struct
+import sys
+import threading
+import time
+
+import numpy as np
+from numba import njit, types
+
+_read = types.ExternalFunction("read", types.intp(types.int32, types.voidptr, types.uintp))
+_sendto = types.ExternalFunction("sendto", types.intp(types.int32, types.voidptr, types.uintp, types.int32,
+                                                      types.voidptr, types.uint32))
+MSG_DONTWAIT = 0x40               # Linux: never block the thread on a full socket buffer (counted as an error)
+SOCKADDR_IN_BYTES = 16
+RING_BYTES = 1 << 21              # datagram bytes handed over and not yet sent, at most (the loop waits beyond)
+RING_ENTRIES = 1 << 15            # datagrams (one per peer) handed over and not yet sent, at most
+# ctrl slots: DONE and CONSUMED are written by the thread only; WAKE is where it reads the eventfd counter
+DONE, CONSUMED, WAKE = 0, 1, 2
+# entry columns
+FD, ADDR, START, LENGTH, LINK = range(5)
+
+
+@njit(nogil=True, cache=True)
+def _serve(efd, ctrl, entries, data, addrs, errors):      # pragma: no cover - runs in the sender thread
+    """Send posted entries in order until an entry with fd < 0. `ctrl[WAKE:]` passed to `read` also makes the
+    compiler reload ctrl and the ring after each wake (their memory escapes to the call)."""
+    available = 0
+    n_entries, n_bytes = entries.shape[0], data.shape[0]
+    while True:
+        if available == 0:
+            if _read(efd, ctrl[WAKE:].ctypes.data, 8) != 8:
+                continue                                   # EINTR: read again
+            available += ctrl[WAKE]
+        e = ctrl[DONE] % n_entries
+        fd = entries[e, FD]
+        if fd < 0:
+            ctrl[DONE] += 1
+            return
+        start, length = entries[e, START], entries[e, LENGTH]
+        offset = start % n_bytes
+        if _sendto(fd, data[offset:].ctypes.data, length, MSG_DONTWAIT,
+                   addrs[entries[e, ADDR] * SOCKADDR_IN_BYTES:].ctypes.data, SOCKADDR_IN_BYTES) < 0:
+            errors[entries[e, LINK]] += 1
+        ctrl[CONSUMED] = start + length
+        ctrl[DONE] += 1
+        available -= 1
+
+
+def available() -> bool:
+    return sys.platform.startswith("linux") and hasattr(os, "eventfd")
+
+
+class UdpSender:
+    """One background sender for many UDP sockets: `post` queues a datagram, `kick` hands the queue over,
+    `drain` waits until all of it is sent, `close` drains and stops the thread. With `batching` off (the
+    default) each post is handed over at once; the sim loop turns it on while it runs and kicks once a tick.
+    Thread-safe (one lock), though the loop is its only user while it runs."""
+
+    def __init__(self, max_links: int = 4096, max_addresses: int = 4096, ring_bytes: int = RING_BYTES,
+                 ring_entries: int = RING_ENTRIES) -> None:
+        if not available():
+            raise RuntimeError("UdpSender needs Linux (eventfd)")
+        self._lock = threading.Lock()
+        self._efd = os.eventfd(0)
+        self._ctrl = np.zeros(4, dtype=np.int64)
+        self._entries = np.zeros((ring_entries, 5), dtype=np.int64)
+        self._data = np.zeros(ring_bytes, dtype=np.uint8)
+        self.max_datagram = ring_bytes // 4
+        self._addrs = np.zeros(max_addresses * SOCKADDR_IN_BYTES, dtype=np.uint8)
+        self.errors = np.zeros(max_links, dtype=np.int64)     # failed sends per link id
+        self._addr_rows: dict[tuple[str, int], int] = {}
+        self._links = 0
+        self._pending_rows: list[tuple[int, int, int, int, int]] = []
+        self._pending_data: list[bytes] = []
+        self._posted = 0                  # entries handed to the thread
+        self._written = 0                 # ring bytes used (monotonic, with the padding at wraps)
+        self._pending_bytes = 0
+        self.batching = False
+        self._thread = threading.Thread(target=_serve, name="udp-sender", daemon=True,
+                                        args=(self._efd, self._ctrl, self._entries, self._data, self._addrs,
+                                              self.errors))
+        self._thread.start()
+
+    def new_link(self) -> int:
+        """An id whose failed sends are counted in errors[id]."""
+        with self._lock:
+            if self._links >= len(self.errors):
+                raise RuntimeError(f"UdpSender: more than {len(self.errors)} links")
+            self._links += 1
+            return self._links - 1
+
+    def _address_row(self, addr: tuple[str, int]) -> int | None:
+        row = self._addr_rows.get(addr)
+        if row is None:
+            try:
+                host = socket.gethostbyname(addr[0])
+                packed = struct.pack("=H", socket.AF_INET) + struct.pack("!H4s", addr[1], socket.inet_aton(host))
+            except (OSError, OverflowError, struct.error, TypeError):
+                return None
+            row = len(self._addr_rows)
+            if row * SOCKADDR_IN_BYTES >= len(self._addrs):
+                return None
+            self._addrs[row * SOCKADDR_IN_BYTES:row * SOCKADDR_IN_BYTES + 8] = np.frombuffer(packed, np.uint8)
+            self._addr_rows[addr] = row
+        return row
+
+    def post(self, link: int, fd: int, data: bytes, peers: list[tuple[str, int]]) -> int:
+        """Queue `data` from socket `fd` to every peer; returns how many peers could not be queued (an address
+        that does not resolve to IPv4, a port out of range), which the caller counts as failed sends."""
+        length = len(data)
+        if length > self.max_datagram:
+            raise ValueError(f"UdpSender: a {length}-byte datagram is longer than its ring takes "
+                             f"({self.max_datagram} bytes)")
+        with self._lock:
+            failed = self._post(link, fd, data, length, peers)
+            if (not self.batching or self._pending_bytes > len(self._data) // 4
+                    or len(self._pending_rows) > len(self._entries) // 4):       # a batch never outgrows the ring
+                self._kick()
+        return failed
+
+    def _post(self, link: int, fd: int, data: bytes, length: int, peers: list[tuple[str, int]]) -> int:
+        rows = [self._address_row(peer) for peer in peers]
+        usable = [row for row in rows if row is not None]
+        if usable:
+            ring = len(self._data)
+            start = self._written + self._pending_bytes
+            if start % ring + length > ring:                  # no datagram wraps: skip to the ring's start
+                pad = ring - start % ring
+                self._pending_data.append(bytes(pad))
+                self._pending_bytes += pad
+                start += pad
+            self._pending_data.append(data)
+            self._pending_bytes += length
+            self._pending_rows += [(fd, row, start, length, link) for row in usable]
+        return len(rows) - len(usable)
+
+    def kick(self) -> None:
+        """Hand what was posted to the thread."""
+        if self._pending_rows or self._pending_bytes:
+            with self._lock:
+                self._kick()
+
+    def _kick(self) -> None:
+        rows = self._pending_rows
+        n, nbytes = len(rows), self._pending_bytes
+        if not n and not nbytes:
+            return
+        ring, ring_entries = len(self._data), len(self._entries)
+        while True:
+            done = int(self._ctrl[DONE])
+            consumed = self._written if done == self._posted else int(self._ctrl[CONSUMED])  # all sent: all free
+            if self._posted + n - done <= ring_entries and self._written + nbytes - consumed <= ring:
+                break
+            if not self._thread.is_alive():
+                raise RuntimeError("UdpSender: its thread has stopped")
+            time.sleep(50e-6)                                  # the thread is behind: let it catch up
+        blob = np.frombuffer(b"".join(self._pending_data), dtype=np.uint8)
+        first = self._written % ring
+        if first + nbytes <= ring:
+            self._data[first:first + nbytes] = blob
+        else:                                                  # only padding reaches past the end
+            self._data[first:] = blob[:ring - first]
+            self._data[:nbytes - (ring - first)] = blob[ring - first:]
+        if n:
+            e0 = self._posted % ring_entries
+            block = np.array(rows, dtype=np.int64)
+            end = min(n, ring_entries - e0)
+            self._entries[e0:e0 + end] = block[:end]
+            self._entries[:n - end] = block[end:]
+        self._written += nbytes
+        self._posted += n
+        self._pending_rows, self._pending_data, self._pending_bytes = [], [], 0
+        if n:
+            os.eventfd_write(self._efd, n)
+
+    def drain(self, timeout_s: float = 5.0) -> bool:
+        """Kick, then wait until everything posted is sent (False if that takes longer than timeout_s)."""
+        self.kick()
+        deadline = time.monotonic() + timeout_s
+        while int(self._ctrl[DONE]) < self._posted:
+            if time.monotonic() > deadline or not self._thread.is_alive():
+                return False
+            time.sleep(20e-6)
+        return True
+
+    def close(self) -> None:
+        """Send what is queued, stop the thread (posts after this raise)."""
+        if self._thread.is_alive():
+            self.drain()
+            with self._lock:
+                self._pending_rows.append((-1, 0, self._written, 0, 0))     # the thread returns at this entry
+                self._kick()
+            self._thread.join(5.0)
+        if not self._thread.is_alive() and self._efd >= 0:
+            os.close(self._efd)
+            self._efd = -1
+
+
+__all__ = ["UdpSender", "available"]
