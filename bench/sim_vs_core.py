@@ -480,7 +480,7 @@ def main() -> int:
     for r in rows:
         goal = 0.6 if r["gcs"] else 0.8
         got = ", ".join(f"{v:.1f}" for v in r.get("gcs_hz_per_vehicle", {}).values()) or "–"
-        ok = "met" if r["ratio_cpu"] >= goal else "NOT met"
+        ok = "met" if r["ratio_wall"] >= goal else "NOT met"     # RTF is wall time (CPU counts the sender thread)
         print(f"| {r['vehicles']} | {'GCS 50 Hz LPN+ATT' if r['gcs'] else 'none'} | {r['rtf_server']:.2f}× | "
               f"{r['rtf_core']:.2f}× | {100 * r['ratio_wall']:.0f} % | {100 * r['ratio_cpu']:.0f} % | "
               f"≥ {100 * goal:.0f} %: {ok} | {r['mavlink_ms_per_vehicle_sim_s']:.2f} ms | "

@@ -126,6 +126,22 @@ class LinkPoller:
                 self.selector.register(sock, selectors.EVENT_READ, self._readers[sock])
         self._turn += 1
 
+    def _select(self, timeout_s: float) -> list:
+        """`selector.select` that never waits past `timeout_s`: epoll's and poll's selectors round a timeout up to
+        whole milliseconds, which at 1x (4.17 ms ticks) made each wait overshoot the tick's deadline by 0.5 ms
+        on average and turned the slower ticks into deadline misses. Whole milliseconds go to the selector; under
+        one millisecond, what is ready is taken at once, and if nothing is, the rest is slept (to the
+        microsecond; what arrives meanwhile is read at the next wait, a tick later at most)."""
+        if timeout_s <= 0:
+            return self.selector.select(0)
+        whole_ms = math.floor(timeout_s * 1e3)
+        if whole_ms >= 1:
+            return self.selector.select(whole_ms * 1e-3 - 1e-7)     # rounded up, that is whole_ms again
+        events = self.selector.select(0)
+        if not events:
+            time.sleep(timeout_s)
+        return events
+
     def poll(self, timeout_s: float) -> None:
         """Wait up to `timeout_s` and read what is ready until then; `poll(0)` (the loop is late) reads for at
         most the late share of the tick."""
@@ -134,7 +150,7 @@ class LinkPoller:
             time.sleep(timeout_s)                           # nothing more may be read this tick
             return
         stop_at = now + (timeout_s if timeout_s > 0 else self.late_s)
-        events = self.selector.select(timeout_s)
+        events = self._select(timeout_s)
         if not events:
             return
         readers = [key.data for key, _ in events]

@@ -76,6 +76,7 @@ def test_flood_of_bad_packets_while_flying(sim_process, gcs_factory) -> None:
         return np.array([m.x, m.y, m.z])
     hover = [position(g) for g in gcs]
     err0 = gcs[0].wait("SYS_STATUS", timeout=3).errors_comm
+    ours0 = gcs[0].mav.total_packets_sent                   # the GCS's own packets to vehicle 1 from here on
     addr = gcs[0].vehicle_address()                          # vehicle 1's UDP socket
     stop, sent = threading.Event(), []
     flooder = threading.Thread(target=flood, args=(addr, stop, sent), daemon=True)
@@ -98,8 +99,8 @@ def test_flood_of_bad_packets_while_flying(sim_process, gcs_factory) -> None:
     s = gcs[0].wait("SYS_STATUS", lambda m: m.errors_comm - err0 >= 0.8 * n_sent, timeout=5)
     assert s is not None, "drops must be counted in SYS_STATUS.errors_comm"
     # the flood is more than vehicle 1's UDP link takes per tick: the kernel drops the rest and the vehicle counts
-    # those too, and the GCS's own command attempts (at most 3) if they were dropped with them
-    assert s.errors_comm - err0 <= n_sent + 3
+    # those too, and the GCS's own packets (heartbeats at 1 Hz, command attempts) if they were dropped with them
+    assert s.errors_comm - err0 <= n_sent + (gcs[0].mav.total_packets_sent - ours0)
     for i, g in enumerate(gcs):
         p = position(g)
         worst[i] = max(worst[i], float(np.linalg.norm(p - hover[i])))

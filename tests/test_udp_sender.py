@@ -39,7 +39,9 @@ def test_datagrams_arrive_in_order_from_their_own_socket_across_ring_wraps():
         for k in range(300):
             v = k % 2
             data = f"{k}:".encode() + bytes([k % 251]) * (1 + (k * 37) % 900)
-            assert sender.post(links[v], tx[v].fileno(), data, [rx[v].getsockname()]) == 0
+            rows, unusable = sender.rows([rx[v].getsockname()])
+            assert unusable == 0
+            sender.post(links[v], tx[v].fileno(), data, rows)
             sent.append((v, data))
             if k % 7 == 0:
                 sender.kick()
@@ -65,12 +67,15 @@ def test_every_peer_gets_the_datagram_and_failures_are_counted_per_link():
     sender = UdpSender(max_links=2)
     try:
         ok, bad = sender.new_link(), sender.new_link()
-        peers = [r.getsockname() for r in rx]
-        assert sender.post(ok, tx.fileno(), b"both", peers) == 0
+        rows, unusable = sender.rows([r.getsockname() for r in rx])
+        assert len(rows) == 2 and unusable == 0
+        sender.post(ok, tx.fileno(), b"both", rows)
         # broadcast without SO_BROADCAST: the kernel refuses (EACCES), in the thread
-        assert sender.post(bad, tx.fileno(), b"refused", [("255.255.255.255", 9)]) == 0
-        # a port out of range never reaches the thread: the caller is told at once
-        assert sender.post(bad, tx.fileno(), b"unusable", [("127.0.0.1", 70000)]) == 1
+        rows, unusable = sender.rows([("255.255.255.255", 9)])
+        assert unusable == 0
+        sender.post(bad, tx.fileno(), b"refused", rows)
+        # a port out of range or a name that is not an address never reaches the thread: the caller is told
+        assert sender.rows([("127.0.0.1", 70000), ("127.0.0.1", 5), ("127.0.0.1",)]) == ([rows[0] + 1], 2)
         assert sender.drain()
         assert [r.recv(100) for r in rx] == [b"both", b"both"]
         assert sender.errors[ok] == 0 and sender.errors[bad] == 1
@@ -86,8 +91,9 @@ def test_close_sends_everything_still_queued():
     sender = UdpSender(max_links=1)
     link = sender.new_link()
     sender.batching = True
+    rows, _ = sender.rows([rx.getsockname()])
     for k in range(200):
-        sender.post(link, tx.fileno(), b"%d" % k, [rx.getsockname()])
+        sender.post(link, tx.fileno(), b"%d" % k, rows)
     sender.close()                                       # never kicked: close still sends it all
     try:
         assert [rx.recv(100) for _ in range(200)] == [b"%d" % k for k in range(200)]
@@ -101,7 +107,7 @@ def test_a_datagram_longer_than_the_ring_takes_is_refused_with_the_reason():
     sender = UdpSender(max_links=1, ring_bytes=4096)
     try:
         with pytest.raises(ValueError, match="1025-byte datagram"):
-            sender.post(sender.new_link(), 0, bytes(1025), [("127.0.0.1", 9)])
+            sender.post(sender.new_link(), 0, bytes(1025), sender.rows([("127.0.0.1", 9)])[0])
     finally:
         sender.close()
 
@@ -109,7 +115,8 @@ def test_a_datagram_longer_than_the_ring_takes_is_refused_with_the_reason():
 def test_udp_link_through_the_sender_sends_to_its_peers_and_counts_errors():
     rx = _receiver()
     sender = UdpSender(max_links=1)
-    link = UdpLink("127.0.0.1", [rx.getsockname(), ("255.255.255.255", 9)])
+    link = UdpLink("127.0.0.1", [rx.getsockname(), ("255.255.255.255", 9), ("127.0.0.1", 70000)])
+    late = _receiver()
     try:
         link.attach(sender)
         with pytest.raises(RuntimeError, match="already has a sender"):
@@ -118,8 +125,15 @@ def test_udp_link_through_the_sender_sends_to_its_peers_and_counts_errors():
         assert sender.drain()
         data, addr = rx.recvfrom(100)
         assert data == b"frame" and addr[1] == link.port
-        assert link.send_errors == 1                    # the broadcast the kernel refused
+        assert link.send_errors == 2                    # the broadcast the kernel refused; the port out of range
+        # a new sender is served too (replies go to whoever sends to the vehicle)
+        late.sendto(b"hello", ("127.0.0.1", link.port))
+        assert link.receive(lambda data, source: None) == 5
+        link.send(b"again")
+        assert sender.drain()
+        assert rx.recv(100) == b"again" and late.recv(100) == b"again"
     finally:
         sender.close()
         link.close()
         rx.close()
+        late.close()

@@ -120,6 +120,8 @@ class UdpLink:
         self._send_errors = 0
         self.sender: UdpSender | None = None         # while set, datagrams are queued to its thread instead
         self._sender_link = 0
+        self._sender_rows: list[int] = []            # the sender's address rows for self.peers
+        self._unusable_peers = 0                     # peers it cannot send to: a failed send each time
         self.oversize_datagrams = 0                  # cut at UDP_MAX_DATAGRAM bytes
         self.kernel_drops = 0                        # datagrams the kernel dropped: the socket buffer was full
         self.on_overflow: Callable[[int], None] | None = None   # told how many more the kernel dropped
@@ -137,7 +139,12 @@ class UdpLink:
         if len(self.heard) > MAX_UDP_PEERS:
             del self.heard[min(self.heard, key=self.heard.__getitem__)]
         self._next_expiry = min(self._next_expiry, now + self.peer_timeout_s)
-        self.peers = self.push_targets + list(self.heard)
+        self._set_peers(self.push_targets + list(self.heard))
+
+    def _set_peers(self, peers: list[Address]) -> None:
+        self.peers = peers
+        if self.sender is not None:
+            self._sender_rows, self._unusable_peers = self.sender.rows(peers)
 
     def _expire(self, now: float) -> None:
         """Forget senders silent for peer_timeout_s (the push targets stay)."""
@@ -147,7 +154,7 @@ class UdpLink:
             log.info("udp %d: %s:%d silent for %.0f s: no more telemetry to it", self.port, *addr,
                      self.peer_timeout_s)
         if silent:
-            self.peers = self.push_targets + list(self.heard)
+            self._set_peers(self.push_targets + list(self.heard))
         self._next_expiry = min(self.heard.values(), default=math.inf) + self.peer_timeout_s
 
     def fileno(self) -> int:
@@ -165,13 +172,16 @@ class UdpLink:
             raise RuntimeError("this link already has a sender")
         self._sender_link = sender.new_link()
         self.sender = sender
+        self._fd = self.sock.fileno()
+        self._set_peers(self.peers)
 
     def send(self, frame: bytes) -> None:
         now = time.monotonic()
         if now >= self._next_expiry:
             self._expire(now)
         if self.sender is not None:
-            self._send_errors += self.sender.post(self._sender_link, self.sock.fileno(), frame, self.peers)
+            self.sender.post(self._sender_link, self._fd, frame, self._sender_rows)
+            self._send_errors += self._unusable_peers
             return
         for peer in self.peers:
             try:

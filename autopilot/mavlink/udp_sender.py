@@ -109,39 +109,41 @@ class UdpSender:
             self._links += 1
             return self._links - 1
 
-    def _address_row(self, addr: tuple[str, int]) -> int | None:
-        row = self._addr_rows.get(addr)
-        if row is None:
-            try:
-                host = socket.gethostbyname(addr[0])
-                packed = struct.pack("=H", socket.AF_INET) + struct.pack("!H4s", addr[1], socket.inet_aton(host))
-            except (OSError, OverflowError, struct.error, TypeError):
-                return None
-            row = len(self._addr_rows)
-            if row * SOCKADDR_IN_BYTES >= len(self._addrs):
-                return None
-            self._addrs[row * SOCKADDR_IN_BYTES:row * SOCKADDR_IN_BYTES + 8] = np.frombuffer(packed, np.uint8)
-            self._addr_rows[addr] = row
+    def rows(self, peers: list[tuple[str, int]]) -> tuple[list[int], int]:
+        """The address rows to `post` to for `peers`, and how many of them cannot be sent to (a name that does
+        not resolve to IPv4, a port out of range), which the caller counts as a failed send each time."""
+        rows = []
+        with self._lock:
+            for peer in peers:
+                row = self._addr_rows.get(peer)
+                if row is None:
+                    row = self._add_address(peer)
+                if row is not None:
+                    rows.append(row)
+        return rows, len(peers) - len(rows)
+
+    def _add_address(self, addr: tuple[str, int]) -> int | None:
+        try:
+            host = socket.gethostbyname(addr[0])
+            packed = struct.pack("=H", socket.AF_INET) + struct.pack("!H4s", addr[1], socket.inet_aton(host))
+        except (OSError, OverflowError, struct.error, TypeError, IndexError):
+            return None
+        row = len(self._addr_rows)
+        if (row + 1) * SOCKADDR_IN_BYTES > len(self._addrs):
+            return None
+        self._addrs[row * SOCKADDR_IN_BYTES:row * SOCKADDR_IN_BYTES + 8] = np.frombuffer(packed, np.uint8)
+        self._addr_rows[addr] = row
         return row
 
-    def post(self, link: int, fd: int, data: bytes, peers: list[tuple[str, int]]) -> int:
-        """Queue `data` from socket `fd` to every peer; returns how many peers could not be queued (an address
-        that does not resolve to IPv4, a port out of range), which the caller counts as failed sends."""
+    def post(self, link: int, fd: int, data: bytes, rows: list[int]) -> None:
+        """Queue `data` from socket `fd` to the addresses of `rows` (from `rows()`)."""
         length = len(data)
         if length > self.max_datagram:
             raise ValueError(f"UdpSender: a {length}-byte datagram is longer than its ring takes "
                              f"({self.max_datagram} bytes)")
+        if not rows:
+            return
         with self._lock:
-            failed = self._post(link, fd, data, length, peers)
-            if (not self.batching or self._pending_bytes > len(self._data) // 4
-                    or len(self._pending_rows) > len(self._entries) // 4):       # a batch never outgrows the ring
-                self._kick()
-        return failed
-
-    def _post(self, link: int, fd: int, data: bytes, length: int, peers: list[tuple[str, int]]) -> int:
-        rows = [self._address_row(peer) for peer in peers]
-        usable = [row for row in rows if row is not None]
-        if usable:
             ring = len(self._data)
             start = self._written + self._pending_bytes
             if start % ring + length > ring:                  # no datagram wraps: skip to the ring's start
@@ -151,8 +153,12 @@ class UdpSender:
                 start += pad
             self._pending_data.append(data)
             self._pending_bytes += length
-            self._pending_rows += [(fd, row, start, length, link) for row in usable]
-        return len(rows) - len(usable)
+            pending = self._pending_rows
+            for row in rows:
+                pending.append((fd, row, start, length, link))
+            if (not self.batching or self._pending_bytes > ring // 4
+                    or len(pending) > len(self._entries) // 4):              # a batch never outgrows the ring
+                self._kick()
 
     def kick(self) -> None:
         """Hand what was posted to the thread."""
