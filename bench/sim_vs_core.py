@@ -4,8 +4,8 @@
 
 For each N, one child process holds a SwarmServer (N Crazyflies, `empty`, speedup 0, default streams) and the
 in-process SimSwarm of bench/speed_vs_pyflyt.py (`airborne_swarm`: the same N, no MAVLink), both flying that
-bench's flight (GUIDED, airborne at 1 m, 0.5 m/s east renewed each round). It alternates half-second chunks,
-`server.run(0.5)` (the whole `swarm sim` loop: sockets, endpoints, telemetry) and `swarm.run_for(0.5)`, so both
+bench's flight (GUIDED, airborne at 1 m, 0.5 m/s east renewed each round). It alternates chunks of CHUNK_S sim seconds,
+`server.run(2.0)` (the whole `swarm sim` loop: sockets, endpoints, telemetry) and `swarm.run_for(2.0)`, so both
 sides see the same machine load; the ratio of their RTFs is the share of the in-process RTF that `swarm sim`
 keeps, by wall clock and by this process's CPU time (the machine is shared; the CPU side counts `swarm sim`'s
 UDP sender thread too, autopilot.mavlink.udp_sender).
@@ -45,7 +45,7 @@ for _p in (ROOT, ROOT / "bench"):
 from mavlink_loop import idle_loop_misses, paced_at_1x, process_cpu_s, run_case  # noqa: E402
 
 SETPOINT = (0.5, 0.0, 0.0)
-CHUNK_S = 0.5
+CHUNK_S = 2.0               # sim s per chunk: 80 ms of wall at 8 vehicles (half a second was 20 ms)
 GCS_RATE_HZ = 50.0
 
 
@@ -186,6 +186,8 @@ def compare(n: int, rounds: int, gcs: bool) -> dict:
     server = airborne_server(n, base)
     from speed_vs_pyflyt import airborne_swarm
     core = airborne_swarm(n)
+    for prm in [*server.swarm.params, *core.params]:
+        prm.set("SIM_BATT_DRAIN", 0.0)           # every vehicle flies every round
     try:
         if gcs:
             server.run(1.0, install_signals=False)      # requests answered, rates switched to 50 Hz
@@ -420,7 +422,7 @@ def child(args: list[str]) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", default="8,32,64")
-    ap.add_argument("--rounds", type=int, default=10, help="half-second chunks per side")
+    ap.add_argument("--rounds", type=int, default=10, help="chunks of CHUNK_S (2) sim seconds per side")
     ap.add_argument("--no-128", action="store_true")
     ap.add_argument("--no-startup", action="store_true")
     ap.add_argument("--training", action="store_true", help="only the training path against the PyBullet floor")
