@@ -188,10 +188,8 @@ class SwarmServer:
         self.endpoints: list[VehicleEndpoint] = []
         self.udp: list[UdpLink] = []
         self.tcp: list[TcpServerLink] = []
-        self.sender: UdpSender | None = None
+        self.sender: UdpSender | None = None      # started by run(), after the first heartbeat
         try:
-            if cfg.send_thread and udp_sender_available():
-                self.sender = UdpSender(max_links=max(1, cfg.vehicles))
             # as fast as possible there is no tick deadline to protect: every vehicle's streams on one phase and
             # all endpoints updated on the same ticks, so a rate's telemetry of the whole swarm is one batch (one
             # stream kernel call, the code hot): half the MAVLink CPU per vehicle of the spread-out schedule. Paced,
@@ -203,8 +201,6 @@ class SwarmServer:
                 push = [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i)] if cfg.udp_base else []
                 udp = UdpLink(cfg.bind, [*push, *cfg.outs], peer_timeout_s=cfg.udp_peer_timeout_s)
                 udp.on_overflow = lambda n, e=ep: e.count_link_drops("rx_overflow", n)
-                if self.sender is not None:
-                    udp.attach(self.sender)
                 self.udp.append(udp)
                 tcp = TcpServerLink(cfg.bind, cfg.tcp_base + PORT_STRIDE * i if cfg.tcp_base else 0,
                                     cfg.tcp_max_clients)
@@ -517,9 +513,11 @@ class SwarmServer:
         end_tick = None if duration_s is None else self.stats.ticks + int(round(duration_s / dt))
         start_wall, start_sim, start_paused = time.perf_counter(), self.swarm.time_s, self.stats.paused_wall_s
         anchor_wall, anchor_tick = start_wall, self.stats.ticks    # the wall-clock schedule, reset after a pause
+        self._update_endpoints()
+        if self.sender is None and self.cfg.send_thread and udp_sender_available():
+            self._start_sender()
         if self.sender is not None:
             self.sender.batching = True        # kicked once a tick and after each poll
-        self._update_endpoints()
         try:
             while self.running and (end_tick is None or self.stats.ticks < end_tick):
                 if self._calls:
@@ -545,6 +543,14 @@ class SwarmServer:
         self.stats.wall_s += time.perf_counter() - start_wall - (self.stats.paused_wall_s - start_paused)
         self.stats.sim_s += self.swarm.time_s - start_sim
         return self.stats
+
+    def _start_sender(self) -> None:
+        """UDP sends from here on go through a background thread (autopilot.mavlink.udp_sender). Started after
+        the first endpoint update, so the first HEARTBEAT goes out without waiting for its compiled loop to load
+        (0.2-0.4 s); what was sent before went out at once, so nothing is overtaken."""
+        self.sender = UdpSender(max_links=max(1, len(self.udp)))
+        for udp in self.udp:
+            udp.attach(self.sender)
 
     def _wait_paused(self) -> None:
         """Serve the sockets until a step is owed, resume() or stop(); tell pause() we are idle."""
