@@ -30,6 +30,10 @@ RX_TICK_BYTES = 64 * 1024   # all sockets together per tick
 OnData = Callable[[bytes, str], None]
 
 
+def _accepts_last(reader: object) -> bool:
+    return isinstance(reader, _Reader) and reader.budget is None      # a listening socket has no read budget
+
+
 class _Reader:
     __slots__ = ("sock", "read", "budget")
 
@@ -155,8 +159,11 @@ class LinkPoller:
             return
         readers = [key.data for key, _ in events]
         k = self._turn % len(readers)
+        readers = readers[k:] + readers[:k]
+        if len(readers) > 1:        # listening sockets last: clients that left are dropped before new ones count
+            readers.sort(key=_accepts_last)                 # (a stable sort: the turn order stays)
         self.total.stop_at = stop_at
-        for i, reader in enumerate(readers[k:] + readers[:k]):
+        for i, reader in enumerate(readers):
             if not isinstance(reader, _Reader):
                 reader()                                    # not a link: e.g. a wake-up socket
                 continue

@@ -61,3 +61,35 @@ def test_what_is_waiting_is_read_in_a_short_wait_too(timeout_s: float) -> None:
         peer.close()
         link.close()
         poller.selector.close()
+
+
+def test_a_client_that_left_is_dropped_before_a_new_one_counts_against_the_cap() -> None:
+    """A client leaves and another connects between two polls, on a link at its cap of one: whatever the turn
+    order of the ready sockets, the one that left is dropped first and the newcomer is served, not refused."""
+    import socket
+
+    from autopilot.mavlink.links import TcpServerLink
+    for turn in range(4):                         # the first ready socket rotates with the turn
+        link = TcpServerLink("127.0.0.1", 0, max_clients=1)
+        poller = LinkPoller()
+        poller.add_tcp(link, lambda data, source: None)
+        for _ in range(turn):
+            poller.start_tick(0.00417)
+        first = socket.create_connection(("127.0.0.1", link.port), timeout=5)
+        newcomer = None
+        try:
+            deadline = time.monotonic() + 5.0
+            while not link.clients and time.monotonic() < deadline:
+                poller.poll(0.002)
+            assert len(link.clients) == 1
+            first.close()                         # its EOF and the new connection are ready in the same poll
+            newcomer = socket.create_connection(("127.0.0.1", link.port), timeout=5)
+            time.sleep(0.05)
+            poller.poll(0.002)
+            assert link.refused == 0, f"turn {turn}: the newcomer was refused"
+            assert len(link.clients) == 1
+        finally:
+            if newcomer is not None:
+                newcomer.close()
+            link.close()
+            poller.selector.close()
