@@ -52,35 +52,37 @@ class CollisionTracker:
         self.active = now
         return events
 
-    def _key_of(self, pair: tuple[int, int]) -> tuple | None:
-        """The contact's key (vehicle first; a vehicle pair in index order), None if no vehicle is in it."""
-        a, b = self._what.get(pair[0]), self._what.get(pair[1])
+    def _vehicle_first(self, body_a: int, body_b: int) -> tuple[tuple, tuple, bool] | None:
+        """The two bodies' (kind, index), a vehicle's first, and whether they were swapped for that; None if
+        neither is a vehicle or one is not ours."""
+        a, b = self._what.get(body_a), self._what.get(body_b)
         if a is None or b is None:
             return None
-        if a[0] != "vehicle":
-            a, b = b, a
-            if a[0] != "vehicle":
-                return None
-        i, j = a[1], b[1]
-        assert i is not None                      # a vehicle always has an index (the ground has none)
+        if a[0] == "vehicle":
+            return a, b, False
         if b[0] == "vehicle":
-            assert j is not None
+            return b, a, True
+        return None
+
+    def _key_of(self, pair: tuple[int, int]) -> tuple | None:
+        """The contact's key (vehicle first; a vehicle pair in index order), None if no vehicle is in it."""
+        ordered = self._vehicle_first(*pair)
+        if ordered is None:
+            return None
+        (_, i), (kind, j), _ = ordered
+        if kind == "vehicle":
             return ("vehicle", min(i, j), max(i, j))
-        return (b[0], i, j)
+        return (kind, i, j)
 
     def _event(self, c, time_s: float, vel_before: np.ndarray, crash_speed: np.ndarray) -> CollisionEvent:
-        a, b = self._what[c[1]], self._what[c[2]]
-        flipped = a[0] != "vehicle"               # put a vehicle first
-        if flipped:
-            a, b = b, a
-        i, j = a[1], b[1]
-        assert i is not None
+        ordered = self._vehicle_first(c[1], c[2])
+        assert ordered is not None                # its key was not None
+        (_, i), (kind, j), flipped = ordered
         normal = -np.asarray(c[7]) if flipped else np.asarray(c[7])
-        rel = vel_before[i] - (vel_before[j] if b[0] == "vehicle" else 0.0)
+        rel = vel_before[i] - (vel_before[j] if kind == "vehicle" else 0.0)
         speed = float(abs(np.dot(rel, normal)))
-        if b[0] == "vehicle":
-            assert j is not None
+        if kind == "vehicle":
             crashed = speed > min(crash_speed[i], crash_speed[j])
         else:
             crashed = speed > crash_speed[i]
-        return CollisionEvent(time_s, b[0], i, j, speed, bool(crashed))
+        return CollisionEvent(time_s, kind, i, j, speed, bool(crashed))

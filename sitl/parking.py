@@ -41,7 +41,6 @@ class Parking:
         self._rows = np.empty(n, dtype=np.int64)         # the kernels' output: vehicles to wake or to park
         self.n_parked = 0
 
-
     def warm(self, cmd: np.ndarray, rpm: np.ndarray, force: np.ndarray, torque: np.ndarray, vel_m_s: np.ndarray,
              ang_vel_rad_s: np.ndarray) -> None:
         """Load the rule's compiled kernels (numba's cache) now, on copies: nothing here changes."""

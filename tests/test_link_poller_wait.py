@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import math
 import selectors
+import socket
 import time
 
 import pytest
 
+from autopilot.mavlink.links import TcpServerLink, UdpLink
 from sitl_runner.link_poller import LinkPoller
 
 
@@ -42,9 +44,6 @@ def test_the_selector_is_never_asked_to_wait_past_the_timeout(timeout_s: float, 
 @pytest.mark.parametrize("timeout_s", [0.0005, 0.0025])
 def test_what_is_waiting_is_read_in_a_short_wait_too(timeout_s: float) -> None:
     """At 5x a tick is 0.83 ms: every wait is under a millisecond, and must still read what has arrived."""
-    import socket
-
-    from autopilot.mavlink.links import UdpLink
     link = UdpLink("127.0.0.1", [])
     got: list[bytes] = []
     poller = LinkPoller()
@@ -66,9 +65,6 @@ def test_what_is_waiting_is_read_in_a_short_wait_too(timeout_s: float) -> None:
 def test_a_client_that_left_is_dropped_before_a_new_one_counts_against_the_cap() -> None:
     """A client leaves and another connects between two polls, on a link at its cap of one: whatever the turn
     order of the ready sockets, the one that left is dropped first and the newcomer is served, not refused."""
-    import socket
-
-    from autopilot.mavlink.links import TcpServerLink
     for turn in range(4):                         # the first ready socket rotates with the turn
         link = TcpServerLink("127.0.0.1", 0, max_clients=1)
         poller = LinkPoller()

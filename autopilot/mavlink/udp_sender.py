@@ -82,7 +82,7 @@ class UdpSender:
             raise RuntimeError("UdpSender needs Linux (eventfd)")
         self._lock = threading.Lock()
         self._efd = os.eventfd(0)
-        self._ctrl = np.zeros(4, dtype=np.int64)
+        self._ctrl = np.zeros(3, dtype=np.int64)       # DONE, CONSUMED, WAKE
         self._entries = np.zeros((ring_entries, 5), dtype=np.int64)
         self._data = np.zeros(ring_bytes, dtype=np.uint8)
         self.max_datagram = ring_bytes // 4
@@ -162,20 +162,19 @@ class UdpSender:
 
     def kick(self) -> None:
         """Hand what was posted to the thread."""
-        if self._pending_rows or self._pending_bytes:
+        if self._pending_rows:
             with self._lock:
                 self._kick()
 
     def _kick(self) -> None:
-        rows = self._pending_rows
+        rows = self._pending_rows         # every queued byte belongs to one of these (post queues none otherwise)
         n, nbytes = len(rows), self._pending_bytes
-        if not n and not nbytes:
+        if not n:
             return
         ring, ring_entries = len(self._data), len(self._entries)
-        while True:
-            done = int(self._ctrl[DONE])
-            consumed = self._written if done == self._posted else int(self._ctrl[CONSUMED])  # all sent: all free
-            if self._posted + n - done <= ring_entries and self._written + nbytes - consumed <= ring:
+        while True:                       # the ring is free up to the end of the last datagram the thread sent
+            if (self._posted + n - int(self._ctrl[DONE]) <= ring_entries
+                    and self._written + nbytes - int(self._ctrl[CONSUMED]) <= ring):
                 break
             if not self._thread.is_alive():
                 raise RuntimeError("UdpSender: its thread has stopped")
@@ -187,17 +186,15 @@ class UdpSender:
         else:                                                  # only padding reaches past the end
             self._data[first:] = blob[:ring - first]
             self._data[:nbytes - (ring - first)] = blob[ring - first:]
-        if n:
-            e0 = self._posted % ring_entries
-            block = np.array(rows, dtype=np.int64)
-            end = min(n, ring_entries - e0)
-            self._entries[e0:e0 + end] = block[:end]
-            self._entries[:n - end] = block[end:]
+        e0 = self._posted % ring_entries
+        block = np.array(rows, dtype=np.int64)
+        end = min(n, ring_entries - e0)
+        self._entries[e0:e0 + end] = block[:end]
+        self._entries[:n - end] = block[end:]
         self._written += nbytes
         self._posted += n
         self._pending_rows, self._pending_data, self._pending_bytes = [], [], 0
-        if n:
-            os.eventfd_write(self._efd, n)
+        os.eventfd_write(self._efd, n)
 
     def drain(self, timeout_s: float = 5.0) -> bool:
         """Kick, then wait until everything posted is sent (False if that takes longer than timeout_s)."""
@@ -210,7 +207,7 @@ class UdpSender:
         return True
 
     def close(self) -> None:
-        """Send what is queued, stop the thread (posts after this raise)."""
+        """Send what is queued and stop the thread (the sender is not to be used after)."""
         if self._thread.is_alive():
             self.drain()
             with self._lock:
