@@ -58,6 +58,7 @@ class LinkPoller:
         self._spent: set[_Reader] = set()                   # read this tick: refilled at the next
         self._turn = 0
         self.rested = 0                                     # times a socket used up its share (a flood's mark)
+        self.found = False                                  # the last wait found a socket ready
 
     # ---- links ------------------------------------------------------------------------------
     def add_udp(self, link: UdpLink, on_data: OnData) -> None:
@@ -155,6 +156,7 @@ class LinkPoller:
             return
         stop_at = now + (timeout_s if timeout_s > 0 else self.late_s)
         events = self._select(timeout_s)
+        self.found = bool(events)
         if not events:
             return
         readers = [key.data for key, _ in events]

@@ -53,6 +53,9 @@ PARAM_SAVE_INTERVAL_S = 1.0     # wall seconds between saves of a changed parame
 PACES = ("wall", "client")
 HEARTBEAT_ID = 0
 PAUSED_POLL_S = 0.1             # longest wait on the sockets while paused (the wake-up socket cuts it short)
+# at speedup 0 the sockets are read at most this often (wall s) while nothing arrives: an 8-vehicle tick takes
+# ~40 us and each empty epoll_wait 1-4 us of it (a syscall after the physics' work); a reply waits 0.1 ms at most
+FREE_RUN_POLL_S = 100e-6
 MAX_CATCH_UP_S = 0.1            # after a stall, at most this much wall-clock lag is made up by running fast
 
 
@@ -230,6 +233,7 @@ class SwarmServer:
         for ep in self.endpoints:            # a vehicle's endpoint is updated every telemetry_every ticks
             ep.look_ahead_s = (self.telemetry_every - 0.5) * self.swarm.world.dt
         self.stats = LoopStats()
+        self._next_poll_wall = 0.0      # speedup 0: perf_counter time of the next read of the sockets
         self.collisions = 0
         self.running = False
         self.live_feed: LiveFeed | None = None
@@ -425,7 +429,6 @@ class SwarmServer:
         """Endpoint updates at telemetry_hz; with `tick`, only the vehicles whose turn it is: vehicle i on ticks
         where (tick + i) % telemetry_every == 0, so a swarm's telemetry work is spread over the ticks, or, with
         batch_telemetry, every vehicle on ticks where tick % telemetry_every == 0."""
-        now_s = self.swarm.time_s
         if tick is None:
             first, step = 0, 1
         elif self.batch_telemetry:
@@ -434,8 +437,10 @@ class SwarmServer:
             first, step = 0, 1
         else:
             first, step = (-tick) % self.telemetry_every, self.telemetry_every
+        now_s = self.swarm.time_s
         snapshot = None
-        started: list[tuple[VehicleEndpoint, int, list[int]]] = []
+        started: list[VehicleEndpoint] = []           # begun: end_update sends what they hold
+        sending: list[tuple[VehicleEndpoint, int, list[int]]] = []
         try:
             for i in range(first, len(self.endpoints), step):
                 ep = self.endpoints[i]
@@ -444,15 +449,21 @@ class SwarmServer:
                     continue
                 if snapshot is None:
                     snapshot = self._snapshot()
-                started.append((ep, i, ep.begin_update(snapshot, i)))
-            sending = [(ep, i, slots) for ep, i, slots in started if slots]
+                slots = ep.plain_round(snapshot, i)     # most rounds: streams only
+                if slots is None:
+                    slots = ep.begin_update(snapshot, i)
+                    started.append(ep)
+                elif ep.holding:
+                    started.append(ep)
+                if slots:
+                    sending.append((ep, i, slots))
             if sending:                        # the state-derived streams of the round: one compiled call
                 jobs = [(ep.encoder, i, slots, ep.m.seq, ep.sysid) for ep, i, slots in sending]
                 packed = self.stream_encoder.encode(jobs, snapshot, COMPONENT_ID)
                 for (ep, _, _), (frames, lengths) in zip(sending, packed, strict=True):
                     ep.take_compiled(frames, lengths)
         finally:
-            for ep, _, _ in started:
+            for ep in started:
                 ep.end_update()
         self._save_changed_params()
 
@@ -566,15 +577,19 @@ class SwarmServer:
         self.stats.paused_wall_s += time.perf_counter() - t0
 
     def _tick(self, deadline: float, period: float) -> None:
-        """Serve the sockets until the tick's wall-clock deadline, then step physics, autopilots and endpoints."""
-        self.poller.start_tick(period)
+        """Serve the sockets until the tick's wall-clock deadline, then step physics, autopilots and endpoints.
+        Late (or at speedup 0) the sockets are read once; at speedup 0 only every FREE_RUN_POLL_S of wall time,
+        or at every tick while the last read found something."""
         now = time.perf_counter()
         if period > 0 and now < deadline:
+            self.poller.start_tick(period)
             while now < deadline:
                 self._service_io(deadline - now)
                 now = time.perf_counter()
-        else:
+        elif period > 0 or now >= self._next_poll_wall or self.poller.found:
+            self.poller.start_tick(period)
             self._service_io(0.0)
+            self._next_poll_wall = now + FREE_RUN_POLL_S
         self.swarm.step()
         self.stats.ticks += 1
         if self.swarm.world.events:

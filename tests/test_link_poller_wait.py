@@ -89,3 +89,59 @@ def test_a_client_that_left_is_dropped_before_a_new_one_counts_against_the_cap()
                 newcomer.close()
             link.close()
             poller.selector.close()
+
+
+def test_at_speedup_0_the_loop_reads_every_tick_only_while_something_arrives() -> None:
+    """Free-running, the loop reads its sockets at most every FREE_RUN_POLL_S of wall time while they are
+    quiet (an empty epoll_wait each tick was a tenth of a small swarm's tick), at the very next tick after a
+    read that found something, and what arrives is answered."""
+    import threading
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from sitl_runner.server import FREE_RUN_POLL_S, SimConfig, SwarmServer
+
+    server = SwarmServer(SimConfig(vehicles=1, speedup=0, udp_base=0, tcp_base=0, param_dir=None))
+    polls: list[tuple[float, int, bool]] = []          # (wall s, tick, found something)
+    real_poll = server.poller.poll
+
+    def poll(timeout_s: float) -> None:
+        t = time.perf_counter()
+        real_poll(timeout_s)
+        polls.append((t, server.stats.ticks, server.poller.found))
+    server.poller.poll = poll
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(5.0)
+    me = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    stop = threading.Event()
+
+    def heartbeats() -> None:                         # 2 kHz of wall time: some ticks find one, most do not
+        hb = me.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(me)
+        while not stop.is_set():
+            gcs.sendto(hb, ("127.0.0.1", server.ports()[0].udp_port))
+            time.sleep(0.0005)
+    try:
+        server.run(0.5, install_signals=False)          # quiet: nobody sends
+        quiet = list(polls)
+        assert len(quiet) > 10
+        gaps = [b[0] - a[0] for a, b in zip(quiet, quiet[1:], strict=False)]
+        assert min(gaps) >= 0.9 * FREE_RUN_POLL_S, f"two reads {min(gaps) * 1e6:.0f} us apart with nothing arriving"
+        polls.clear()
+        sender = threading.Thread(target=heartbeats, daemon=True)
+        sender.start()
+        server.run(2.0, install_signals=False)
+        stop.set()
+        sender.join(5)
+        found = [(tick, polls[k + 1][1]) for k, (_, tick, hit) in enumerate(polls[:-1]) if hit]
+        assert found, "no read found a heartbeat"
+        assert all(nxt == tick + 1 for tick, nxt in found), "a read that found something was not followed at once"
+        parser = mav.MAVLink(None)
+        while True:                                   # the vehicle answers the GCS that spoke to it
+            msgs = parser.parse_buffer(gcs.recv(65535)) or []
+            if any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == server.sysid(0) for m in msgs):
+                break
+    finally:
+        stop.set()
+        server.close()
+        gcs.close()

@@ -137,3 +137,36 @@ def test_udp_link_through_the_sender_sends_to_its_peers_and_counts_errors():
         link.close()
         rx.close()
         late.close()
+
+
+def test_batches_arrive_whether_the_thread_naps_or_sleeps_when_they_are_handed_over():
+    """Between batches the thread naps, then blocks on the eventfd once idle; a batch handed over in either
+    state, or just as it goes to sleep, is sent at once (no wake-up lost, nothing waits for a later kick)."""
+    import random
+    import time
+
+    rx, tx = _receiver(), _sender_socket()
+    sender = UdpSender(max_links=1)
+    try:
+        link = sender.new_link()
+        sender.batching = True
+        rows, _ = sender.rows([rx.getsockname()])
+        deadline = time.monotonic() + 5.0
+        while not sender.sleeping:                       # idle: it stops napping and blocks
+            assert time.monotonic() < deadline, "the idle thread never went to sleep"
+            time.sleep(0.001)
+        rng = random.Random(3)
+        slept = 0
+        for k in range(300):
+            slept += sender.sleeping
+            want = [b"%d.%d" % (k, j) for j in range(rng.randrange(1, 4))]
+            for data in want:
+                sender.post(link, tx.fileno(), data, rows)
+            sender.kick()
+            assert [rx.recv(100) for _ in want] == want       # arrives without another kick (5 s timeout)
+            time.sleep(rng.choice([0.0, 30e-6, 300e-6, 2e-3, 6e-3]))
+        assert slept > 10                                # some batches were handed to a sleeping thread
+    finally:
+        sender.close()
+        rx.close()
+        tx.close()

@@ -89,6 +89,9 @@ class _Sink:
 
     def flush(self) -> None:
         frames, self.frames = self.frames, []
+        if len(frames) == 1 and len(frames[0]) <= MAX_DATAGRAM:     # the usual round: one packed piece
+            self._deliver(frames[0])
+            return
         if sum(map(len, frames)) <= MAX_DATAGRAM:
             if frames:
                 self._deliver(b"".join(frames))
@@ -404,9 +407,44 @@ class VehicleEndpoint:
             if self._opened:
                 self._batch_end()
 
+    def plain_round(self, snapshot: SwarmSnapshot, row: int) -> list[int] | None:
+        """`begin_update` for the usual round of a swarm's runner, in fewer steps: when nothing is owed but streams
+        (no event, heartbeat, queued message, parameter or mission transfer, signing), the stream kernel slots of
+        those due, for the caller to send with `take_compiled` (straight to the links); None when the whole
+        update is needed (`begin_update` ... `end_update`), nothing done. If a stream due is one the kernel
+        does not pack, it is built here and the round's frames are held until `end_update`, as in a whole one."""
+        now_s = snapshot.time_s
+        if (self.ap.events or self.queued or self.params.pending or self.missions.upload is not None
+                or self.signing.key is not None or now_s + 1e-9 >= self.next_heartbeat_s
+                or not packs_directly(self.m)):
+            return None
+        self.now_s, self.snapshot, self.row, self._view = now_s, snapshot, row, None
+        slots: list[int] = []
+        out = []
+        for msg_id in self.streams.due(now_s, self.look_ahead_s):
+            slot = SLOT_OF.get(msg_id)
+            if slot is None:
+                out += self.telemetry.fields(msg_id, self._view_of(snapshot, row))
+            else:
+                slots.append(slot)
+        if out:
+            self._opened = self._batch_begin()
+            try:
+                send_all(self.m, out)
+            except BaseException:
+                self.end_update()
+                raise
+        return slots
+
+    @property
+    def holding(self) -> bool:
+        """Frames are being held for one datagram (`end_update` sends them)."""
+        return self.sink.batching
+
     def _update(self, snapshot: SwarmSnapshot, row: int) -> list[int]:
         self.now_s, self.snapshot, self.row, self._view = snapshot.time_s, snapshot, row, None
-        self.signing.tick()
+        if self.signing.key is not None:
+            self.signing.tick()
         heartbeat_now = False
         events = self.ap.events
         while events:
@@ -446,7 +484,9 @@ class VehicleEndpoint:
             for msg_id in dict.fromkeys(queued):
                 for msg in self._build(msg_id):
                     self.send(msg)
-        for msg in self.params.next_batch():
-            self.send(msg)
-        for msg in self.missions.tick(self.now_s):
-            self.send(msg)
+        if self.params.pending:
+            for msg in self.params.next_batch():
+                self.send(msg)
+        if self.missions.upload is not None:
+            for msg in self.missions.tick(self.now_s):
+                self.send(msg)

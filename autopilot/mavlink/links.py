@@ -270,6 +270,8 @@ class TcpServerLink:
         return [self.server, *self.clients]
 
     def send(self, frame: bytes) -> None:
+        if not self.clients:
+            return
         for client in list(self.clients):
             buf = self.pending[client]
             if buf:

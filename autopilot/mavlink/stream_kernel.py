@@ -340,7 +340,8 @@ class SwarmEncoder:
         for v, (enc, row, slots, _, _) in enumerate(jobs):
             flat += slots
             starts.append(len(flat))
-            enc.fill_aux(self.aux[v], slots, snap, row)
+            if SYS_STATUS in slots or MISSION_CURRENT in slots:
+                enc.fill_aux(self.aux[v], slots, snap, row)
         t = self.t
         encode_many(self._rows, np.array(flat, dtype=np.int64), np.array(starts, dtype=np.int64), snap.time_s,
                     snap.pos_enu, snap.vel_enu, snap.quat, snap.gyro_flu, snap.accel_flu, snap.ranges_m,

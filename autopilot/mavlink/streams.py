@@ -79,7 +79,7 @@ class StreamScheduler:
     def _schedule(self, msg_id: int, due_s: float) -> None:
         self._unschedule(msg_id)
         self._groups.setdefault((due_s, self.interval_s[msg_id]), []).append(msg_id)
-        self.earliest_s = min(t for t, _ in self._groups)
+        self.earliest_s = min(self._groups)[0]         # keys are (due s, interval s): the earliest due first
 
     def set_rate(self, msg_id: int, rate_hz: float | None, now_s: float = 0.0) -> None:
         """rate None = default, 0 = off; the interval is kept within 1 / MAX_RATE_HZ .. MAX_INTERVAL_S (so it
@@ -88,7 +88,7 @@ class StreamScheduler:
         if rate <= 0:
             self.interval_s.pop(msg_id, None)
             self._unschedule(msg_id)
-            self.earliest_s = min((t for t, _ in self._groups), default=math.inf)
+            self.earliest_s = min(self._groups)[0] if self._groups else math.inf
             return
         self.interval_s[msg_id] = min(1.0 / rate, MAX_INTERVAL_S)
         self._schedule(msg_id, now_s)
@@ -137,5 +137,5 @@ class StreamScheduler:
                 groups[later] += mids
             else:
                 groups[later] = mids
-        self.earliest_s = min(t for t, _ in groups)
+        self.earliest_s = min(groups)[0]
         return out

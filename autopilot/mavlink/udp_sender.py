@@ -6,10 +6,15 @@ datagram and wakes the reader in the sender's system call), and a GCS asking eve
 core. Here the loop only queues them (`post`), and once a tick hands the batch (`kick`) to a thread that makes
 the system calls on the machine's other core.
 
-That thread runs one compiled function which never holds the GIL: it blocks in `read` on an eventfd whose
-counter is the number of datagrams handed over, sends those from a ring the loop fills (one producer, one
-consumer: the loop writes only what the thread has finished with), and counts failed sends per link. So the
-loop never waits for the GIL either. Order is kept: datagrams go out in the order they were posted.
+That thread runs one compiled function which never holds the GIL: it sends from a ring the loop fills (one
+producer, one consumer: the loop writes only what the thread has finished with), in the order posted, and
+counts failed sends per link. So the loop never waits for the GIL either. Between batches the thread naps
+(SPIN_NAP_NS at a time) and looks for more, so a loop that hands over a batch every few hundred microseconds
+(a swarm at speedup 0) only writes a counter: waking a thread blocked on an eventfd cost the loop 10-18 us
+per `eventfd_write` on this project's 2-vCPU VM, more than the batch's own bookkeeping. After SPIN_NAPS naps
+with nothing to send (a millisecond or more: a paced or paused sim) it blocks on the eventfd instead, and the
+loop writes it only when the thread says it sleeps; a fence on each side (store, fence, load: the loop's
+count against the thread's flag) makes sure one of them sees the other, so no batch waits for a wake-up.
 
 Linux only (eventfd; the sockaddr layout). Elsewhere `available()` is False and links send in the loop, as they
 do when no sender is attached.
@@ -26,31 +31,64 @@ import time
 
 import numpy as np
 from numba import njit, types
+from numba.core.extending import intrinsic
 
 _read = types.ExternalFunction("read", types.intp(types.int32, types.voidptr, types.uintp))
+_nanosleep = types.ExternalFunction("nanosleep", types.int32(types.voidptr, types.voidptr))
 _sendto = types.ExternalFunction("sendto", types.intp(types.int32, types.voidptr, types.uintp, types.int32,
                                                       types.voidptr, types.uint32))
 MSG_DONTWAIT = 0x40               # Linux: never block the thread on a full socket buffer (counted as an error)
 SOCKADDR_IN_BYTES = 16
 RING_BYTES = 1 << 21              # datagram bytes handed over and not yet sent, at most (the loop waits beyond)
 RING_ENTRIES = 1 << 15            # datagrams (one per peer) handed over and not yet sent, at most
-# ctrl slots: DONE and CONSUMED are written by the thread only; WAKE is where it reads the eventfd counter
-DONE, CONSUMED, WAKE = 0, 1, 2
+SPIN_NAP_NS = 50_000              # the thread's nap between looks for work while batches keep coming
+SPIN_NAPS = 20                    # naps with nothing to send before it blocks on the eventfd
+# ctrl slots: DONE, CONSUMED and SLEEPING are written by the thread only, POSTED by the loop only; WAKE is where
+# the thread reads the eventfd counter
+DONE, CONSUMED, WAKE, POSTED, SLEEPING = range(5)
 # entry columns
 FD, ADDR, START, LENGTH, LINK = range(5)
 
 
+@intrinsic
+def _fence(typingctx):
+    """A sequentially consistent fence (mfence on x86): neither the compiler nor the CPU moves a load before a
+    store that precedes it (x86 alone would), and loads after it read memory again."""
+    def codegen(context, builder, signature, args):
+        builder.fence("seq_cst")
+        return context.get_dummy_value()
+    return types.void(), codegen
+
+
+@njit(cache=True)
+def _publish(ctrl, posted):
+    """The loop's side: entries up to `posted` are handed over; True if the thread sleeps (write the eventfd)."""
+    ctrl[POSTED] = posted
+    _fence()
+    return ctrl[SLEEPING] != 0
+
+
 @njit(nogil=True, cache=True)
-def _serve(efd, ctrl, entries, data, addrs, errors):      # pragma: no cover - runs in the sender thread
-    """Send posted entries in order until an entry with fd < 0. `ctrl[WAKE:]` passed to `read` also makes the
-    compiler reload ctrl and the ring after each wake (their memory escapes to the call)."""
-    available = 0
+def _serve(efd, ctrl, entries, data, addrs, errors, nap):      # pragma: no cover - runs in the sender thread
+    """Send posted entries in order until an entry with fd < 0; between batches nap (`nap`: a timespec), then
+    sleep on the eventfd once SPIN_NAPS naps found nothing."""
     n_entries, n_bytes = entries.shape[0], data.shape[0]
+    naps = 0
     while True:
-        if available == 0:
-            if _read(efd, ctrl[WAKE:].ctypes.data, 8) != 8:
-                continue                                   # EINTR: read again
-            available += ctrl[WAKE]
+        _fence()
+        if ctrl[DONE] == ctrl[POSTED]:
+            if naps < SPIN_NAPS:
+                naps += 1
+                _nanosleep(nap.ctypes.data, nap[2:].ctypes.data)
+                continue
+            ctrl[SLEEPING] = 1
+            _fence()
+            if ctrl[DONE] == ctrl[POSTED]:       # the loop, after posting, sees the flag and writes the eventfd
+                _read(efd, ctrl[WAKE:].ctypes.data, 8)      # (returns early on EINTR: looked at again)
+            ctrl[SLEEPING] = 0
+            naps = 0
+            continue
+        naps = 0
         e = ctrl[DONE] % n_entries
         fd = entries[e, FD]
         if fd < 0:
@@ -63,7 +101,6 @@ def _serve(efd, ctrl, entries, data, addrs, errors):      # pragma: no cover - r
             errors[entries[e, LINK]] += 1
         ctrl[CONSUMED] = start + length
         ctrl[DONE] += 1
-        available -= 1
 
 
 def available() -> bool:
@@ -82,7 +119,8 @@ class UdpSender:
             raise RuntimeError("UdpSender needs Linux (eventfd)")
         self._lock = threading.Lock()
         self._efd = os.eventfd(0)
-        self._ctrl = np.zeros(3, dtype=np.int64)       # DONE, CONSUMED, WAKE
+        self._ctrl = np.zeros(5, dtype=np.int64)       # DONE, CONSUMED, WAKE, POSTED, SLEEPING
+        self._nap = np.array([0, SPIN_NAP_NS, 0, 0], dtype=np.int64)    # timespec asked, timespec left
         self._entries = np.zeros((ring_entries, 5), dtype=np.int64)
         self._data = np.zeros(ring_bytes, dtype=np.uint8)
         self.max_datagram = ring_bytes // 4
@@ -98,7 +136,8 @@ class UdpSender:
         self.batching = False
         self._thread = threading.Thread(target=_serve, name="udp-sender", daemon=True,
                                         args=(self._efd, self._ctrl, self._entries, self._data, self._addrs,
-                                              self.errors))
+                                              self.errors, self._nap))
+        _publish(np.zeros(5, dtype=np.int64), 0)     # compiled (or loaded from cache) now, not at the first kick
         self._thread.start()
 
     def new_link(self) -> int:
@@ -194,7 +233,13 @@ class UdpSender:
         self._written += nbytes
         self._posted += n
         self._pending_rows, self._pending_data, self._pending_bytes = [], [], 0
-        os.eventfd_write(self._efd, n)
+        if _publish(self._ctrl, self._posted):
+            os.eventfd_write(self._efd, 1)
+
+    @property
+    def sleeping(self) -> bool:
+        """The thread is blocked on the eventfd (idle for SPIN_NAPS naps), not napping between batches."""
+        return bool(self._ctrl[SLEEPING])
 
     def drain(self, timeout_s: float = 5.0) -> bool:
         """Kick, then wait until everything posted is sent (False if that takes longer than timeout_s)."""
