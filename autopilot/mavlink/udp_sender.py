@@ -8,13 +8,14 @@ the system calls on the machine's other core.
 
 That thread runs one compiled function which never holds the GIL: it sends from a ring the loop fills (one
 producer, one consumer: the loop writes only what the thread has finished with), in the order posted, and
-counts failed sends per link. So the loop never waits for the GIL either. Between batches the thread naps
-(SPIN_NAP_NS at a time) and looks for more, so a loop that hands over a batch every few hundred microseconds
-(a swarm at speedup 0) only writes a counter: waking a thread blocked on an eventfd cost the loop 10-18 us
-per `eventfd_write` on this project's 2-vCPU VM, more than the batch's own bookkeeping. After SPIN_NAPS naps
-with nothing to send (a millisecond or more: a paced or paused sim) it blocks on the eventfd instead, and the
-loop writes it only when the thread says it sleeps; a fence on each side (store, fence, load: the loop's
-count against the thread's flag) makes sure one of them sees the other, so no batch waits for a wake-up.
+counts failed sends per link. So the loop never waits for the GIL either. While batches come less than
+NAP_GAP_MAX_NS apart (a swarm at speedup 0 hands one over every few hundred microseconds) the thread naps
+between them, NAP_NS at a time, for up to twice the last gap, so the loop only writes a counter: waking a
+thread blocked on an eventfd cost the loop 10-18 us per `eventfd_write` on this project's 2-vCPU VM, more than
+the batch's own bookkeeping. Otherwise (a paced sim: one batch a tick, 4 ms apart at 1x; paused) it blocks on
+the eventfd, as napping through every gap would cost a tenth of a core, and the loop writes the eventfd only
+when the thread says it sleeps; a fence on each side (store, fence, load: the loop's count against the
+thread's flag) makes sure one of them sees the other, so no batch waits for a wake-up.
 
 Linux only (eventfd; the sockaddr layout). Elsewhere `available()` is False and links send in the loop, as they
 do when no sender is attached.
@@ -35,14 +36,16 @@ from numba.core.extending import intrinsic
 
 _read = types.ExternalFunction("read", types.intp(types.int32, types.voidptr, types.uintp))
 _nanosleep = types.ExternalFunction("nanosleep", types.int32(types.voidptr, types.voidptr))
+_clock_gettime = types.ExternalFunction("clock_gettime", types.int32(types.int32, types.voidptr))
+CLOCK_MONOTONIC = 1
 _sendto = types.ExternalFunction("sendto", types.intp(types.int32, types.voidptr, types.uintp, types.int32,
                                                       types.voidptr, types.uint32))
 MSG_DONTWAIT = 0x40               # Linux: never block the thread on a full socket buffer (counted as an error)
 SOCKADDR_IN_BYTES = 16
 RING_BYTES = 1 << 21              # datagram bytes handed over and not yet sent, at most (the loop waits beyond)
 RING_ENTRIES = 1 << 15            # datagrams (one per peer) handed over and not yet sent, at most
-SPIN_NAP_NS = 50_000              # the thread's nap between looks for work while batches keep coming
-SPIN_NAPS = 20                    # naps with nothing to send before it blocks on the eventfd
+NAP_NS = 50_000                   # the thread's nap between looks for work while batches come close together
+NAP_GAP_MAX_NS = 1_000_000        # batches further apart than this: block on the eventfd between them
 # ctrl slots: DONE, CONSUMED and SLEEPING are written by the thread only, POSTED by the loop only; WAKE is where
 # the thread reads the eventfd counter
 DONE, CONSUMED, WAKE, POSTED, SLEEPING = range(5)
@@ -68,27 +71,42 @@ def _publish(ctrl, posted):
     return ctrl[SLEEPING] != 0
 
 
+@njit(cache=True)
+def _now_ns(ts):
+    _clock_gettime(CLOCK_MONOTONIC, ts.ctypes.data)
+    return ts[0] * 1_000_000_000 + ts[1]
+
+
 @njit(nogil=True, cache=True)
-def _serve(efd, ctrl, entries, data, addrs, errors, nap):      # pragma: no cover - runs in the sender thread
-    """Send posted entries in order until an entry with fd < 0; between batches nap (`nap`: a timespec), then
-    sleep on the eventfd once SPIN_NAPS naps found nothing."""
+def _serve(efd, ctrl, entries, data, addrs, errors, ts):      # pragma: no cover - runs in the sender thread
+    """Send posted entries in order until an entry with fd < 0. Out of work, nap (ts[0:2]: the nap's timespec)
+    for up to twice the gap between the last two batches if that was under NAP_GAP_MAX_NS, else sleep on the
+    eventfd."""
     n_entries, n_bytes = entries.shape[0], data.shape[0]
-    naps = 0
+    clock = ts[4:]
+    last_batch_ns = _now_ns(clock)
+    window_ns = 0                 # how long to nap for the next batch
+    idle_since_ns = -1            # out of work since (-1: working)
     while True:
         _fence()
         if ctrl[DONE] == ctrl[POSTED]:
-            if naps < SPIN_NAPS:
-                naps += 1
-                _nanosleep(nap.ctypes.data, nap[2:].ctypes.data)
+            now = _now_ns(clock)
+            if idle_since_ns < 0:
+                idle_since_ns = now
+            if now - idle_since_ns < window_ns:
+                _nanosleep(ts.ctypes.data, ts[2:].ctypes.data)
                 continue
             ctrl[SLEEPING] = 1
             _fence()
             if ctrl[DONE] == ctrl[POSTED]:       # the loop, after posting, sees the flag and writes the eventfd
                 _read(efd, ctrl[WAKE:].ctypes.data, 8)      # (returns early on EINTR: looked at again)
             ctrl[SLEEPING] = 0
-            naps = 0
             continue
-        naps = 0
+        if idle_since_ns >= 0:                   # a new batch: how far from the last one
+            now = _now_ns(clock)
+            gap_ns = now - last_batch_ns
+            last_batch_ns, idle_since_ns = now, -1
+            window_ns = 2 * gap_ns if gap_ns <= NAP_GAP_MAX_NS else 0
         e = ctrl[DONE] % n_entries
         fd = entries[e, FD]
         if fd < 0:
@@ -120,7 +138,7 @@ class UdpSender:
         self._lock = threading.Lock()
         self._efd = os.eventfd(0)
         self._ctrl = np.zeros(5, dtype=np.int64)       # DONE, CONSUMED, WAKE, POSTED, SLEEPING
-        self._nap = np.array([0, SPIN_NAP_NS, 0, 0], dtype=np.int64)    # timespec asked, timespec left
+        self._ts = np.array([0, NAP_NS, 0, 0, 0, 0], dtype=np.int64)    # the nap, the nap left, the clock
         self._entries = np.zeros((ring_entries, 5), dtype=np.int64)
         self._data = np.zeros(ring_bytes, dtype=np.uint8)
         self.max_datagram = ring_bytes // 4
@@ -136,7 +154,7 @@ class UdpSender:
         self.batching = False
         self._thread = threading.Thread(target=_serve, name="udp-sender", daemon=True,
                                         args=(self._efd, self._ctrl, self._entries, self._data, self._addrs,
-                                              self.errors, self._nap))
+                                              self.errors, self._ts))
         _publish(np.zeros(5, dtype=np.int64), 0)     # compiled (or loaded from cache) now, not at the first kick
         self._thread.start()
 
@@ -238,7 +256,7 @@ class UdpSender:
 
     @property
     def sleeping(self) -> bool:
-        """The thread is blocked on the eventfd (idle for SPIN_NAPS naps), not napping between batches."""
+        """The thread is blocked on the eventfd, not napping between batches."""
         return bool(self._ctrl[SLEEPING])
 
     def drain(self, timeout_s: float = 5.0) -> bool:
