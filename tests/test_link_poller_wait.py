@@ -95,7 +95,9 @@ def test_at_speedup_0_the_loop_reads_every_tick_only_while_something_arrives() -
     """Free-running, the loop reads its sockets at most every FREE_RUN_POLL_S of wall time while they are
     quiet (an empty epoll_wait each tick was a tenth of a small swarm's tick), at the very next tick after a
     read that found something, and what arrives is answered."""
-    import threading
+    import select
+    import subprocess
+    import sys
 
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -114,25 +116,26 @@ def test_at_speedup_0_the_loop_reads_every_tick_only_while_something_arrives() -
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(5.0)
     me = mav.MAVLink(None, srcSystem=255, srcComponent=190)
-    stop = threading.Event()
-
-    def heartbeats() -> None:                         # 2 kHz of wall time: some ticks find one, most do not
-        hb = me.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(me)
-        while not stop.is_set():
-            gcs.sendto(hb, ("127.0.0.1", server.ports()[0].udp_port))
-            time.sleep(0.0005)
+    hb = me.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(me)
+    peer = None
     try:
-        server.run(0.5, install_signals=False)          # quiet: nobody sends
+        server.run(5.0, install_signals=False)          # quiet: nobody sends (1,200 ticks: some ms of wall)
         quiet = list(polls)
         assert len(quiet) > 10
         gaps = [b[0] - a[0] for a, b in zip(quiet, quiet[1:], strict=False)]
         assert min(gaps) >= 0.9 * FREE_RUN_POLL_S, f"two reads {min(gaps) * 1e6:.0f} us apart with nothing arriving"
         polls.clear()
-        sender = threading.Thread(target=heartbeats, daemon=True)
-        sender.start()
-        server.run(2.0, install_signals=False)
-        stop.set()
-        sender.join(5)
+        # another process sends heartbeats at 2 kHz of wall time: some reads find one
+        peer = subprocess.Popen([sys.executable, "-c", (
+            "import socket, time\n"
+            "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
+            f"hb, to = bytes.fromhex('{hb.hex()}'), ('127.0.0.1', {server.ports()[0].udp_port})\n"
+            "while True:\n"
+            "    s.sendto(hb, to)\n"
+            "    time.sleep(0.0005)\n")], stdin=subprocess.DEVNULL)
+        assert select.select([server.udp[0].sock], [], [], 30)[0], "the peer process sent nothing"
+        gcs.sendto(hb, ("127.0.0.1", server.ports()[0].udp_port))      # the vehicle will answer this socket
+        server.run(20.0, install_signals=False)
         found = [(tick, polls[k + 1][1]) for k, (_, tick, hit) in enumerate(polls[:-1]) if hit]
         assert found, "no read found a heartbeat"
         assert all(nxt == tick + 1 for tick, nxt in found), "a read that found something was not followed at once"
@@ -142,6 +145,8 @@ def test_at_speedup_0_the_loop_reads_every_tick_only_while_something_arrives() -
             if any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == server.sysid(0) for m in msgs):
                 break
     finally:
-        stop.set()
+        if peer is not None:
+            peer.kill()
+            peer.wait(10)
         server.close()
         gcs.close()
