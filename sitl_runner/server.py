@@ -38,6 +38,7 @@ from autopilot.mavlink.endpoint import COMPONENT_ID, VehicleEndpoint
 from autopilot.mavlink.links import TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S, TcpServerLink, UdpLink
 from autopilot.mavlink.stream_kernel import SwarmEncoder
 from autopilot.mavlink.stream_kernel import warm as warm_stream_kernel
+from autopilot.mavlink.streams import StreamTable
 from autopilot.mavlink.telemetry import SwarmSnapshot
 from autopilot.mavlink.udp_sender import UdpSender
 from autopilot.mavlink.udp_sender import available as udp_sender_available
@@ -198,9 +199,11 @@ class SwarmServer:
             # stream kernel call, the code hot): half the MAVLink CPU per vehicle of the spread-out schedule. Paced,
             # each vehicle has its own phase and turn, so no tick carries the whole swarm's telemetry.
             self.batch_telemetry = cfg.speedup <= 0
+            self.stream_table = StreamTable(cfg.vehicles)       # every vehicle's stream schedule, a row each
             for i, ap in enumerate(self.swarm.vehicles):
                 ep = VehicleEndpoint(ap, self.sysid(i), origin, boot, cfg.signing_key, self._signing_state_path(i),
-                                     stream_phase=0.0 if self.batch_telemetry else None)
+                                     stream_phase=0.0 if self.batch_telemetry else None,
+                                     stream_table=self.stream_table, stream_row=i)
                 push = [("127.0.0.1", cfg.udp_base + PORT_STRIDE * i)] if cfg.udp_base else []
                 udp = UdpLink(cfg.bind, [*push, *cfg.outs], peer_timeout_s=cfg.udp_peer_timeout_s)
                 udp.on_overflow = lambda n, e=ep: e.count_link_drops("rx_overflow", n)
@@ -230,8 +233,9 @@ class SwarmServer:
         spread_over_ticks(self.swarm)      # the in-process envs do not: their figures stand
         self.stream_encoder = SwarmEncoder(cfg.vehicles, self.swarm.fc.targets)
         self.telemetry_every = max(1, round(cfg.physics_hz / cfg.telemetry_hz))
+        self.look_ahead_s = (self.telemetry_every - 0.5) * self.swarm.world.dt
         for ep in self.endpoints:            # a vehicle's endpoint is updated every telemetry_every ticks
-            ep.look_ahead_s = (self.telemetry_every - 0.5) * self.swarm.world.dt
+            ep.look_ahead_s = self.look_ahead_s
         self.stats = LoopStats()
         self._next_poll_wall = 0.0      # speedup 0: perf_counter time of the next read of the sockets
         self.collisions = 0
@@ -441,6 +445,7 @@ class SwarmServer:
         snapshot = None
         started: list[VehicleEndpoint] = []           # begun: end_update sends what they hold
         sending: list[tuple[VehicleEndpoint, int, list[int]]] = []
+        plain: list[int] = []                         # most rounds: streams only, due from one table call
         try:
             for i in range(first, len(self.endpoints), step):
                 ep = self.endpoints[i]
@@ -449,14 +454,22 @@ class SwarmServer:
                     continue
                 if snapshot is None:
                     snapshot = self._snapshot()
-                slots = ep.plain_round(snapshot, i)     # most rounds: streams only
-                if slots is None:
-                    slots = ep.begin_update(snapshot, i)
-                    started.append(ep)
-                elif ep.holding:
-                    started.append(ep)
+                if ep.streams_only(now_s) and ep.look_ahead_s == self.look_ahead_s:
+                    plain.append(i)
+                    continue
+                slots = ep.begin_update(snapshot, i)
+                started.append(ep)
                 if slots:
                     sending.append((ep, i, slots))
+            if plain:
+                columns, starts = self.stream_table.due_rows(plain, now_s, self.look_ahead_s)
+                for j, i in enumerate(plain):
+                    ep = self.endpoints[i]
+                    slots = ep.plain_round(snapshot, i, columns[starts[j]:starts[j + 1]])
+                    if ep.holding:
+                        started.append(ep)
+                    if slots:
+                        sending.append((ep, i, slots))
             if sending:                        # the state-derived streams of the round: one compiled call
                 jobs = [(ep.encoder, i, slots, ep.m.seq, ep.sysid) for ep, i, slots in sending]
                 packed = self.stream_encoder.encode(jobs, snapshot, COMPONENT_ID)

@@ -26,7 +26,7 @@ from autopilot.mavlink.param_service import ParamService
 from autopilot.mavlink.setpoints import apply_global_int, apply_local_ned
 from autopilot.mavlink.signing import SigningError, SigningKeyError, VehicleSigning, load_signing_key
 from autopilot.mavlink.stream_kernel import SLOT_OF, StreamEncoder
-from autopilot.mavlink.streams import GOLDEN, StreamScheduler
+from autopilot.mavlink.streams import GOLDEN, STREAM_IDS, StreamScheduler, StreamTable
 from autopilot.mavlink.telemetry import SwarmSnapshot, TelemetryBuilder, VehicleView
 from autopilot.modes import VehicleAutopilot
 
@@ -37,6 +37,7 @@ FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS = 1, 2
 MAX_PARSERS = 64                       # per-peer parsers kept (oldest forgotten first)
 MAX_DATAGRAM = 1472                    # bytes of MAVLink frames per UDP datagram (fits an Ethernet MTU)
 DROP_LOG_INTERVAL_S = 1.0              # wall seconds between drop log lines per vehicle
+_SLOT_OF_COLUMN = [SLOT_OF.get(mid, -1) for mid in STREAM_IDS]     # stream table column -> stream kernel slot
 
 __all__ = ["VehicleEndpoint", "SigningError", "SigningKeyError", "load_signing_key"]
 
@@ -120,9 +121,11 @@ class VehicleEndpoint:
 
     def __init__(self, ap: VehicleAutopilot, sysid: int, origin: tuple[float, float, float],
                  boot_unix_s: float | None = None, signing_key: bytes | None = None,
-                 signing_state: str | Path | None = None, stream_phase: float | None = None) -> None:
+                 signing_state: str | Path | None = None, stream_phase: float | None = None,
+                 stream_table: StreamTable | None = None, stream_row: int = 0) -> None:
         """stream_phase: where in the shortest default interval its default streams fall due (None: the golden-ratio
-        phase of its sysid, which spreads a swarm's vehicles over the loop's ticks)."""
+        phase of its sysid, which spreads a swarm's vehicles over the loop's ticks). stream_table: the swarm's
+        schedules, this vehicle's being row `stream_row` (the runner finds a round's due streams in one call)."""
         self.ap, self.sysid, self.origin = ap, sysid, origin
         self.links: list = []
         self.tx_frames = 0
@@ -133,7 +136,8 @@ class VehicleEndpoint:
         self.setpoints_rejected: Counter[str] = Counter()   # well-formed setpoints the autopilot ignored
         self.rx_messages = 0
         self.signing = VehicleSigning(self.m.signing, signing_key, signing_state)
-        self.streams = StreamScheduler(phase=(sysid * GOLDEN) % 1.0 if stream_phase is None else stream_phase)
+        self.streams = StreamScheduler((sysid * GOLDEN) % 1.0 if stream_phase is None else stream_phase,
+                                       stream_table, stream_row)
         self.telemetry = TelemetryBuilder(self.m, ap, *origin, boot_unix_s if boot_unix_s is not None else time.time())
         self.encoder = StreamEncoder(self.telemetry, origin)
         self._opened = False                    # begin_update opened the frame batch (end_update closes it)
@@ -407,24 +411,25 @@ class VehicleEndpoint:
             if self._opened:
                 self._batch_end()
 
-    def plain_round(self, snapshot: SwarmSnapshot, row: int) -> list[int] | None:
-        """`begin_update` for the usual round of a swarm's runner, in fewer steps: when nothing is owed but streams
-        (no event, heartbeat, queued message, parameter or mission transfer, signing), the stream kernel slots of
-        those due, for the caller to send with `take_compiled` (straight to the links); None when the whole
-        update is needed (`begin_update` ... `end_update`), nothing done. If a stream due is one the kernel
-        does not pack, it is built here and the round's frames are held until `end_update`, as in a whole one."""
-        now_s = snapshot.time_s
-        if (self.ap.events or self.queued or self.params.pending or self.missions.upload is not None
-                or self.signing.key is not None or now_s + 1e-9 >= self.next_heartbeat_s
-                or not packs_directly(self.m)):
-            return None
-        self.now_s, self.snapshot, self.row, self._view = now_s, snapshot, row, None
+    def streams_only(self, now_s: float) -> bool:
+        """Is nothing owed at `now_s` but streams (no event, heartbeat, queued message, parameter or mission
+        transfer, signing)? Then `plain_round` does this update in fewer steps."""
+        return not (self.ap.events or self.queued or self.params.pending or self.missions.upload is not None
+                    or self.signing.key is not None or now_s + 1e-9 >= self.next_heartbeat_s
+                    or not packs_directly(self.m))
+
+    def plain_round(self, snapshot: SwarmSnapshot, row: int, due_columns: list[int]) -> list[int]:
+        """`begin_update` for a round that `streams_only` found has nothing but streams, whose due messages the
+        runner took from the stream table (`StreamTable.due_rows`: their columns): the stream kernel slots of
+        those, for the caller to send with `take_compiled` (straight to the links). A due stream the kernel
+        does not pack is built here, and then the round's frames are held until `end_update`, as in a whole one."""
+        self.now_s, self.snapshot, self.row, self._view = snapshot.time_s, snapshot, row, None
         slots: list[int] = []
         out = []
-        for msg_id in self.streams.due(now_s, self.look_ahead_s):
-            slot = SLOT_OF.get(msg_id)
-            if slot is None:
-                out += self.telemetry.fields(msg_id, self._view_of(snapshot, row))
+        for c in due_columns:
+            slot = _SLOT_OF_COLUMN[c]
+            if slot < 0:
+                out += self.telemetry.fields(STREAM_IDS[c], self._view_of(snapshot, row))
             else:
                 slots.append(slot)
         if out:

@@ -3,8 +3,8 @@ or MAV_CMD_SET_MESSAGE_INTERVAL, with non-zero defaults so plain pymavlink scrip
 
 from __future__ import annotations
 
-import math
-
+import numpy as np
+from numba import njit
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 # REQUEST_DATA_STREAM groups, as ArduCopter fills them.
@@ -37,6 +37,9 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mav.MAVLINK_MSG_ID_SCALED_PRESSURE: 0.0,
 }
 STREAMABLE = frozenset(DEFAULT_RATES_HZ) | {mav.MAVLINK_MSG_ID_HEARTBEAT}
+# a StreamTable's columns: every streamable message, in the default order, then HEARTBEAT
+STREAM_IDS: tuple[int, ...] = (*DEFAULT_RATES_HZ, mav.MAVLINK_MSG_ID_HEARTBEAT)
+COLUMN_OF: dict[int, int] = {mid: c for c, mid in enumerate(STREAM_IDS)}
 MAX_RATE_HZ = 100.0
 MAX_INTERVAL_S = 60.0       # longer intervals are capped, as ArduPilot's set_message_interval caps them at 60 s
 
@@ -44,54 +47,109 @@ MAX_INTERVAL_S = 60.0       # longer intervals are capped, as ArduPilot's set_me
 GOLDEN = 0.6180339887498949
 
 
+@njit(cache=True)
+def _due_rows(next_s, interval_s, earliest_s, rows, now_s, ahead_s, out, starts):     # pragma: no cover - compiled
+    """For each row in `rows`: the columns due at now_s (with those due within ahead_s more when any is), each
+    rescheduled one interval on (to now_s + interval if that is past); out[starts[j]:starts[j + 1]] are row j's."""
+    k = 0
+    for j in range(rows.size):
+        r = rows[j]
+        starts[j] = k
+        limit = now_s + 1e-9
+        if limit < earliest_s[r]:
+            continue
+        limit += ahead_s
+        earliest = np.inf
+        for c in range(next_s.shape[1]):
+            t = next_s[r, c]
+            if limit >= t:
+                out[k] = c
+                k += 1
+                interval = interval_s[r, c]
+                nxt = t + interval
+                t = nxt if nxt > now_s else now_s + interval
+                next_s[r, c] = t
+            if t < earliest:
+                earliest = t
+        earliest_s[r] = earliest
+    starts[rows.size] = k
+    return k
+
+
+class StreamTable:
+    """The stream schedules of `n` vehicles in arrays, a row each and a column per STREAM_IDS message: when each is
+    next due (inf: not streamed) and its interval. `due_rows` finds a round's due messages for many vehicles in
+    one compiled call (a vehicle's `StreamScheduler` is its row)."""
+
+    def __init__(self, n: int) -> None:
+        self.next_s = np.full((n, len(STREAM_IDS)), np.inf)
+        self.interval_s = np.zeros((n, len(STREAM_IDS)))
+        self.earliest_s = np.full(n, np.inf)
+        self._out = np.zeros(n * len(STREAM_IDS), dtype=np.int64)
+        self._starts = np.zeros(n + 1, dtype=np.int64)
+        self.due_rows([], 0.0)       # compiled (or loaded from numba's cache) now, not at a vehicle's first look
+
+    def due_rows(self, rows: list[int], now_s: float, ahead_s: float = 0.0) -> tuple[list[int], list[int]]:
+        """StreamScheduler.due for each of `rows` (distinct): (columns, starts), row j's due messages being
+        STREAM_IDS[c] for c in columns[starts[j]:starts[j + 1]], in column order."""
+        k = _due_rows(self.next_s, self.interval_s, self.earliest_s, np.array(rows, dtype=np.int64), now_s, ahead_s,
+                      self._out, self._starts)
+        return self._out[:k].tolist(), self._starts[:len(rows) + 1].tolist()
+
+
 class StreamScheduler:
-    """Which streamed messages are due at a given sim time.
+    """Which streamed messages are due at a given sim time: one vehicle's row of a StreamTable (its own one-row
+    table if none is given).
 
     The default streams of one vehicle start at `phase` (in [0, 1)) of the shortest default interval: as every
     default interval is a multiple of it, a vehicle's default messages of all rates fall due together (one
     update, one datagram: the 1 Hz ones ride along with every fourth 4 Hz batch), while the vehicles of a swarm
-    are spread over the loop's ticks instead of all of them sending in the same tick four times a second.
-    Messages due at the same time with the same interval are kept together, so `due` costs per group, not per
-    message."""
+    are spread over the loop's ticks instead of all of them sending in the same tick four times a second."""
 
-    def __init__(self, phase: float = 0.0) -> None:
-        self.interval_s: dict[int, float] = {}
-        self._groups: dict[tuple[float, float], list[int]] = {}     # (next due s, interval s) -> message ids
-        self.earliest_s = math.inf     # the earliest next due time (inf if none): due() is [] before it
+    def __init__(self, phase: float = 0.0, table: StreamTable | None = None, row: int = 0) -> None:
+        self.table = table if table is not None else StreamTable(1)
+        self.row = row if table is not None else 0
+        self._next = self.table.next_s[self.row]           # views of the row
+        self._interval = self.table.interval_s[self.row]
+        self._next[:] = np.inf
+        self._interval[:] = 0.0
         for mid in DEFAULT_RATES_HZ:
             self.set_rate(mid, None)
-        offset_s = min(self.interval_s.values(), default=0.0) * (phase % 1.0)
-        for mid in list(self.interval_s):
-            self._schedule(mid, offset_s)
+        on = self._interval > 0
+        offset_s = float(self._interval[on].min()) * (phase % 1.0) if on.any() else 0.0
+        self._next[on] = offset_s
+        self._set_earliest()
+
+    @property
+    def earliest_s(self) -> float:
+        """The earliest next due time (inf if nothing is streamed): due() is [] before it."""
+        return float(self.table.earliest_s[self.row])
+
+    @property
+    def interval_s(self) -> dict[int, float]:
+        """The streamed messages' intervals (s), by message id."""
+        return {STREAM_IDS[c]: float(v) for c, v in enumerate(self._interval.tolist()) if v > 0}
+
+    def _set_earliest(self) -> None:
+        self.table.earliest_s[self.row] = self._next.min()
 
     def next_due_s(self, msg_id: int) -> float | None:
         """When `msg_id` is next due (None: not streamed)."""
-        return next((t for (t, _), mids in self._groups.items() if msg_id in mids), None)
-
-    def _unschedule(self, msg_id: int) -> None:
-        for key, mids in self._groups.items():
-            if msg_id in mids:
-                mids.remove(msg_id)
-                if not mids:
-                    del self._groups[key]
-                break
-
-    def _schedule(self, msg_id: int, due_s: float) -> None:
-        self._unschedule(msg_id)
-        self._groups.setdefault((due_s, self.interval_s[msg_id]), []).append(msg_id)
-        self.earliest_s = min(self._groups)[0]         # keys are (due s, interval s): the earliest due first
+        c = COLUMN_OF.get(msg_id)
+        return None if c is None or self._interval[c] <= 0 else float(self._next[c])
 
     def set_rate(self, msg_id: int, rate_hz: float | None, now_s: float = 0.0) -> None:
         """rate None = default, 0 = off; the interval is kept within 1 / MAX_RATE_HZ .. MAX_INTERVAL_S (so it
-        always fits MESSAGE_INTERVAL's int32 microseconds)."""
+        always fits MESSAGE_INTERVAL's int32 microseconds). `msg_id` must be in STREAMABLE."""
+        c = COLUMN_OF.get(msg_id)
+        if c is None:
+            raise ValueError(f"message {msg_id} is not streamable")
         rate = DEFAULT_RATES_HZ.get(msg_id, 0.0) if rate_hz is None else min(rate_hz, MAX_RATE_HZ)
         if rate <= 0:
-            self.interval_s.pop(msg_id, None)
-            self._unschedule(msg_id)
-            self.earliest_s = min(self._groups)[0] if self._groups else math.inf
-            return
-        self.interval_s[msg_id] = min(1.0 / rate, MAX_INTERVAL_S)
-        self._schedule(msg_id, now_s)
+            self._interval[c], self._next[c] = 0.0, np.inf
+        else:
+            self._interval[c], self._next[c] = min(1.0 / rate, MAX_INTERVAL_S), now_s
+        self._set_earliest()
 
     def set_interval_us(self, msg_id: int, interval_us: float, now_s: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: 0 default, -1 off, else the interval."""
@@ -112,30 +170,14 @@ class StreamScheduler:
 
     def interval_us(self, msg_id: int) -> int:
         """For MESSAGE_INTERVAL: -1 off, else microseconds."""
-        interval = self.interval_s.get(msg_id)
-        return -1 if interval is None else int(round(interval * 1e6))
+        c = COLUMN_OF.get(msg_id)
+        return -1 if c is None or self._interval[c] <= 0 else int(round(float(self._interval[c]) * 1e6))
 
     def due(self, now_s: float, ahead_s: float = 0.0) -> list[int]:
         """Message ids to send now; each is rescheduled one interval on (no bursts after a stall). When something is
         due, messages due within `ahead_s` more go with it: the caller's next look comes `ahead_s` later, so each is
         as early as it would otherwise be late, on the same average rate, in one datagram instead of two."""
-        limit = now_s + 1e-9
-        if limit < self.earliest_s:
+        if now_s + 1e-9 < self.table.earliest_s[self.row]:
             return []
-        limit += ahead_s
-        groups = self._groups
-        out: list[int] = []
-        moved = []
-        for key in [k for k in groups if limit >= k[0]]:
-            mids = groups.pop(key)
-            t, interval = key
-            nxt = t + interval
-            moved.append(((nxt if nxt > now_s else now_s + interval, interval), mids))
-            out += mids
-        for later, mids in moved:                 # after: a group is rescheduled once per call
-            if later in groups:
-                groups[later] += mids
-            else:
-                groups[later] = mids
-        self.earliest_s = min(groups)[0]
-        return out
+        columns, _ = self.table.due_rows([self.row], now_s, ahead_s)
+        return [STREAM_IDS[c] for c in columns]
