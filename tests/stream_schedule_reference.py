@@ -6,9 +6,7 @@ from __future__ import annotations
 
 import math
 
-from pymavlink.dialects.v20 import ardupilotmega as mav
-
-from autopilot.mavlink.streams import DEFAULT_RATES_HZ, MAX_INTERVAL_S, MAX_RATE_HZ, STREAM_GROUPS
+from autopilot.mavlink.streams import DEFAULT_RATES_HZ, MAX_INTERVAL_S, MAX_RATE_HZ, StreamScheduler
 
 
 class GroupScheduler:
@@ -60,23 +58,6 @@ class GroupScheduler:
         self.interval_s[msg_id] = min(1.0 / rate, MAX_INTERVAL_S)
         self._schedule(msg_id, now_s)
 
-    def set_interval_us(self, msg_id: int, interval_us: float, now_s: float) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: 0 default, -1 off, else the interval."""
-        if interval_us == 0:
-            self.set_rate(msg_id, None, now_s)
-        elif interval_us < 0:
-            self.set_rate(msg_id, 0.0, now_s)
-        else:
-            self.set_rate(msg_id, 1e6 / interval_us, now_s)
-
-    def set_group(self, stream_id: int, rate_hz: float, start: bool, now_s: float) -> None:
-        """REQUEST_DATA_STREAM: one group (or ALL) at `rate_hz`; stop, or rate 0, switches it off."""
-        groups = STREAM_GROUPS.values() if stream_id == mav.MAV_DATA_STREAM_ALL else \
-            [STREAM_GROUPS.get(stream_id, ())]
-        for group in groups:
-            for mid in group:
-                self.set_rate(mid, rate_hz if start else 0.0, now_s)
-
     def interval_us(self, msg_id: int) -> int:
         """For MESSAGE_INTERVAL: -1 off, else microseconds."""
         interval = self.interval_s.get(msg_id)
@@ -106,3 +87,8 @@ class GroupScheduler:
                 groups[later] = mids
         self.earliest_s = min(groups)[0]
         return out
+
+
+# the requests on top of set_rate (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM) are the same code for both
+GroupScheduler.set_interval_us = StreamScheduler.set_interval_us
+GroupScheduler.set_group = StreamScheduler.set_group
