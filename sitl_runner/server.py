@@ -454,7 +454,7 @@ class SwarmServer:
                     continue
                 if snapshot is None:
                     snapshot = self._snapshot()
-                if ep.streams_only(now_s) and ep.look_ahead_s == self.look_ahead_s:
+                if ep.streams_only(now_s):
                     plain.append(i)
                     continue
                 slots = ep.begin_update(snapshot, i)

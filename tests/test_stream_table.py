@@ -62,11 +62,9 @@ def test_one_call_for_many_rows_equals_one_look_each() -> None:
     rng = np.random.default_rng(11)
     n = 6
     shared, alone = StreamTable(n), StreamTable(n)
-    rows_shared = [StreamScheduler(float(p), shared, r) for r, p in enumerate(rng.random(n))]
-    rows_alone = [StreamScheduler(float(p), alone, r) for r, p in enumerate(rng.random(n))]
-    for r in range(n):                      # same phases in both tables
-        alone.next_s[r], alone.interval_s[r], alone.earliest_s[r] = shared.next_s[r], shared.interval_s[r], \
-            shared.earliest_s[r]
+    phases = rng.random(n).tolist()
+    rows_shared = [StreamScheduler(p, shared, r) for r, p in enumerate(phases)]
+    rows_alone = [StreamScheduler(p, alone, r) for r, p in enumerate(phases)]
     for r in range(0, n, 2):
         rows_shared[r].set_rate(mav.MAVLINK_MSG_ID_ATTITUDE, 50.0, 0.01 * r)
         rows_alone[r].set_rate(mav.MAVLINK_MSG_ID_ATTITUDE, 50.0, 0.01 * r)

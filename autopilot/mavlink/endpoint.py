@@ -37,7 +37,6 @@ FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS = 1, 2
 MAX_PARSERS = 64                       # per-peer parsers kept (oldest forgotten first)
 MAX_DATAGRAM = 1472                    # bytes of MAVLink frames per UDP datagram (fits an Ethernet MTU)
 DROP_LOG_INTERVAL_S = 1.0              # wall seconds between drop log lines per vehicle
-_SLOT_OF_COLUMN = [SLOT_OF.get(mid, -1) for mid in STREAM_IDS]     # stream table column -> stream kernel slot
 
 __all__ = ["VehicleEndpoint", "SigningError", "SigningKeyError", "load_signing_key"]
 
@@ -413,7 +412,8 @@ class VehicleEndpoint:
 
     def streams_only(self, now_s: float) -> bool:
         """Is nothing owed at `now_s` but streams (no event, heartbeat, queued message, parameter or mission
-        transfer, signing)? Then `plain_round` does this update in fewer steps."""
+        transfer, signing)? Then `plain_round` does this update in fewer steps. (`idle`'s conditions, written
+        out there too: it runs for every vehicle at every round.)"""
         return not (self.ap.events or self.queued or self.params.pending or self.missions.upload is not None
                     or self.signing.key is not None or now_s + 1e-9 >= self.next_heartbeat_s
                     or not packs_directly(self.m))
@@ -424,14 +424,8 @@ class VehicleEndpoint:
         those, for the caller to send with `take_compiled` (straight to the links). A due stream the kernel
         does not pack is built here, and then the round's frames are held until `end_update`, as in a whole one."""
         self.now_s, self.snapshot, self.row, self._view = snapshot.time_s, snapshot, row, None
-        slots: list[int] = []
-        out = []
-        for c in due_columns:
-            slot = _SLOT_OF_COLUMN[c]
-            if slot < 0:
-                out += self.telemetry.fields(STREAM_IDS[c], self._view_of(snapshot, row))
-            else:
-                slots.append(slot)
+        out: list = []
+        slots = self._split_streams([STREAM_IDS[c] for c in due_columns], snapshot, row, True, out)
         if out:
             self._opened = self._batch_begin()
             try:
@@ -470,18 +464,24 @@ class VehicleEndpoint:
             self.next_heartbeat_s = phase + math.floor(self.now_s - phase + 1e-9) + 1.0
         if heartbeat_now:
             out.append(self.telemetry.heartbeat_fields())
-        fields = self.telemetry.fields
-        compiled: list[int] = []          # stream kernel slots: the state-derived messages, packed in one call
-        direct = packs_directly(self.m)   # else pymavlink signs them
-        for msg_id in self.streams.due(self.now_s, self.look_ahead_s):
-            slot = SLOT_OF.get(msg_id) if direct else None
-            if slot is None:
-                out += fields(msg_id, self._view_of(snapshot, row))
-            else:
-                compiled.append(slot)
+        compiled = self._split_streams(self.streams.due(self.now_s, self.look_ahead_s), snapshot, row,
+                                       packs_directly(self.m), out)    # not direct: pymavlink signs them
         if out:
             send_all(self.m, out)
         return compiled
+
+    def _split_streams(self, msg_ids: list[int], snapshot: SwarmSnapshot, row: int, direct: bool,
+                       out: list) -> list[int]:
+        """The stream kernel slots of the due `msg_ids` (the state-derived messages, packed in one call); the
+        fields of the others (all of them unless `direct`) are appended to `out`, for send_all."""
+        slots: list[int] = []
+        for msg_id in msg_ids:
+            slot = SLOT_OF.get(msg_id) if direct else None
+            if slot is None:
+                out += self.telemetry.fields(msg_id, self._view_of(snapshot, row))
+            else:
+                slots.append(slot)
+        return slots
 
     def _replies(self) -> None:
         if self.queued:
