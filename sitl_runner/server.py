@@ -602,7 +602,7 @@ class SwarmServer:
         elif period > 0 or now >= self._next_poll_wall or self.poller.found:
             self.poller.start_tick(period)
             self._service_io(0.0)
-            self._next_poll_wall = now + FREE_RUN_POLL_S
+            self._next_poll_wall = time.perf_counter() + FREE_RUN_POLL_S     # from the end of this read
         self.swarm.step()
         self.stats.ticks += 1
         if self.swarm.world.events:
