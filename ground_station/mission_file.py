@@ -25,6 +25,8 @@ from typing import Any
 
 import yaml
 
+from frames.safe_input import YamlLimitError, did_you_mean, file_size_problem, parse_yaml, short_repr
+from frames.safe_input import yaml_error_text as yaml_error_text  # re-exported (was defined here)
 from ground_station.assignment import assign_slots
 from ground_station.missions import MissionFileError, WireItem, load_wpl, read_utf8
 from ground_station.policy_step import (
@@ -59,6 +61,7 @@ STEP_OPTIONS: dict[str, dict[str, tuple[str, bool]]] = {
 }
 NO_MAP_SCENARIOS = ("random",)      # task option values that name no scenario file (swarm_goto's training mix)
 COMMON_OPTIONS = {"vehicles": ("int_list", False), "timeout": ("number", False)}
+MAX_REPORTED_ERRORS = 20      # a mission file's errors are all reported, up to this many
 DEFAULT_TIMEOUT_S = {"wait_ready": 60, "takeoff": 60, "goto": 90, "land": 120, "rtl": 180, "auto_mission": 600,
                      "run_policy": 300}
 
@@ -92,23 +95,14 @@ class MissionFile:
     obstacles: list[dict[str, Any]] = field(default_factory=list)    # the mission scenario's (scene dicts)
 
 
-def yaml_error_text(exc: yaml.YAMLError) -> str:
-    """A PyYAML error on one line: `line L, column C: problem (context)` (its own text spans several lines)."""
-    mark = getattr(exc, "problem_mark", None)
-    problem = getattr(exc, "problem", None)
-    if mark is not None and problem:
-        context = getattr(exc, "context", None)
-        return f"line {mark.line + 1}, column {mark.column + 1}: {problem}" + (f" ({context})" if context else "")
-    return str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
-
-
 def _fail(path: Path, where: str, reason: str) -> MissionFileError:
     return MissionFileError(f"{path}: {where}: {reason}")
 
 
 def _check_value(path: Path, where: str, name: str, kind: str, value: Any) -> Any:
     def bad(expect: str) -> MissionFileError:
-        return _fail(path, where, f"{name}: must be {expect}, got {value!r}")
+        hint = did_you_mean(value, FORMATIONS) if kind == "formation" else ""
+        return _fail(path, where, f"{name}: must be {expect}, got {short_repr(value)}{hint}")
     if kind == "number":
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise bad("a finite number")
@@ -140,7 +134,7 @@ def _check_value(path: Path, where: str, name: str, kind: str, value: Any) -> An
         out = {}
         for k, v in value.items():
             if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= 255:
-                raise _fail(path, where, f"{name}: key {k!r} is not a sysid (1..255)")
+                raise _fail(path, where, f"{name}: key {short_repr(k)} is not a sysid (1..255)")
             out[k] = _check_value(path, where, f"{name}.{k}", "vec3", v)
         return out
     return value
@@ -156,12 +150,8 @@ def _check_sysids(path: Path, where: str, name: str, given: dict[int, Any], vehi
             raise _fail(path, where, f"{name}: sysid {sysid} is not one of the step's vehicles {sorted(vehicles)}")
 
 
-def _step_lines(text: str) -> list[int]:
+def _step_lines(root: yaml.Node | None) -> list[int]:
     """1-based line numbers of each entry of the top-level `steps` list."""
-    try:
-        root = yaml.compose(text)
-    except yaml.YAMLError:
-        return []
     if not isinstance(root, yaml.MappingNode):
         return []
     for key, value in root.value:
@@ -170,114 +160,198 @@ def _step_lines(text: str) -> list[int]:
     return []
 
 
+class _Errors:
+    """The errors of one mission file, collected so that all of them (up to `MAX_REPORTED_ERRORS`) are reported
+    at once: the first on the message's first line, each further one on a line of its own."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.items: list[str] = []
+
+    def add(self, where: str, reason: str) -> None:
+        self.items.append(str(_fail(self.path, where, reason)))
+
+    def add_error(self, exc: MissionFileError) -> None:
+        self.items.append(str(exc))
+
+    @property
+    def full(self) -> bool:
+        return len(self.items) > MAX_REPORTED_ERRORS
+
+    def raise_if_any(self) -> None:
+        if not self.items:
+            return
+        shown = self.items[:MAX_REPORTED_ERRORS]
+        lines = [shown[0]] + [f"  {line}" for line in shown[1:]]
+        if len(self.items) > MAX_REPORTED_ERRORS:
+            lines.append(f"  (stopped after {MAX_REPORTED_ERRORS} errors)")
+        elif len(shown) > 1:
+            lines.append(f"  ({len(shown)} errors)")
+        exc = MissionFileError("\n".join(lines))
+        exc.errors = shown        # type: ignore[attr-defined]
+        raise exc
+
+
 def load_mission_file(path: str | Path, scenario_loader: ScenarioLoader | None = None) -> MissionFile:
     """Parse and validate a mission YAML file (and every WPL file, checkpoint and scenario it names) before
     anything flies. `scenario_loader` reads a scenario's obstacles (`swarm fly` passes one built on sitl.scenario);
-    without one, a scenario a step needs is refused."""
+    without one, a scenario a step needs is refused. Every error is reported (up to `MAX_REPORTED_ERRORS`), each
+    naming the file, the field or step and the reason, with a "did you mean" for a misspelt name."""
     path = Path(path)
     if not path.is_file():
         raise MissionFileError(f"{path}: file not found")
+    too_big = file_size_problem(path.stat().st_size)
+    if too_big:
+        raise MissionFileError(f"{path}: {too_big}")
     text = read_utf8(path)
     try:
-        data = yaml.safe_load(text)
+        data, root = parse_yaml(text)
+    except YamlLimitError as exc:
+        raise MissionFileError(f"{path}: refused: {yaml_error_text(exc)}") from None
     except yaml.YAMLError as exc:
         raise MissionFileError(f"{path}: not valid YAML: {yaml_error_text(exc)}") from None
     if not isinstance(data, dict):
         raise MissionFileError(f"{path}: top level must be a mapping")
+    errors = _Errors(path)
     allowed = {"name", "vehicles", "urls", "udp_base", "on_failure", "steps", "scenario", "log"}
     for key in data:
         if key not in allowed:
-            raise _fail(path, str(key), f"unknown field (allowed: {', '.join(sorted(allowed))})")
-    urls: dict[int, str]
+            errors.add(key if isinstance(key, str) else short_repr(key),
+                       f"unknown field{did_you_mean(key, allowed)} (allowed: {', '.join(sorted(allowed))})")
+    urls: dict[int, str] | None        # None: the vehicles are in error, so no sysid can be checked against them
+    try:
+        urls = _mission_urls(path, data)
+    except MissionFileError as exc:
+        errors.add_error(exc)
+        urls = None
+    scenario = data.get("scenario")
+    if scenario is not None and (not isinstance(scenario, str) or not scenario):
+        errors.add("scenario", f"must be a scenario name or YAML file, got {short_repr(scenario)}")
+        scenario = None
+    on_failure = data.get("on_failure", "abort_all")
+    if on_failure not in FAILURE_POLICIES:
+        errors.add("on_failure", f"must be one of {', '.join(FAILURE_POLICIES)}, got {short_repr(on_failure)}"
+                   f"{did_you_mean(on_failure, FAILURE_POLICIES)}")
+        on_failure = "abort_all"
+    scene: list[dict[str, Any]] = []
+    if scenario is not None and scenario_loader is not None:
+        scenario = resolve_scenario(scenario, path.parent)
+        try:
+            scene = scenario_loader(scenario)
+        except ValueError as exc:
+            errors.add("scenario", str(exc))
+    log = data.get("log")
+    if log is not None and (not isinstance(log, str) or not log):
+        errors.add("log", f"must be a file name, got {short_repr(log)}")
+        log = None
+    raw_steps = data.get("steps")
+    if not isinstance(raw_steps, list) or not raw_steps:
+        errors.add("steps", "must be a non-empty list")
+        raw_steps = []
+    lines = _step_lines(root)
+    name = data.get("name", path.stem)
+    mission = MissionFile(path, name if isinstance(name, str) else short_repr(name), urls or {}, on_failure,
+                          scenario=scenario, log=log, obstacles=scene)
+    for i, raw in enumerate(raw_steps):
+        if errors.full:
+            break
+        line = lines[i] if i < len(lines) else 0
+        try:
+            step = _load_step(path, i, line, raw, urls, mission.scenario, scenario_loader, errors)
+        except MissionFileError as exc:
+            errors.add_error(exc)
+            continue
+        if step is not None:
+            mission.steps.append(step)
+    errors.raise_if_any()
+    return mission
+
+
+def _mission_urls(path: Path, data: dict[Any, Any]) -> dict[int, str]:
+    """The sysid -> MAVLink URL map of a mission's `urls`, or of its `vehicles` and `udp_base`."""
     if "urls" in data:
         raw = data["urls"]
         if not isinstance(raw, dict) or not raw:
             raise _fail(path, "urls", "must be a mapping of sysid: URL")
         urls = {}
         for k, v in raw.items():
-            if not isinstance(k, int) or not isinstance(v, str) or v.split(":")[0] not in ("udpin", "udpout", "tcp"):
-                raise _fail(path, f"urls.{k}", f"must map a sysid to udpin:/udpout:/tcp: URL, got {v!r}")
+            if (isinstance(k, bool) or not isinstance(k, int) or not isinstance(v, str)
+                    or v.split(":")[0] not in ("udpin", "udpout", "tcp")):
+                raise _fail(path, f"urls.{short_repr(k)}", f"must map a sysid to udpin:/udpout:/tcp: URL, "
+                            f"got {short_repr(v)}")
             urls[k] = v
-    else:
-        n = data.get("vehicles", 1)
-        if not isinstance(n, int) or not 1 <= n <= 128:       # what one `swarm sim` serves (sitl.world.MAX_VEHICLES)
-            raise _fail(path, "vehicles", f"must be an integer 1..128, got {n!r}")
-        base = data.get("udp_base", 14550)
-        if not isinstance(base, int) or not 1024 <= base <= 65000:
-            raise _fail(path, "udp_base", f"must be a port number, got {base!r}")
-        urls = {i + 1: f"udpin:127.0.0.1:{base + 10 * i}" for i in range(n)}
-    scenario = data.get("scenario")
-    if scenario is not None and (not isinstance(scenario, str) or not scenario):
-        raise _fail(path, "scenario", f"must be a scenario name or YAML file, got {scenario!r}")
-    on_failure = data.get("on_failure", "abort_all")
-    if on_failure not in FAILURE_POLICIES:
-        raise _fail(path, "on_failure", f"must be one of {', '.join(FAILURE_POLICIES)}, got {on_failure!r}")
-    if scenario is not None and scenario_loader is not None:
-        scenario = resolve_scenario(scenario, path.parent)
+        return urls
+    n = data.get("vehicles", 1)
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 128:  # one `swarm sim` (sitl MAX_VEHICLES)
+        raise _fail(path, "vehicles", f"must be an integer 1..128, got {short_repr(n)}")
+    base = data.get("udp_base", 14550)
+    if isinstance(base, bool) or not isinstance(base, int) or not 1024 <= base <= 65000:
+        raise _fail(path, "udp_base", f"must be a port number, got {short_repr(base)}")
+    return {i + 1: f"udpin:127.0.0.1:{base + 10 * i}" for i in range(n)}
+
+
+def _load_step(path: Path, i: int, line: int, raw: Any, urls: dict[int, str] | None, mission_scenario: str | None,
+               scenario_loader: ScenarioLoader | None, errors: _Errors) -> Step | None:
+    """Step `i` of a mission, checked: each bad option is added to `errors` (and None returned); a step that
+    cannot be read at all, or fails a check that needs all its options, raises MissionFileError."""
+    where = f"step {i + 1} (line {line})"
+    if isinstance(raw, str):
+        raw = {raw: {}}
+    if not isinstance(raw, dict) or len(raw) != 1:
+        raise _fail(path, where, "must be a mapping with exactly one step type, e.g. `- takeoff: {alt: 2}`")
+    kind, opts = next(iter(raw.items()))
+    if kind not in STEP_OPTIONS:
+        raise _fail(path, where, f"unknown step {short_repr(kind)}{did_you_mean(kind, STEP_OPTIONS)} "
+                    f"(valid: {', '.join(STEP_OPTIONS)})")
+    where = f"step {i + 1} ({kind}, line {line})"
+    opts = opts or {}
+    if not isinstance(opts, dict):
+        raise _fail(path, where, f"options must be a mapping, got {short_repr(opts)}")
+    spec = {**STEP_OPTIONS[kind], **COMMON_OPTIONS}
+    checked: dict[str, Any] = {}
+    before = len(errors.items)
+    for name, value in opts.items():
+        if name not in spec:
+            shown = name if isinstance(name, str) else short_repr(name)
+            errors.add(where, f"{shown}: unknown option{did_you_mean(name, spec)} (valid: {', '.join(spec)})")
+            continue
         try:
-            scene = scenario_loader(scenario)
-        except ValueError as exc:
-            raise _fail(path, "scenario", str(exc)) from None
-    raw_steps = data.get("steps")
-    if not isinstance(raw_steps, list) or not raw_steps:
-        raise _fail(path, "steps", "must be a non-empty list")
-    lines = _step_lines(text)
-    mission = MissionFile(path, str(data.get("name", path.stem)), urls, on_failure,
-                          scenario=scenario, log=data.get("log"))
-    if scenario is not None and scenario_loader is not None:
-        mission.obstacles = scene
-    for i, raw in enumerate(raw_steps):
-        line = lines[i] if i < len(lines) else 0
-        where = f"step {i + 1} (line {line})"
-        if isinstance(raw, str):
-            raw = {raw: {}}
-        if not isinstance(raw, dict) or len(raw) != 1:
-            raise _fail(path, where, "must be a mapping with exactly one step type, e.g. `- takeoff: {alt: 2}`")
-        kind, opts = next(iter(raw.items()))
-        if kind not in STEP_OPTIONS:
-            raise _fail(path, where, f"unknown step {kind!r} (valid: {', '.join(STEP_OPTIONS)})")
-        where = f"step {i + 1} ({kind}, line {line})"
-        opts = opts or {}
-        if not isinstance(opts, dict):
-            raise _fail(path, where, f"options must be a mapping, got {opts!r}")
-        spec = {**STEP_OPTIONS[kind], **COMMON_OPTIONS}
-        checked: dict[str, Any] = {}
-        for name, value in opts.items():
-            if name not in spec:
-                raise _fail(path, where, f"{name}: unknown option (valid: {', '.join(spec)})")
             checked[name] = _check_value(path, where, name, spec[name][0], value)
-        for name, (_, required) in spec.items():
-            if required and name not in checked:
-                raise _fail(path, where, f"{name}: required option is missing")
-        vehicles = checked.pop("vehicles", None)
-        for sysid in vehicles or []:
-            if sysid not in urls:
-                raise _fail(path, where, f"vehicles: sysid {sysid} is not one of the mission's {sorted(urls)}")
-        step = Step(kind, checked, vehicles, checked.pop("timeout", DEFAULT_TIMEOUT_S.get(kind, 30.0)), i, line)
-        if kind == "takeoff" and not 0 < checked["alt"] <= 100:
-            raise _fail(path, where, f"alt: must be in (0, 100] m, got {checked['alt']}")
-        if kind == "goto" and checked.get("spacing", 1.0) <= 0:
-            raise _fail(path, where, f"spacing: must be > 0, got {checked['spacing']:g}")
-        if kind == "goto" and "formation" not in checked and "positions" not in checked:
-            raise _fail(path, where, "needs `formation` or `positions`")
-        if kind == "goto" and "positions" in checked:
-            _check_sysids(path, where, "positions", checked["positions"], vehicles, urls)
-            missing = sorted(set(vehicles or ()) - set(checked["positions"]))
-            if missing:
-                raise _fail(path, where, f"positions: no position for vehicles {missing}")
-        if kind in ("velocity", "hold") and checked.get("duration", checked.get("seconds", 1)) <= 0:
-            raise _fail(path, where, "duration must be > 0")
-        if kind == "run_policy":
-            _check_run_policy(path, where, step, urls, mission.scenario, scenario_loader)
-        if kind == "auto_mission":
-            wpl_path = (path.parent / checked["file"]) if not Path(checked["file"]).is_absolute() else \
-                Path(checked["file"])
-            try:
-                step.wpl = load_wpl(wpl_path)
-            except MissionFileError as exc:
-                raise _fail(path, where, f"file: {exc}") from None
-        mission.steps.append(step)
-    return mission
+        except MissionFileError as exc:
+            errors.add_error(exc)
+    for name, (_, required) in spec.items():
+        if required and name not in checked and name not in opts:
+            errors.add(where, f"{name}: required option is missing")
+    if len(errors.items) > before:
+        return None
+    vehicles = checked.pop("vehicles", None)
+    for sysid in vehicles or []:
+        if urls is not None and sysid not in urls:
+            raise _fail(path, where, f"vehicles: sysid {sysid} is not one of the mission's {sorted(urls)}")
+    step = Step(kind, checked, vehicles, checked.pop("timeout", DEFAULT_TIMEOUT_S.get(kind, 30.0)), i, line)
+    if kind == "takeoff" and not 0 < checked["alt"] <= 100:
+        raise _fail(path, where, f"alt: must be in (0, 100] m, got {checked['alt']}")
+    if kind == "goto" and checked.get("spacing", 1.0) <= 0:
+        raise _fail(path, where, f"spacing: must be > 0, got {checked['spacing']:g}")
+    if kind == "goto" and "formation" not in checked and "positions" not in checked:
+        raise _fail(path, where, "needs `formation` or `positions`")
+    if kind == "goto" and "positions" in checked and urls is not None:
+        _check_sysids(path, where, "positions", checked["positions"], vehicles, urls)
+        missing = sorted(set(vehicles or ()) - set(checked["positions"]))
+        if missing:
+            raise _fail(path, where, f"positions: no position for vehicles {missing}")
+    if kind in ("velocity", "hold") and checked.get("duration", checked.get("seconds", 1)) <= 0:
+        raise _fail(path, where, "duration must be > 0")
+    if kind == "run_policy" and urls is not None:
+        _check_run_policy(path, where, step, urls, mission_scenario, scenario_loader)
+    if kind == "auto_mission":
+        wpl_path = (path.parent / checked["file"]) if not Path(checked["file"]).is_absolute() else \
+            Path(checked["file"])
+        try:
+            step.wpl = load_wpl(wpl_path)
+        except MissionFileError as exc:
+            raise _fail(path, where, f"file: {exc}") from None
+    return step
 
 
 def _check_run_policy(path: Path, where: str, step: Step, urls: dict[int, str], mission_scenario: str | None,

@@ -21,12 +21,14 @@ mission's `scenario`, else the policy's own task option `scenario`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from frames.safe_input import did_you_mean, short_repr
 from ground_station.assignment import assign_slots
 from ground_station.missions import MissionFileError, load_wpl
 
@@ -53,20 +55,21 @@ def _is_sysid(k: Any) -> bool:
 
 def _vec3(name: str, value: Any) -> list[float]:
     if not isinstance(value, list) or len(value) != 3 or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value):
-        raise StepError(f"{name}: must be a list of 3 finite numbers, got {value!r}")
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+        raise StepError(f"{name}: must be a list of 3 finite numbers, got {short_repr(value)}")
     return [float(v) for v in value]
 
 
 def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        raise StepError(f"{name}: must be a finite number, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise StepError(f"{name}: must be a finite number, got {short_repr(value)}")
     return float(value)
 
 
 def _formation(name: str, value: Any) -> str:
     if value not in POLICY_FORMATIONS:
-        raise StepError(f"{name}: must be one of {', '.join(POLICY_FORMATIONS)}, got {value!r}")
+        raise StepError(f"{name}: must be one of {', '.join(POLICY_FORMATIONS)}, got {short_repr(value)}"
+                        f"{did_you_mean(value, POLICY_FORMATIONS)}")
     return value
 
 
@@ -81,11 +84,11 @@ def _spacing(name: str, value: Any, min_separation_m: float) -> float:
 
 def _sysid_map(name: str, value: Any, allowed: list[int], whose: str) -> dict[int, list[float]]:
     if not isinstance(value, dict) or not value:
-        raise StepError(f"{name}: must be a mapping of sysid: [x, y, z], got {value!r}")
+        raise StepError(f"{name}: must be a mapping of sysid: [x, y, z], got {short_repr(value)}")
     out = {}
     for k, v in value.items():
         if not _is_sysid(k):
-            raise StepError(f"{name}: key {k!r} is not a sysid (1..255)")
+            raise StepError(f"{name}: key {short_repr(k)} is not a sysid (1..255)")
         if k not in allowed:
             raise StepError(f"{name}: sysid {k} is not one of {whose} {sorted(allowed)}")
         out[k] = _vec3(f"{name}.{k}", v)
@@ -103,7 +106,7 @@ def check_goals(goals: Any, step_vehicles: list[int], mission_vehicles: list[int
         return goals
     if not isinstance(goals, dict) or not goals:
         raise StepError(f"goals: must be 'swap', a mapping sysid: [x, y, z] or {{formation: ..., spacing: ..., "
-                        f"center: [x, y, z]}}, got {goals!r}")
+                        f"center: [x, y, z]}}, got {short_repr(goals)}")
     if "formation" in goals or any(isinstance(k, str) for k in goals):
         unknown = sorted(str(k) for k in goals if k not in GOAL_FORMATION_KEYS)
         if unknown:
@@ -124,7 +127,8 @@ def check_follow(follow: Any, step_vehicles: list[int], mission_vehicles: list[i
                  max_speed_m_s: float, base_dir: Path) -> tuple[dict[str, Any], list | None]:
     """`follow` of a run_policy step, checked; returns it and the leader's WPL mission items (or None)."""
     if not isinstance(follow, dict):
-        raise StepError(f"follow: must be a mapping {{leader: SYSID, offset: [x, y, z], path: [...]}}, got {follow!r}")
+        raise StepError("follow: must be a mapping {leader: SYSID, offset: [x, y, z], path: [...]}, "
+                        f"got {short_repr(follow)}")
     unknown = sorted(str(k) for k in follow if k not in FOLLOW_KEYS)
     if unknown:
         raise StepError(f"follow: unknown key {unknown[0]!r} (valid: {', '.join(sorted(FOLLOW_KEYS))})")
@@ -132,7 +136,7 @@ def check_follow(follow: Any, step_vehicles: list[int], mission_vehicles: list[i
         raise StepError("follow: leader: required (the sysid of the vehicle to follow)")
     leader = follow["leader"]
     if not _is_sysid(leader):
-        raise StepError(f"follow.leader: must be a sysid (1..255), got {leader!r}")
+        raise StepError(f"follow.leader: must be a sysid (1..255), got {short_repr(leader)}")
     if leader not in mission_vehicles:
         raise StepError(f"follow.leader: sysid {leader} is not one of the mission's {sorted(mission_vehicles)}")
     if leader not in step_vehicles:
@@ -143,7 +147,7 @@ def check_follow(follow: Any, step_vehicles: list[int], mission_vehicles: list[i
     out: dict[str, Any] = {"leader": leader, "followers": followers}
     frame = follow.get("offset_frame", "world")
     if frame not in OFFSET_FRAMES:
-        raise StepError(f"follow.offset_frame: must be one of {', '.join(OFFSET_FRAMES)}, got {frame!r}")
+        raise StepError(f"follow.offset_frame: must be one of {', '.join(OFFSET_FRAMES)}, got {short_repr(frame)}")
     out["offset_frame"] = frame
     if "offsets" in follow:
         if "offset" in follow or "formation" in follow or "spacing" in follow:
@@ -168,7 +172,7 @@ def check_follow(follow: Any, step_vehicles: list[int], mission_vehicles: list[i
     if "path" in follow:
         path = follow["path"]
         if not isinstance(path, list) or not path:
-            raise StepError(f"follow.path: must be a non-empty list of [x, y, z], got {path!r}")
+            raise StepError(f"follow.path: must be a non-empty list of [x, y, z], got {short_repr(path)}")
         out["path"] = [_vec3(f"follow.path[{i}]", p) for i, p in enumerate(path)]
         speed = _number("follow.speed", follow.get("speed", DEFAULT_LEADER_SPEED_M_S))
         if not 0 < speed <= max_speed_m_s:
@@ -180,7 +184,7 @@ def check_follow(follow: Any, step_vehicles: list[int], mission_vehicles: list[i
             raise StepError("follow.speed: only with `path` (a WPL mission flies at its own WPNAV_SPEED)")
         file = follow["mission"]
         if not isinstance(file, str) or not file:
-            raise StepError(f"follow.mission: must be a WPL file name, got {file!r}")
+            raise StepError(f"follow.mission: must be a WPL file name, got {short_repr(file)}")
         wpl_path = Path(file) if Path(file).is_absolute() else base_dir / file
         try:
             wpl = load_wpl(wpl_path)

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from frames.safe_input import short_repr
 from sitl.validation import ConfigError, Fields, load_yaml_mapping
 
 SCENARIOS_DIR = Path(__file__).parent / "scenarios"
@@ -109,18 +110,23 @@ def load_scenario(name_or_path: str | Path = "empty") -> Scenario:
     f = Fields(path, load_yaml_mapping(path))
     f.reject_unknown(SCENARIO_FIELDS)
     arena = f.mapping("arena")
+    arena.reject_unknown({"min", "max"})
     lo, hi = arena.vector("min", 3, [-10.0, -10.0, 0.0]), arena.vector("max", 3, [10.0, 10.0, 10.0])
     for axis in range(3):
         if hi[axis] <= lo[axis]:
             raise arena.fail("max", f"must exceed arena.min on every axis, got min {lo} max {hi}")
     home_f = f.mapping("home")
+    home_f.reject_unknown({"lat", "lon", "alt_m"})
     home = Home(home_f.number("lat", 47.397742, -90, 90), home_f.number("lon", 8.545594, -180, 180),
                 home_f.number("alt_m", 488.0, -500, 9000))
     obstacles = tuple(_obstacle(o) for o in f.items("obstacles"))
     start = f.mapping("start")
     start.reject_unknown({"poses", "spacing_m"})
     poses = []
-    for i, pose in enumerate(start.data.get("poses") or []):
+    raw_poses = start.data.get("poses") or []
+    if not isinstance(raw_poses, list):
+        raise start.fail("poses", f"must be a list of [x, y, z, yaw_deg], got {short_repr(raw_poses)}")
+    for i, pose in enumerate(raw_poses):
         entry = Fields(path, {"pose": pose}, f"start.poses[{i}].")
         x, y, z, yaw_deg = entry.vector("pose", 4)
         poses.append((x, y, z, math.radians(yaw_deg)))

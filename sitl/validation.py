@@ -8,6 +8,9 @@ from typing import Any
 
 import yaml
 
+from frames.safe_input import did_you_mean, file_size_problem, parse_yaml, short_repr
+from frames.safe_input import yaml_error_text as yaml_error_text  # re-exported (was defined here)
+
 
 class ConfigError(ValueError):
     """A data file (vehicle model, scenario, parameters) is invalid: names file, field and reason."""
@@ -19,20 +22,13 @@ class ConfigError(ValueError):
         super().__init__(f"{path}: {field}: {reason}")
 
 
-def yaml_error_text(exc: yaml.YAMLError) -> str:
-    """A PyYAML error on one line: `line L, column C: problem (context)` (its own text spans several lines)."""
-    mark = getattr(exc, "problem_mark", None)
-    problem = getattr(exc, "problem", None)
-    if mark is not None and problem:
-        context = getattr(exc, "context", None)
-        return f"line {mark.line + 1}, column {mark.column + 1}: {problem}" + (f" ({context})" if context else "")
-    return str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
-
-
 def load_yaml_mapping(path: Path) -> dict[str, Any]:
     """Read a YAML file that must hold a mapping at the top level."""
     if not path.is_file():
         raise ConfigError(path, "<file>", "file not found")
+    too_big = file_size_problem(path.stat().st_size)
+    if too_big:
+        raise ConfigError(path, "<file>", too_big)
     raw = path.read_bytes()
     try:
         text = raw.decode("utf-8")
@@ -40,7 +36,7 @@ def load_yaml_mapping(path: Path) -> dict[str, Any]:
         line = raw[:exc.start].count(b"\n") + 1
         raise ConfigError(path, "<file>", f"not UTF-8 text (line {line}, byte 0x{raw[exc.start]:02x})") from None
     try:
-        data = yaml.safe_load(text)
+        data, _ = parse_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError(path, "<file>", f"not valid YAML ({yaml_error_text(exc)})") from None
     if not isinstance(data, dict):
@@ -68,16 +64,16 @@ class Fields:
             return float(default)
         value = self.data[key]
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, f"must be a number, got {value!r}")
+            raise self.fail(key, f"must be a number, got {short_repr(value)}")
         value = float(value)
         if not math.isfinite(value):
-            raise self.fail(key, f"must be finite, got {value!r}")
+            raise self.fail(key, f"must be finite, got {short_repr(value)}")
         if positive and value <= 0:
-            raise self.fail(key, f"must be > 0, got {value!r}")
+            raise self.fail(key, f"must be > 0, got {short_repr(value)}")
         if lo is not None and value < lo:
-            raise self.fail(key, f"must be >= {lo}, got {value!r}")
+            raise self.fail(key, f"must be >= {lo}, got {short_repr(value)}")
         if hi is not None and value > hi:
-            raise self.fail(key, f"must be <= {hi}, got {value!r}")
+            raise self.fail(key, f"must be <= {hi}, got {short_repr(value)}")
         return value
 
     def vector(self, key: str, length: int, default: list[float] | None = None) -> list[float]:
@@ -87,11 +83,11 @@ class Fields:
             return list(default)
         value = self.data[key]
         if not isinstance(value, (list, tuple)) or len(value) != length:
-            raise self.fail(key, f"must be a list of {length} numbers, got {value!r}")
+            raise self.fail(key, f"must be a list of {length} numbers, got {short_repr(value)}")
         out = []
         for item in value:
             if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
-                raise self.fail(key, f"must be a list of {length} finite numbers, got {value!r}")
+                raise self.fail(key, f"must be a list of {length} finite numbers, got {short_repr(value)}")
             out.append(float(item))
         return out
 
@@ -102,9 +98,10 @@ class Fields:
             return default
         value = self.data[key]
         if not isinstance(value, str) or not value:
-            raise self.fail(key, f"must be a non-empty string, got {value!r}")
+            raise self.fail(key, f"must be a non-empty string, got {short_repr(value)}")
         if choices is not None and value not in choices:
-            raise self.fail(key, f"must be one of {', '.join(choices)}; got {value!r}")
+            raise self.fail(key, f"must be one of {', '.join(choices)}; got {short_repr(value)}"
+                                f"{did_you_mean(value, choices)}")
         return value
 
     def mapping(self, key: str, required: bool = False) -> Fields:
@@ -114,7 +111,7 @@ class Fields:
             return Fields(self.path, {}, f"{self.name(key)}.")
         value = self.data[key]
         if not isinstance(value, dict):
-            raise self.fail(key, f"must be a mapping, got {value!r}")
+            raise self.fail(key, f"must be a mapping, got {short_repr(value)}")
         return Fields(self.path, value, f"{self.name(key)}.")
 
     def items(self, key: str) -> list[Fields]:
@@ -122,15 +119,16 @@ class Fields:
         if value is None:
             return []
         if not isinstance(value, list):
-            raise self.fail(key, f"must be a list, got {value!r}")
+            raise self.fail(key, f"must be a list, got {short_repr(value)}")
         out = []
         for i, item in enumerate(value):
             if not isinstance(item, dict):
-                raise ConfigError(self.path, f"{self.name(key)}[{i}]", f"must be a mapping, got {item!r}")
+                raise ConfigError(self.path, f"{self.name(key)}[{i}]", f"must be a mapping, got {short_repr(item)}")
             out.append(Fields(self.path, item, f"{self.name(key)}[{i}]."))
         return out
 
     def reject_unknown(self, allowed: set[str]) -> None:
         for key in self.data:
             if key not in allowed:
-                raise self.fail(str(key), f"unknown field (allowed: {', '.join(sorted(allowed))})")
+                raise self.fail(short_repr(key) if not isinstance(key, str) else key,
+                                f"unknown field{did_you_mean(key, allowed)} (allowed: {', '.join(sorted(allowed))})")

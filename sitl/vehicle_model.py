@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from frames.safe_input import short_repr
 from sitl.validation import ConfigError, Fields, load_yaml_mapping
 
 MODELS_DIR = Path(__file__).parent / "models"
@@ -122,7 +123,7 @@ def load_vehicle_model(name_or_path: str | Path = "crazyflie2x") -> VehicleModel
     defaults = {}
     for key, value in defaults_raw.items():
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(path, f"autopilot_defaults.{key}", f"must be a finite number, got {value!r}")
+            raise ConfigError(path, f"autopilot_defaults.{key}", f"must be a finite number, got {short_repr(value)}")
         defaults[str(key)] = float(value)
     model = VehicleModel(
         name=f.string("name"), urdf_path=urdf, mass_kg=f.number("mass_kg", positive=True),
