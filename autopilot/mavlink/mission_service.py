@@ -1,6 +1,19 @@
 """The MISSION_* protocol of one vehicle: upload (MISSION_REQUEST_INT per item, re-requests after
 1 s, cancel after 8 s), download, clear, set current; missions, fences and rally points.
-Timeouts run on the sim clock."""
+Timeouts run on the sim clock.
+
+One upload per mission type at a time, owned by the (sysid, compid) whose MISSION_COUNT started it, as in
+ArduPilot's MissionItemProtocol (libraries/GCS_MAVLink/MissionItemProtocol.cpp) until the upload finishes,
+fails or times out:
+- a MISSION_COUNT from anyone else gets MISSION_ACK MAV_MISSION_DENIED and changes nothing (from the owner it
+  restarts the upload);
+- an item from anyone else gets MAV_MISSION_INVALID_SEQUENCE if it is not the item expected next, else
+  MAV_MISSION_DENIED (ArduPilot checks the sequence first), and changes nothing;
+- MISSION_REQUEST_LIST and MISSION_REQUEST_INT of that type get MAV_MISSION_DENIED, and so does the float
+  MISSION_REQUEST here (ArduPilot serves that one); MISSION_CLEAR_ALL gets MAV_MISSION_ERROR;
+- an item of a type with no upload running gets MAV_MISSION_ERROR.
+The owner's own out-of-order item gets the expected one requested again (ArduPilot answers
+MAV_MISSION_INVALID_SEQUENCE and goes on waiting: both leave the upload running)."""
 
 from __future__ import annotations
 
@@ -99,7 +112,12 @@ class MissionService:
         self.m, self.ap, self.origin, self.say = m, ap, origin, say
         self.stored: dict[int, list[StoredItem]] = {mav.MAV_MISSION_TYPE_MISSION: [], mav.MAV_MISSION_TYPE_FENCE: [],
                                                     mav.MAV_MISSION_TYPE_RALLY: []}
-        self.upload: Upload | None = None
+        self.uploads: dict[int, Upload] = {}     # mission type -> its upload in progress
+
+    @property
+    def upload(self) -> Upload | None:
+        """An upload in progress (of any mission type), or None."""
+        return next(iter(self.uploads.values()), None)
 
     # ---- conversions ------------------------------------------------------------------------
     def to_autopilot(self, it: StoredItem) -> MissionItem:
@@ -143,13 +161,17 @@ class MissionService:
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             if msg.current in (2, 3) and mtype == mav.MAV_MISSION_TYPE_MISSION:
                 return [self._guided_item(msg, kind == "MISSION_ITEM_INT", peer)]
-            return self._receive_item(msg, kind == "MISSION_ITEM_INT", now_s)
+            return self._receive_item(msg, kind == "MISSION_ITEM_INT", peer, now_s)
+        if kind in ("MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST") and mtype in self.uploads:
+            return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_DENIED, mtype)]   # mid-upload
         if kind == "MISSION_REQUEST_LIST":
             items = self._download_list(mtype)
             return [self.m.mission_count_encode(peer[0], peer[1], len(items), mtype)]
         if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             return self._send_item(msg.seq, mtype, peer, kind == "MISSION_REQUEST_INT")
         if kind == "MISSION_CLEAR_ALL":
+            if mtype in self.uploads:
+                return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_ERROR, mtype)]
             self.clear(mtype)
             return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_ACCEPTED, mtype)]
         if kind == "MISSION_SET_CURRENT":
@@ -214,42 +236,47 @@ class MissionService:
     def _start_upload(self, count: int, mtype: int, peer: tuple[int, int], now_s: float) -> list:
         if mtype not in self.stored:
             return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_UNSUPPORTED, mtype)]
+        running = self.uploads.get(mtype)
+        if running is not None:
+            if peer != running.peer:       # another GCS mid-upload: refused, the owner's upload goes on
+                return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_DENIED, mtype)]
+            del self.uploads[mtype]        # the owner starts again (the count may have changed)
         if count > MAX_ITEMS:
             return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_NO_SPACE, mtype)]
         if count == 0:
             self.clear(mtype)
             return [self.m.mission_ack_encode(peer[0], peer[1], mav.MAV_MISSION_ACCEPTED, mtype)]
-        self.upload = Upload(mtype, count, peer, [None] * count, now_s, now_s)
-        return [self._request(0)]
+        up = self.uploads[mtype] = Upload(mtype, count, peer, [None] * count, now_s, now_s)
+        return [self._request(up, 0)]
 
-    def _request(self, seq: int) -> mav.MAVLink_message:
-        up = self.upload
-        assert up is not None
+    def _request(self, up: Upload, seq: int) -> mav.MAVLink_message:
         return self.m.mission_request_int_encode(up.peer[0], up.peer[1], seq, up.mission_type)
 
-    def _receive_item(self, msg, is_int: bool, now_s: float) -> list:
-        up = self.upload
+    def _receive_item(self, msg, is_int: bool, peer: tuple[int, int], now_s: float) -> list:
         mtype = getattr(msg, "mission_type", mav.MAV_MISSION_TYPE_MISSION)
-        if up is None or mtype != up.mission_type:
-            return []
+        up = self.uploads.get(mtype)
+        if up is None:                     # as ArduPilot: no upload of this type is running
+            code = mav.MAV_MISSION_ERROR if mtype in self.stored else mav.MAV_MISSION_UNSUPPORTED
+            return [self.m.mission_ack_encode(peer[0], peer[1], code, mtype)]
+        if peer != up.peer:                # another GCS: refused (ArduPilot checks the sequence first)
+            code = mav.MAV_MISSION_INVALID_SEQUENCE if msg.seq != up.next_seq else mav.MAV_MISSION_DENIED
+            return [self.m.mission_ack_encode(peer[0], peer[1], code, mtype)]
         if msg.seq != up.next_seq:
-            return [self._request(up.next_seq)]              # out of order: ask again for the one we need
+            return [self._request(up, up.next_seq)]          # out of order: ask again for the one we need
         result = item_result(msg, is_int, mtype)
         if result != mav.MAV_MISSION_ACCEPTED:           # as ArduPilot: the upload ends; the stored list stays
-            self.upload = None
+            del self.uploads[mtype]
             self.say(Severity.WARNING, f"Mission: item {msg.seq}: invalid {ITEM_FIELDS.get(result, 'value')}")
             return [self.m.mission_ack_encode(up.peer[0], up.peer[1], result, mtype)]
         up.items[msg.seq] = self._stored(msg, is_int)
         up.next_seq += 1
         up.last_progress_s = up.last_sent_s = now_s
         if up.next_seq < up.count:
-            return [self._request(up.next_seq)]
-        return [self._finish_upload()]
+            return [self._request(up, up.next_seq)]
+        return [self._finish_upload(up)]
 
-    def _finish_upload(self) -> mav.MAVLink_message:
-        up = self.upload
-        assert up is not None
-        self.upload = None
+    def _finish_upload(self, up: Upload) -> mav.MAVLink_message:
+        del self.uploads[up.mission_type]
         items = [it for it in up.items if it is not None]
         result = mav.MAV_MISSION_ACCEPTED
         if up.mission_type == mav.MAV_MISSION_TYPE_MISSION:
@@ -283,16 +310,15 @@ class MissionService:
             self.ap.set_mission([])
 
     def tick(self, now_s: float) -> list[mav.MAVLink_message]:
-        """Re-request a missing item after 1 s; cancel an upload idle for 8 s."""
-        up = self.upload
-        if up is None:
-            return []
-        if now_s - up.last_progress_s > CANCEL_S:
-            self.upload = None
-            self.say(Severity.WARNING, "Mission upload timed out")
-            return [self.m.mission_ack_encode(up.peer[0], up.peer[1], mav.MAV_MISSION_OPERATION_CANCELLED,
-                                              up.mission_type)]
-        if now_s - up.last_sent_s >= REREQUEST_S:
-            up.last_sent_s = now_s
-            return [self._request(up.next_seq)]
-        return []
+        """Re-request a missing item after 1 s; cancel an upload idle for 8 s (each mission type's upload)."""
+        out: list[mav.MAVLink_message] = []
+        for up in list(self.uploads.values()):
+            if now_s - up.last_progress_s > CANCEL_S:
+                del self.uploads[up.mission_type]
+                self.say(Severity.WARNING, "Mission upload timed out")
+                out.append(self.m.mission_ack_encode(up.peer[0], up.peer[1], mav.MAV_MISSION_OPERATION_CANCELLED,
+                                                     up.mission_type))
+            elif now_s - up.last_sent_s >= REREQUEST_S:
+                up.last_sent_s = now_s
+                out.append(self._request(up, up.next_seq))
+        return out
