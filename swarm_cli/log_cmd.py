@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 
-from ground_station.flightlog import export_tlog, format_info, info, plot, recover
+from ground_station.flightlog import export_tlog, format_info, format_texts, info, plot, recover, texts
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="log_command", required=True, metavar="ACTION")
     sub.add_parser("info", help="vehicles, duration, message counts, min separation, collisions, result") \
         .add_argument("file")
+    sub.add_parser("texts", help="every STATUSTEXT, log line and planner/mission/link event, with sim and wall "
+                                 "times, one a line").add_argument("file")
     for name, help_text, out in (("plot", "PNG of trajectories, altitude and setpoint vs velocity", "png"),
                                  ("export-tlog", "a tlog that pymavlink, MAVProxy and MAVExplorer read", "tlog"),
                                  ("recover", "rewrite a truncated file keeping every complete chunk", "mcap")):
@@ -27,8 +31,18 @@ def _out(args: argparse.Namespace, suffix: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        return _run(args)
+    except BrokenPipeError:     # `swarm log texts FILE | head`: the reader left; that is not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.log_command == "info":
         print(format_info(info(args.file)))
+    elif args.log_command == "texts":
+        print(format_texts(texts(args.file)))
     elif args.log_command == "plot":
         print(f"wrote {plot(args.file, _out(args, '.png'))}")
     elif args.log_command == "export-tlog":

@@ -3,11 +3,13 @@
 
 from __future__ import annotations
 
-import importlib
-import itertools
+import bisect
+import json
 import math
 import re
 import struct
+import time
+from array import array
 from collections import Counter, defaultdict
 from collections.abc import Callable
 from pathlib import Path
@@ -15,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from . import schemas as S
 from .reader import FlightLog, LogError, LogMessage
 
 _VEHICLE_RE = re.compile(r"^/vehicle(\d+)/")
@@ -23,7 +26,11 @@ _POSE_RE = re.compile(r"^/vehicle(\d+)/pose$")
 _STATE_RE = re.compile(r"^/vehicle(\d+)/state$")
 _LPN_RE = re.compile(r"^/vehicle(\d+)/local_position_ned$")
 _SPT_OUT_RE = re.compile(r"^/vehicle(\d+)/out/set_position_target_local_ned$")
+_DECODED_RE = re.compile(r"^/vehicle\d+/(out/)?[a-z0-9_]+$")
 SEPARATION_BIN_S = 0.1
+MAX_JSON_BYTES = 4 * 2**20     # larger JSON records are skipped, not decoded
+CLOCK_STEP_NS = 50_000_000     # clock pairs kept at most every 50 ms of log time
+EPOCH_NS_MIN = 10**17          # a log time at or past this (1973) is a Unix-epoch stamp, not sim time
 
 
 def _is_collision_topic(topic: str) -> bool:
@@ -59,16 +66,16 @@ def _xyz(d: Any) -> tuple[float, float, float] | None:
 
 
 class _Series:
-    """Time-stamped 3-vectors (ns, ENU)."""
+    """Time-stamped 3-vectors (ns, ENU), stored compactly."""
 
     def __init__(self) -> None:
-        self.t: list[int] = []
-        self.v: list[tuple[float, float, float]] = []
+        self.t = array("q")
+        self.v = array("d")
 
     def add(self, t: int, v: tuple[float, float, float] | None) -> None:
         if v is not None:
             self.t.append(t)
-            self.v.append(v)
+            self.v.extend(v)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -77,75 +84,206 @@ class _Series:
         return np.asarray(self.t, dtype=np.int64), np.asarray(self.v, dtype=float).reshape(-1, 3)
 
 
-class _LogData:
-    """Everything ``info`` and ``plot`` need, gathered in one pass over the log."""
+def _finite_xyz(v: tuple[float, float, float] | None) -> bool:
+    return v is not None and all(math.isfinite(c) for c in v)
 
-    def __init__(self, path: str | Path):
+
+class _Separation:
+    """Minimum pairwise 3-D and horizontal separation, streamed: positions binned to SEPARATION_BIN_S of log
+    time (each vehicle's last sample in a bin), one bin held at a time."""
+
+    def __init__(self, start_ns: int) -> None:
+        self.start_ns = start_ns
+        self.bin_ns = int(SEPARATION_BIN_S * 1e9)
+        self.bin: int | None = None
+        self.cur: dict[int, tuple[float, float, float]] = {}
+        self.best: dict[str, tuple[float, list[int] | None, int | None]] = {
+            "3d": (math.inf, None, None), "horizontal": (math.inf, None, None)}
+
+    def add(self, sysid: int, t: int, v: tuple[float, float, float] | None) -> None:
+        if not _finite_xyz(v):
+            return
+        b = (t - self.start_ns) // self.bin_ns
+        if self.bin is None or b > self.bin:
+            self._close()
+            self.bin = b
+        elif b < self.bin:      # out of order beyond the reader's merge window: too late for its bin
+            return
+        self.cur[sysid] = v     # type: ignore[assignment]
+
+    def _close(self) -> None:
+        if len(self.cur) >= 2:
+            ids = sorted(self.cur)
+            xyz = np.array([self.cur[i] for i in ids])
+            diff = xyz[:, None, :] - xyz[None, :, :]
+            iu = np.triu_indices(len(ids), 1)
+            for key, d in (("3d", np.linalg.norm(diff, axis=2)[iu]),
+                           ("horizontal", np.linalg.norm(diff[:, :, :2], axis=2)[iu])):
+                k = int(np.argmin(d))
+                if d[k] < self.best[key][0]:
+                    self.best[key] = (float(d[k]), [ids[iu[0][k]], ids[iu[1][k]]], self.bin)
+        self.cur = {}
+
+    def result(self, to_s: Callable[[Any], np.ndarray], sources: set[str], clock: str) -> dict[str, Any] | None:
+        self._close()
+        if self.best["3d"][1] is None:
+            return None
+        out: dict[str, Any] = {"source": "/".join(sorted(sources)), "bin_s": SEPARATION_BIN_S, "time_clock": clock}
+        for key in ("3d", "horizontal"):
+            dist, pair, b = self.best[key]
+            t_ns = self.start_ns + int(b or 0) * self.bin_ns
+            out[f"min_{key}_m"], out[f"min_{key}_pair"] = dist, pair
+            out[f"min_{key}_time_s"] = float(to_s(np.array([t_ns]))[0])
+        return out
+
+
+class _LogData:
+    """What ``info``, ``texts`` or ``plot`` (``purpose``) need, gathered in one pass over only the topics they
+    read: counts and times come from the log's statistics, positions and events from their own topics."""
+
+    def __init__(self, path: str | Path, purpose: str = "plot"):
         self.log = FlightLog(path)
-        self.channels: Counter[str] = Counter()
+        self.purpose = purpose
+        stats = self.log.stats()
+        self.clock = self.log.clock
+        self.channels: Counter[str] = Counter(stats.topics)
+        self.channel_info = {c.topic: c for c in self.log.channels()}
         self.schemas: Counter[str] = Counter()
-        self.mavlink_types: Counter[str] = Counter()
-        self.vehicles: set[int] = set()
-        self.start_ns: int | None = None
-        self.end_ns: int | None = None
+        for topic, n in stats.topics.items():
+            ch = self.channel_info.get(topic)
+            self.schemas[(ch.schema_name if ch else "") or "(none)"] += n
+        self.mavlink_types = self._mavlink_types()
+        self.vehicles: set[int] = {int(m.group(1)) for t in stats.topics if (m := _VEHICLE_RE.match(t))}
+        self.start_ns: int | None = stats.start_ns
+        self.end_ns: int | None = stats.end_ns
         self.pos: dict[str, dict[int, _Series]] = {k: defaultdict(_Series) for k in ("pose", "state", "lpn")}
         self.vel: dict[str, dict[int, _Series]] = {k: defaultdict(_Series) for k in ("state", "lpn")}
         self.setpoints: dict[str, dict[int, _Series]] = {k: defaultdict(_Series) for k in ("planner", "out")}
-        self.collision_events: list[dict[str, Any]] = []
-        self.collision_logs: list[dict[str, Any]] = []
+        self.collision_events = 0
+        self.collision_logs = 0
         self.mission_result: Any = None
         self.scene: Any = None
-        self._names: dict[str, dict[int, str]] = {}
-        # per vehicle: (log time ns, its sim time s) from LOCAL_POSITION_NED time_boot_ms
+        self.texts: list[tuple[int, str, dict[str, Any]]] = []     # (log time, topic, record) for texts()
+        self.wall_range: list[int] = []                             # [min, max] of records' wall_time_ns
+        self.wall_clock: list[tuple[int, int]] = []                 # (log time, wall ns), for sim-clock logs
+        # (log time ns, its sim time s) from one vehicle's LOCAL_POSITION_NED time_boot_ms, for wall-clock logs
         self.sim_clock: defaultdict[int | None, list[tuple[int, float]]] = defaultdict(list)
-        for m in self.log.messages():
+        self._clock_vehicle = self._lpn_clock_vehicle()
+        self._clock_last: tuple[int, float] | None = None    # the latest pair, when newer than the last kept
+        self.pos_source = self._position_sources()
+        self.separation = _Separation(self.start_ns) if purpose == "info" and self.start_ns is not None else None
+        self._stx = {s for s in self.vehicles if self.channels.get(f"/vehicle{s}/statustext")}
+        for m in self.log.messages(self._wanted):
             self._take(m)
 
-    def _msg_name(self, dialect: str, msgid: int) -> str:
-        names = self._names.get(dialect)
-        if names is None:
-            try:
-                mod = importlib.import_module(f"pymavlink.dialects.v20.{dialect}")
-                names = {i: c.msgname for i, c in mod.mavlink_map.items()}
-            except ImportError:
-                names = {}
-            self._names[dialect] = names
-        return names.get(msgid, f"MSGID_{msgid}")
+    def _mavlink_types(self) -> Counter[str]:
+        """Frames per MAVLink message name, from the decoded topics' counts (the writer decodes every frame it
+        can); frames that did not decode are counted as ``(undecoded)``."""
+        types: Counter[str] = Counter()
+        raw = decoded = 0
+        for topic, n in self.channels.items():
+            ch = self.channel_info.get(topic)
+            if ch is None:
+                continue
+            if ch.message_encoding == "mavlink":
+                raw += n
+            elif ch.message_encoding == "json" and _DECODED_RE.match(topic) and ch.schema_name.startswith("mavlink."):
+                types[ch.schema_name[len("mavlink."):]] += n
+                decoded += n
+        if raw > decoded:
+            types["(undecoded)"] = raw - decoded
+        return types
+
+    def _lpn_clock_vehicle(self) -> int | None:
+        if self.clock == "sim":
+            return None
+        have = [s for s in self.vehicles if self.channels.get(f"/vehicle{s}/local_position_ned")]
+        return min(have) if have else None
+
+    def _position_sources(self) -> dict[int, str]:
+        """Per vehicle, the first of pose, state, LOCAL_POSITION_NED that has messages."""
+        out = {}
+        for s in self.vehicles:
+            for src, topic in (("pose", f"/vehicle{s}/pose"), ("state", f"/vehicle{s}/state"),
+                               ("lpn", f"/vehicle{s}/local_position_ned")):
+                if self.channels.get(topic):
+                    out[s] = src
+                    break
+        return out
+
+    def _wanted(self, topic: str) -> bool:
+        if self.purpose == "plot":
+            return _wanted_json(topic)
+        veh = _VEHICLE_RE.match(topic)
+        if veh:
+            s = int(veh.group(1))
+            if _LPN_RE.match(topic) and s == self._clock_vehicle:
+                return True
+            if self.purpose == "texts":
+                return topic == f"/vehicle{s}/statustext"
+            src = self.pos_source.get(s)
+            return bool((src == "pose" and _POSE_RE.match(topic)) or (src == "state" and _STATE_RE.match(topic))
+                        or (src == "lpn" and _LPN_RE.match(topic)))
+        if self.purpose == "texts":
+            ch = self.channel_info.get(topic)
+            return topic == "/log" or (ch is not None and ch.schema_name == "swarm.Event")
+        return topic in ("/log", "/mission/result") or _is_collision_topic(topic)
 
     def _take(self, m: LogMessage) -> None:
         t, topic = m.log_time_ns, m.topic
-        self.channels[topic] += 1
-        self.schemas[m.schema_name or "(none)"] += 1
-        self.start_ns = t if self.start_ns is None else min(self.start_ns, t)
-        self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
-        veh = _VEHICLE_RE.match(topic)
-        if veh:
-            self.vehicles.add(int(veh.group(1)))
-        if _RAW_RE.match(topic):
-            msgid = _raw_msgid(m.data)
-            if msgid is not None:
-                dialect = m.channel_metadata.get("dialect", "ardupilotmega")
-                self.mavlink_types[self._msg_name(dialect, msgid)] += 1
-            return
-        if not _wanted_json(topic):
+        if len(m.data) > MAX_JSON_BYTES:
             return
         try:
             d = m.json()
-        except ValueError:
+        except (ValueError, RecursionError):
             return
         if not isinstance(d, dict):
             return
+        try:
+            self._take_json(t, topic, d)
+        except (AttributeError, TypeError, ValueError, OverflowError):   # a record of the wrong shape
+            return
+
+    def _take_json(self, t: int, topic: str, d: dict[str, Any]) -> None:
+        wall = d.get("wall_time_ns")
+        if isinstance(wall, int) and not isinstance(wall, bool):
+            if self.wall_range:
+                self.wall_range = [min(self.wall_range[0], wall), max(self.wall_range[1], wall)]
+            else:
+                self.wall_range = [wall, wall]
+            if self.clock == "sim" and (not self.wall_clock or t >= self.wall_clock[-1][0] + CLOCK_STEP_NS):
+                self.wall_clock.append((t, wall))
+        veh = _VEHICLE_RE.match(topic)
         sysid = int(veh.group(1)) if veh else None
+        if _LPN_RE.match(topic):
+            if sysid == self._clock_vehicle and isinstance(d.get("time_boot_ms"), (int, float)):
+                clock = self.sim_clock[sysid]
+                if not clock or t >= clock[-1][0] + CLOCK_STEP_NS:
+                    clock.append((t, float(d["time_boot_ms"]) / 1e3))
+                else:
+                    self._clock_last = (t, float(d["time_boot_ms"]) / 1e3)
+            if self.purpose == "texts":
+                return
+        if self.purpose == "texts":
+            if topic == "/log" and d.get("name") in {f"vehicle{s}" for s in self._stx}:
+                return    # the same STATUSTEXT as on /vehicleN/statustext
+            self.texts.append((t, topic, d))
+            return
+        pos: tuple[float, float, float] | None = None
         if _POSE_RE.match(topic):
-            self.pos["pose"][sysid].add(t, _xyz(d.get("pose", {}).get("position")))
+            pos = _xyz(d.get("pose", {}).get("position"))
+            if self.purpose == "plot":
+                self.pos["pose"][sysid].add(t, pos)
         elif _STATE_RE.match(topic):
-            self.pos["state"][sysid].add(t, _xyz(d.get("pos")))
-            self.vel["state"][sysid].add(t, _xyz(d.get("vel")))
+            pos = _xyz(d.get("pos"))
+            if self.purpose == "plot":
+                self.pos["state"][sysid].add(t, pos)
+                self.vel["state"][sysid].add(t, _xyz(d.get("vel")))
         elif _LPN_RE.match(topic):
-            if isinstance(d.get("time_boot_ms"), (int, float)):
-                self.sim_clock[sysid].append((t, float(d["time_boot_ms"]) / 1e3))
-            self.pos["lpn"][sysid].add(t, _ned_to_enu(d.get("x"), d.get("y"), d.get("z")))
-            self.vel["lpn"][sysid].add(t, _ned_to_enu(d.get("vx"), d.get("vy"), d.get("vz")))
+            pos = _ned_to_enu(d.get("x"), d.get("y"), d.get("z"))
+            if self.purpose == "plot":
+                self.pos["lpn"][sysid].add(t, pos)
+                self.vel["lpn"][sysid].add(t, _ned_to_enu(d.get("vx"), d.get("vy"), d.get("vz")))
         elif _SPT_OUT_RE.match(topic):
             self.setpoints["out"][sysid].add(t, _ned_to_enu(d.get("vx"), d.get("vy"), d.get("vz")))
         elif topic == "/planner/setpoint":
@@ -158,21 +296,37 @@ class _LogData:
             self.scene = d
         elif topic == "/log":
             if str(d.get("name", "")).lower() == "collision":
-                self.collision_logs.append({"t_ns": t, "message": d.get("message", "")})
+                self.collision_logs += 1
         elif _is_collision_topic(topic):
-            self.collision_events.append({"t_ns": t, "topic": topic, "payload": d})
+            self.collision_events += 1
+        if self.separation is not None and sysid is not None and pos is not None:
+            src = self.pos_source.get(sysid)
+            if (src == "pose" and _POSE_RE.match(topic)) or (src == "state" and _STATE_RE.match(topic)) \
+                    or (src == "lpn" and _LPN_RE.match(topic)):
+                self.separation.add(sysid, t, pos)
+
+    def _clock_pairs(self) -> list[tuple[int, float]]:
+        if self._clock_vehicle is None:
+            return []
+        clock = sorted(self.sim_clock.get(self._clock_vehicle, []))
+        last = self._clock_last
+        if last is not None and (not clock or last[0] > clock[-1][0]):
+            clock.append(last)
+        return clock
 
     def time_axis(self) -> tuple[Callable[[np.ndarray], np.ndarray], str]:
-        """Log time (ns) -> seconds for plots: sim time (from the vehicles' time_boot_ms) when the log has it,
-        so `--speedup` flights plot at their true rates; else wall-clock seconds since the log start."""
+        """Log time (ns) -> seconds since the log start, for plots and every ``t=`` shown: sim time when the
+        log has it (log times on the sim clock, or the vehicles' time_boot_ms in a wall-clock log), so
+        `--speedup` flights show their true rates; else wall-clock seconds."""
         t0 = self.start_ns or 0
 
         def since_start_s(t: Any) -> np.ndarray:   # int64 first: epoch ns do not fit a float's mantissa
             return (np.asarray(t, dtype=np.int64) - t0).astype(float) / 1e9
 
-        clock = self.sim_clock[min(self.sim_clock, key=lambda k: -1 if k is None else k)] if self.sim_clock else []
+        if self.clock == "sim":
+            return since_start_s, "sim time [s]"
+        clock = self._clock_pairs()
         if len(clock) >= 2:   # one vehicle's clock: separate autopilots need not share one
-            clock.sort()
             log_s, sim_s = since_start_s([c[0] for c in clock]), np.array([c[1] for c in clock])
             rate = (sim_s[-1] - sim_s[0]) / max(log_s[-1] - log_s[0], 1e-9)   # sim s per log s, for the ends
 
@@ -185,6 +339,15 @@ class _LogData:
             sim0 = float(to_sim(t0))
             return (lambda t: to_sim(t) - sim0), "sim time [s]"
         return since_start_s, "log time [s]"
+
+    def wall_ns(self, t: int, record: dict[str, Any] | None = None) -> int | None:
+        """Wall-clock ns of a message at log time ``t``: the log time itself in a wall-clock log, else the
+        record's own ``wall_time_ns``, else interpolated from the records that carry one."""
+        if self.clock != "sim":
+            return t
+        if record is not None and isinstance(record.get("wall_time_ns"), int):
+            return int(record["wall_time_ns"])
+        return _interp_wall(self.wall_clock, t)
 
     def positions(self, sysid: int) -> tuple[str, np.ndarray, np.ndarray] | None:
         """Best position source for a vehicle: pose channel, else state, else LOCAL_POSITION_NED."""
@@ -216,67 +379,53 @@ class _LogData:
         return None
 
 
-def _min_separation(data: _LogData) -> dict[str, Any] | None:
-    """Minimum pairwise 3-D and horizontal separation, positions binned to 0.1 s (last sample)."""
-    tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    sources = set()
-    for s in sorted(data.vehicles):
-        p = data.positions(s)
-        if p is not None:
-            sources.add(p[0])
-            ok = np.isfinite(p[2]).all(axis=1)
-            if ok.any():
-                tracks[s] = (p[1][ok], p[2][ok])
-    if len(tracks) < 2 or data.start_ns is None:
+def _interp_wall(pairs: list[tuple[int, int]], t: int) -> int | None:
+    """Wall ns at log time ``t`` from (log time, wall ns) pairs; the ends extend at one wall s per log s."""
+    if not pairs:
         return None
-    bin_ns = int(SEPARATION_BIN_S * 1e9)
-    binned = {}
-    for s, (t, xyz) in tracks.items():
-        b = (t - data.start_ns) // bin_ns
-        uniq, first_rev = np.unique(b[::-1], return_index=True)
-        binned[s] = (uniq, xyz[len(b) - 1 - first_rev])
-    best: dict[str, Any] = {"3d": (math.inf, None, None), "horizontal": (math.inf, None, None)}
-    for a, b in itertools.combinations(sorted(binned), 2):
-        common, ia, ib = np.intersect1d(binned[a][0], binned[b][0], return_indices=True)
-        if not len(common):
-            continue
-        diff = binned[a][1][ia] - binned[b][1][ib]
-        dists = {"3d": np.linalg.norm(diff, axis=1), "horizontal": np.linalg.norm(diff[:, :2], axis=1)}
-        for key, d in dists.items():
-            k = int(np.argmin(d))
-            if d[k] < best[key][0]:
-                best[key] = (float(d[k]), [a, b], float(common[k] * SEPARATION_BIN_S))
-    if best["3d"][1] is None:
-        return None
-    out: dict[str, Any] = {"source": "/".join(sorted(sources)), "bin_s": SEPARATION_BIN_S}
-    for key in ("3d", "horizontal"):
-        out[f"min_{key}_m"], out[f"min_{key}_pair"], out[f"min_{key}_time_s"] = best[key]
-    return out
+    i = bisect.bisect_right(pairs, (t, math.inf)) - 1
+    if i < 0:
+        return pairs[0][1] + (t - pairs[0][0])
+    if i >= len(pairs) - 1:
+        return pairs[-1][1] + (t - pairs[-1][0])
+    (a, wa), (b, wb) = pairs[i], pairs[i + 1]
+    return wa + (wb - wa) * (t - a) // max(b - a, 1)
 
 
 def info(path: str | Path) -> dict[str, Any]:
-    """Summary of a flight log; raises LogError for a missing file, a non-MCAP, or no vehicles."""
-    data = _LogData(path)
+    """Summary of a flight log; raises LogError for a missing file, a non-MCAP, or no vehicles. Reads the
+    statistics and indexes, and decodes only each vehicle's positions, one vehicle's sim clock, /log, the
+    collision events and /mission/result."""
+    data = _LogData(path, "info")
     if not data.vehicles:
         raise LogError(path, "no vehicles in log (no /vehicleN/... channels)")
-    duration = (data.end_ns - data.start_ns) / 1e9 if data.start_ns is not None else 0.0
-    n_events, n_logs = len(data.collision_events), len(data.collision_logs)
     to_s, t_label = data.time_axis()
-    sim_duration = float(to_s(data.end_ns)) if t_label.startswith("sim") and data.end_ns is not None else None
+    span = (data.end_ns - data.start_ns) / 1e9 if data.start_ns is not None and data.end_ns is not None else 0.0
+    if data.clock == "sim":
+        sim_duration: float | None = span
+        duration = (data.wall_range[1] - data.wall_range[0]) / 1e9 if data.wall_range else None
+    else:
+        duration = span
+        sim_duration = float(to_s(data.end_ns)) if t_label.startswith("sim") and data.end_ns is not None else None
+    sources = {data.pos_source[s] for s in data.vehicles if s in data.pos_source}
+    n_events, n_logs = data.collision_events, data.collision_logs
     return {
         "path": str(data.log.path),
         "truncated": data.log.truncated,
         "metadata": data.log.metadata.get("swarm", {}),
+        "clock": data.clock,                 # what log times count: "sim" or "wall" (older logs)
+        "time_axis": "sim" if t_label.startswith("sim") else "log",   # the clock of every *_time_s below
         "vehicles": sorted(data.vehicles),
         "start_ns": data.start_ns,
         "end_ns": data.end_ns,
-        "duration_s": duration,
-        "sim_duration_s": sim_duration,     # None without a LOCAL_POSITION_NED stream
+        "duration_s": duration,              # wall seconds (None: a sim-clock log whose records carry no wall time)
+        "sim_duration_s": sim_duration,      # None without a sim clock (no LOCAL_POSITION_NED in a wall-clock log)
         "message_count": sum(data.channels.values()),
         "channels": dict(sorted(data.channels.items())),
         "schemas": dict(sorted(data.schemas.items())),
         "mavlink_types": dict(sorted(data.mavlink_types.items())),
-        "separation": _min_separation(data),
+        "separation": data.separation.result(to_s, sources, "sim" if t_label.startswith("sim") else "log")
+        if data.separation is not None else None,
         # collision events are authoritative; /log "collision" entries count only without them
         "collisions": n_events if n_events else n_logs,
         "collision_events": n_events,
@@ -290,17 +439,27 @@ def format_info(summary: dict[str, Any]) -> str:
     note = "  (TRUNCATED: run recover)" if summary["truncated"] else ""
     lines = [f"flight log  {summary['path']}{note}"]
     for k, v in summary["metadata"].items():
-        lines.append(f"  {k}: {v}")
+        if k != "clock":
+            lines.append(f"  {k}: {v if str(v).strip() else '(none)'}")
     lines.append(f"vehicles    {', '.join(str(v) for v in summary['vehicles'])}")
-    sim = summary.get("sim_duration_s")
-    sim_text = f" ({sim:.2f} s sim)" if sim is not None else ""
-    lines.append(f"duration    {summary['duration_s']:.2f} s wall{sim_text}, {summary['message_count']} messages")
+    sim, wall = summary.get("sim_duration_s"), summary.get("duration_s")
+    n = summary["message_count"]
+    if summary.get("clock") == "sim":
+        wall_text = f" ({wall:.2f} s wall)" if wall is not None else ""
+        lines.append(f"duration    {sim:.2f} s sim{wall_text}, {n} messages")
+    else:
+        sim_text = f" ({sim:.2f} s sim)" if sim is not None else ""
+        lines.append(f"duration    {wall:.2f} s wall{sim_text}, {n} messages")
+    clock = "sim" if summary.get("time_axis", "sim" if sim is not None else "log") == "sim" else "wall"
+    stamps = "sim-time" if summary.get("clock") == "sim" else "wall-clock"
+    lines.append(f"times       t= is {clock} seconds since the log start, as on the plot's axis "
+                 f"(messages carry {stamps} stamps)")
     sep = summary["separation"]
     if sep:
         lines.append(
             f"separation  min 3-D {sep['min_3d_m']:.2f} m (vehicles {sep['min_3d_pair']}, "
-            f"t={sep['min_3d_time_s']:.1f} s), min horizontal {sep['min_horizontal_m']:.2f} m "
-            f"(vehicles {sep['min_horizontal_pair']}, t={sep['min_horizontal_time_s']:.1f} s) "
+            f"t={sep['min_3d_time_s']:.1f} s {clock}), min horizontal {sep['min_horizontal_m']:.2f} m "
+            f"(vehicles {sep['min_horizontal_pair']}, t={sep['min_horizontal_time_s']:.1f} s {clock}) "
             f"[{sep['source']}]"
         )
     else:
@@ -317,18 +476,105 @@ def format_info(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+_SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+
+
+def texts(path: str | Path) -> list[dict[str, Any]]:
+    """Every STATUSTEXT and /log line, and every event (the ``swarm.Event`` topics: /planner/*, /mission/*,
+    /link/*, /sim/collision, ...), in log-time order: ``sim_s`` (sim seconds since the log start, None without
+    a sim clock), ``wall_ns`` (Unix ns), ``topic``, ``kind`` ("text" or "event"), ``source``, ``level``,
+    ``text``. A vehicle's STATUSTEXT is taken from /vehicleN/statustext when the log has it, else from /log."""
+    data = _LogData(path, "texts")
+    to_s, t_label = data.time_axis()
+    sim_ok = t_label.startswith("sim")
+    out = []
+    for t, topic, d in data.texts:
+        if topic == "/log":
+            lvl = d.get("level")
+            level = S.LOG_LEVELS[lvl] if isinstance(lvl, int) and 0 <= lvl < len(S.LOG_LEVELS) else str(lvl)
+            kind, source, text = "text", str(d.get("name", "")), str(d.get("message", ""))
+        elif topic.endswith("/statustext"):
+            sev = d.get("severity")
+            level = _SEVERITY[sev] if isinstance(sev, int) and 0 <= sev < len(_SEVERITY) else str(sev)
+            kind, source, text = "text", topic.split("/")[1], str(d.get("text", ""))
+        else:
+            payload = {k: v for k, v in d.items() if k != "wall_time_ns"}
+            kind, source, level, text = "event", topic, "", json.dumps(payload, separators=(",", ":"))
+        out.append({"sim_s": float(to_s(np.array([t]))[0]) if sim_ok else None, "wall_ns": data.wall_ns(t, d),
+                    "log_time_ns": t, "topic": topic, "kind": kind, "source": source, "level": level,
+                    "text": text})
+    return _merge_event_lines(out)
+
+
+def _merge_event_lines(entries: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The ground station writes an event with a level twice: on its topic and as a /log line
+    ``"topic: payload"`` at the same time. Keep the event, with the line's level."""
+    events = {(e["log_time_ns"], e["topic"].lstrip("/")): e for e in entries if e["kind"] == "event"}
+    out = []
+    for e in entries:
+        if e["kind"] == "text" and e["topic"] == "/log" and e["source"] == "ground_station":
+            ev = events.get((e["log_time_ns"], e["text"].split(": ", 1)[0]))
+            if ev is not None:
+                ev["level"] = e["level"]
+                continue
+        out.append(e)
+    return out
+
+
+def format_texts(entries: list[dict[str, Any]]) -> str:
+    """One line per entry: sim seconds, wall-clock time (local), source, level, text."""
+    if not entries:
+        return "no STATUSTEXTs, log lines or events in this log"
+    walls = [e["wall_ns"] for e in entries if e["wall_ns"] is not None]
+    day = time.strftime("%Y-%m-%d", time.localtime(walls[0] / 1e9)) if walls else "?"
+    lines = [f"{'sim s':>9}  {'wall ' + day:<12}  source / level / text (sim s: since the log start)"]
+    width = max(len(e["source"]) for e in entries)
+    for e in entries:
+        sim = f"{e['sim_s']:9.3f}" if e["sim_s"] is not None else f"{'-':>9}"
+        if e["wall_ns"] is not None:
+            w = e["wall_ns"]
+            wall = time.strftime("%H:%M:%S", time.localtime(w // 10**9)) + f".{(w // 10**6) % 1000:03d}"
+        else:
+            wall = "-"
+        text = e["text"].replace("\r", "\\r").replace("\n", "\\n")
+        level = f"{e['level']:<8} " if e["kind"] == "text" or e["level"] else ""
+        lines.append(f"{sim}  {wall:<12}  {e['source']:<{width}}  {level}{text}")
+    return "\n".join(lines)
+
+
 def export_tlog(mcap_path: str | Path, tlog_path: str | Path) -> int:
     """Write every raw ``/vehicle*/mavlink/*`` frame in log-time order as a tlog
-    (``[uint64 big-endian µs since epoch][frame]`` repeated). Returns the frame count."""
+    (``[uint64 big-endian µs since epoch][frame]`` repeated), streaming. Returns the frame count. In a
+    sim-clock log, a frame's wall time comes from the records around it that carry ``wall_time_ns``."""
     log = FlightLog(mcap_path)
+    wall: Callable[[int], int] = lambda t: t   # noqa: E731
+    if log.clock == "sim":
+        pairs: list[tuple[int, int]] = []
+        for m in log.messages(lambda t: bool(_POSE_RE.match(t)) or t == "/log"):
+            try:
+                w = json.loads(m.data).get("wall_time_ns") if len(m.data) <= MAX_JSON_BYTES else None
+            except (ValueError, RecursionError, AttributeError):
+                continue
+            if isinstance(w, int) and (not pairs or m.log_time_ns >= pairs[-1][0] + CLOCK_STEP_NS):
+                pairs.append((m.log_time_ns, w))
+
+        def wall(t: int) -> int:
+            if t >= EPOCH_NS_MIN or not pairs:   # already a wall-clock stamp (or nothing to map it with)
+                return t
+            return _interp_wall(pairs, t) or t
+
     out = Path(tlog_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     count = 0
-    with open(out, "wb") as f:
-        for m in log.messages(lambda t: bool(_RAW_RE.match(t))):
-            f.write(struct.pack(">Q", m.log_time_ns // 1000))
-            f.write(m.data)
-            count += 1
+    try:
+        with open(out, "wb") as f:
+            for m in log.messages(lambda t: bool(_RAW_RE.match(t))):
+                f.write(struct.pack(">Q", max(wall(m.log_time_ns), 0) // 1000))
+                f.write(m.data)
+                count += 1
+    except BaseException:
+        out.unlink(missing_ok=True)
+        raise
     if count == 0:
         out.unlink()
         raise LogError(mcap_path, "no vehicles in log (no raw /vehicleN/mavlink/* frames to export)")
