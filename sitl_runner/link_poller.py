@@ -21,13 +21,12 @@ import socket
 import time
 from collections.abc import Callable
 
-from autopilot.mavlink.links import RX_LINK_BYTES, RX_LINK_S, RxBudget, TcpServerLink, UdpLink
+from autopilot.mavlink.links import RX_LINK_BYTES, RX_LINK_S, OnData, RxBudget, TcpServerLink, UdpLink
 
 RX_SHARE = 0.25             # of the tick period: receive time per tick of one socket, and of all once the loop is late
 RX_LINK_MIN_S = 0.0001      # the least per socket per tick (speedup 0 has no tick period)
 RX_LATE_MIN_S = 0.0002      # the least for all sockets together per tick once the loop is late
 RX_TICK_BYTES = 64 * 1024   # all sockets together per tick
-OnData = Callable[[bytes, str], None]
 
 
 def _accepts_last(reader: object) -> bool:

@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from autopilot.events import ArmingChanged, MissionCurrent, MissionItemReached, ModeChanged, Severity, StatusText
 from autopilot.mavlink.commands import handle_command
 from autopilot.mavlink.fastpack import packs_directly, send_all
+from autopilot.mavlink.links import RX_GCS, RX_MAVLINK, RX_NOTHING
 from autopilot.mavlink.mission_service import MissionService
 from autopilot.mavlink.param_service import ParamService
 from autopilot.mavlink.setpoints import apply_global_int, apply_local_ned
@@ -244,26 +245,29 @@ class VehicleEndpoint:
         self.sink.batching = False
         self.sink.flush()
 
-    def handle_bytes(self, data: bytes, source: str) -> None:
+    def handle_bytes(self, data: bytes, source: str) -> int:
         """Feed raw bytes from one link/peer; never raises for bad input. Replies go out before it returns.
+        Returns what they held, for the link's peer table (autopilot.mavlink.links): RX_GCS (a HEARTBEAT from
+        MAV_GCS_SYSID among them), RX_MAVLINK (a message that passed framing and signing) or RX_NOTHING.
 
         Sources named "udp:..." carry whole datagrams: a frame cut short at the end of a datagram is
         dropped (counted "truncated") instead of swallowing the start of the next datagram."""
         opened = self._batch_begin()
         try:
-            self._handle_bytes(data, source)
+            return self._handle_bytes(data, source)
         finally:
             if opened:
                 self._batch_end()
 
-    def _handle_bytes(self, data: bytes, source: str) -> None:
+    def _handle_bytes(self, data: bytes, source: str) -> int:
         parser = self._parser_for(source)
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:                      # pymavlink raises on some corruptions even in robust mode
             self._reset_parser(parser)
             self._drop("unparseable")
-            return
+            return RX_NOTHING
+        heard = RX_NOTHING
         if source.startswith("udp:") and parser.buf_len() > 0:
             self._reset_parser(parser)
             self._drop("truncated")
@@ -282,11 +286,15 @@ class VehicleEndpoint:
                     self._drop(refused)
                     continue
             self.rx_messages += 1
+            if heard != RX_GCS:
+                heard = RX_GCS if (kind == "HEARTBEAT" and msg.get_srcSystem()
+                                   == int(self.ap.params["MAV_GCS_SYSID"])) else RX_MAVLINK
             try:
                 self.dispatch(msg)
             except Exception as exc:           # a handler bug must not take the vehicle down
                 self._drop("handler_error")
                 log.exception("vehicle %d: error handling %s: %s", self.sysid, kind, exc)
+        return heard
 
     def _for_us(self, msg) -> bool:
         ts = getattr(msg, "target_system", 0)

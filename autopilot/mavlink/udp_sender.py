@@ -17,22 +17,35 @@ the eventfd, as napping through every gap would cost a tenth of a core, and the 
 when the thread says it sleeps; a fence on each side (store, fence, load: the loop's count against the
 thread's flag) makes sure one of them sees the other, so no batch waits for a wake-up.
 
+Address rows: each link (a vehicle's UDP socket) holds the rows of the addresses it sends to now (`rows(peers,
+link)`), at most ADDRESSES_PER_LINK of them (its push targets, `--out`s and heard senders; beyond that the rest
+get nothing, logged once for that link), so one vehicle's peers never use up another's. A row the link no longer
+needs is freed, but reused only once the thread has sent every entry that was queued when it was freed (`DONE`
+has passed that mark): entries go out in order, so by then no entry still queued names the row, and the loop
+never rewrites an address the thread may be reading. If every free row is still waiting for that, the loop hands
+its queue over and waits for the thread (as it waits for ring space).
+
 Linux only (eventfd; the sockaddr layout). Elsewhere `available()` is False and links send in the loop, as they
 do when no sender is attached.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import socket
 import struct
 import sys
 import threading
 import time
+from collections import deque
 
 import numpy as np
 from numba import njit, types
 from numba.core.extending import intrinsic
+
+log = logging.getLogger("swarm.links")
+Address = tuple[str, int]
 
 _read = types.ExternalFunction("read", types.intp(types.int32, types.voidptr, types.uintp))
 _nanosleep = types.ExternalFunction("nanosleep", types.int32(types.voidptr, types.voidptr))
@@ -46,6 +59,7 @@ RING_BYTES = 1 << 21              # datagram bytes handed over and not yet sent,
 RING_ENTRIES = 1 << 15            # datagrams (one per peer) handed over and not yet sent, at most
 NAP_NS = 50_000                   # the thread's nap between looks for work while batches come close together
 NAP_GAP_MAX_NS = 1_000_000        # batches further apart than this: block on the eventfd between them
+ADDRESSES_PER_LINK = 64           # addresses one link sends to at once, at most (push targets + MAX_UDP_PEERS fit)
 # ctrl slots: DONE, CONSUMED and SLEEPING are written by the thread only, POSTED by the loop only; WAKE is where
 # the thread reads the eventfd counter
 DONE, CONSUMED, WAKE, POSTED, SLEEPING = range(5)
@@ -131,10 +145,14 @@ class UdpSender:
     default) each post is handed over at once; the sim loop turns it on while it runs and kicks once a tick.
     Thread-safe (one lock), though the loop is its only user while it runs."""
 
-    def __init__(self, max_links: int = 4096, max_addresses: int = 4096, ring_bytes: int = RING_BYTES,
-                 ring_entries: int = RING_ENTRIES) -> None:
+    def __init__(self, max_links: int = 4096, max_addresses: int | None = None, ring_bytes: int = RING_BYTES,
+                 ring_entries: int = RING_ENTRIES, addresses_per_link: int = ADDRESSES_PER_LINK) -> None:
+        """`max_addresses` (rows of the address table): by default `addresses_per_link` for each link, so every
+        link can hold its most at once."""
         if not available():
             raise RuntimeError("UdpSender needs Linux (eventfd)")
+        if max_addresses is None:
+            max_addresses = max_links * addresses_per_link
         self._lock = threading.Lock()
         self._efd = os.eventfd(0)
         self._ctrl = np.zeros(5, dtype=np.int64)       # DONE, CONSUMED, WAKE, POSTED, SLEEPING
@@ -144,7 +162,13 @@ class UdpSender:
         self.max_datagram = ring_bytes // 4
         self._addrs = np.zeros(max_addresses * SOCKADDR_IN_BYTES, dtype=np.uint8)
         self.errors = np.zeros(max_links, dtype=np.int64)     # failed sends per link id
-        self._addr_rows: dict[tuple[str, int], int] = {}
+        self.addresses_per_link = addresses_per_link
+        self._held: dict[int | None, dict[Address, int]] = {}   # per link (None: rows() without one): addr -> row
+        self._never_used = 0             # rows from here up were never handed out
+        self._free: list[int] = []       # rows freed that no queued entry refers to any more
+        self._freed: deque[tuple[int, int]] = deque()   # (entry count the thread must reach, row): freed, in use
+        self._names: list[str] = []
+        self._full_logged: set[int | None] = set()
         self._links = 0
         self._pending_rows: list[tuple[int, int, int, int, int]] = []
         self._pending_data: list[bytes] = []
@@ -158,38 +182,87 @@ class UdpSender:
         _publish(np.zeros(5, dtype=np.int64), 0)     # compiled (or loaded from cache) now, not at the first kick
         self._thread.start()
 
-    def new_link(self) -> int:
-        """An id whose failed sends are counted in errors[id]."""
+    def new_link(self, name: str = "") -> int:
+        """An id whose failed sends are counted in errors[id]; `name` (e.g. "udp 14550") is what log lines call it."""
         with self._lock:
             if self._links >= len(self.errors):
                 raise RuntimeError(f"UdpSender: more than {len(self.errors)} links")
             self._links += 1
+            self._names.append(name or f"link {self._links - 1}")
             return self._links - 1
 
-    def rows(self, peers: list[tuple[str, int]]) -> tuple[list[int], int]:
+    def rows(self, peers: list[Address], link: int | None = None) -> tuple[list[int], int]:
         """The address rows to `post` to for `peers`, and how many of them cannot be sent to (a name that does
-        not resolve to IPv4, a port out of range), which the caller counts as a failed send each time."""
+        not resolve to IPv4, a port out of range, more than addresses_per_link of them), which the caller counts
+        as a failed send each time. For a `link`, `peers` is every address it sends to from now on: the rows of
+        the addresses it held and no longer lists are freed (the rows it is given stay valid until its next
+        call). Without a link the rows are held for the sender's life."""
         rows = []
         with self._lock:
+            held = self._held.setdefault(link, {})
+            if link is not None and held:
+                wanted = set(peers)
+                for addr in [a for a in held if a not in wanted]:
+                    self._release(held.pop(addr))
             for peer in peers:
-                row = self._addr_rows.get(peer)
+                row = held.get(peer)
                 if row is None:
-                    row = self._add_address(peer)
+                    row = self._add_address(link, peer, held)
                 if row is not None:
                     rows.append(row)
         return rows, len(peers) - len(rows)
 
-    def _add_address(self, addr: tuple[str, int]) -> int | None:
+    def release(self, link: int) -> None:
+        """Free every row `link` holds (the link is closing)."""
+        self.rows([], link)
+
+    @property
+    def free_rows(self) -> int:
+        """Rows not held by any link (some perhaps still named by queued entries)."""
+        with self._lock:
+            return len(self._free) + len(self._freed) + len(self._addrs) // SOCKADDR_IN_BYTES - self._never_used
+
+    def _release(self, row: int) -> None:
+        self._freed.append((self._posted + len(self._pending_rows), row))
+
+    def _reclaim(self) -> None:
+        done = int(self._ctrl[DONE])
+        while self._freed and self._freed[0][0] <= done:
+            self._free.append(self._freed.popleft()[1])
+
+    def _take_row(self) -> int | None:
+        self._reclaim()
+        if not self._free and self._never_used < len(self._addrs) // SOCKADDR_IN_BYTES:
+            self._never_used += 1
+            return self._never_used - 1
+        if not self._free and self._freed:       # all still named by queued entries: let the thread send them
+            self._kick()
+            mark = self._freed[0][0]
+            while int(self._ctrl[DONE]) < mark:
+                if not self._thread.is_alive():
+                    raise RuntimeError("UdpSender: its thread has stopped")
+                time.sleep(20e-6)
+            self._reclaim()
+        return self._free.pop() if self._free else None
+
+    def _add_address(self, link: int | None, addr: Address, held: dict[Address, int]) -> int | None:
         try:
             host = socket.gethostbyname(addr[0])
             packed = struct.pack("=H", socket.AF_INET) + struct.pack("!H4s", addr[1], socket.inet_aton(host))
         except (OSError, OverflowError, struct.error, TypeError, IndexError):
             return None
-        row = len(self._addr_rows)
-        if (row + 1) * SOCKADDR_IN_BYTES > len(self._addrs):
+        at_cap = len(held) >= self.addresses_per_link
+        row = None if at_cap else self._take_row()
+        if row is None:
+            if link not in self._full_logged:
+                self._full_logged.add(link)
+                name = self._names[link] if link is not None else "UdpSender"
+                why = (f"it sends to {len(held)} addresses already (the most)" if at_cap else
+                       f"all {len(self._addrs) // SOCKADDR_IN_BYTES} address rows are in use")
+                log.warning("%s: no telemetry to %s:%d: %s (logged once)", name, addr[0], addr[1], why)
             return None
         self._addrs[row * SOCKADDR_IN_BYTES:row * SOCKADDR_IN_BYTES + 8] = np.frombuffer(packed, np.uint8)
-        self._addr_rows[addr] = row
+        held[addr] = row
         return row
 
     def post(self, link: int, fd: int, data: bytes, rows: list[int]) -> None:
