@@ -18,6 +18,8 @@ still served (commands are answered, stamped with the frozen time); nothing that
 from __future__ import annotations
 
 import errno
+import heapq
+import itertools
 import json
 import logging
 import math
@@ -247,7 +249,9 @@ class SwarmServer:
         self._target_tick = 0           # while paused, step until stats.ticks reaches this
         self._idle = False              # the loop is waiting, not stepping (paused with no steps owed)
         self._notify_at_tick: float = math.inf    # wake run_for() callers once stats.ticks reaches this
-        self._done_callbacks: list[tuple[int, Callable[[float], None]]] = []
+        # run_for_async callbacks, a heap on (tick, order of the request): a tick looks only at the earliest
+        self._done_callbacks: list[tuple[int, int, Callable[[float], None]]] = []
+        self._done_order = itertools.count()
         self._calls: deque[Callable[[], None]] = deque()
 
     def attach_live_view(self, sink: LiveSink, rate_hz: float = LIVE_RATE_HZ) -> LiveFeed:
@@ -397,22 +401,27 @@ class SwarmServer:
 
     def run_for_async(self, sim_s: float, on_done: Callable[[float], None]) -> None:
         """From the loop's own thread (e.g. the control socket): like run_for, but returns at once and calls
-        `on_done(sim_time_s)` in the loop once the ticks have run."""
+        `on_done(sim_time_s)` in the loop once the ticks have run (at once if they have: `run_for 0`, paused or
+        not)."""
         n = self._ticks_for(sim_s)
         with self._cond:
             target = self._owe_ticks(n)
-            self._done_callbacks.append((target, on_done))
-            self._notify_at_tick = min(self._notify_at_tick, target)
+            if target > self.stats.ticks:
+                heapq.heappush(self._done_callbacks, (target, next(self._done_order), on_done))
+                self._notify_at_tick = min(self._notify_at_tick, target)
+                return
+        on_done(self.swarm.time_s)
 
     def _reached_notify_tick(self) -> None:
         with self._cond:
             self._notify_at_tick = math.inf
             self._cond.notify_all()        # run_for() callers re-check and re-arm
-            due = [cb for cb in self._done_callbacks if cb[0] <= self.stats.ticks]
-            self._done_callbacks = [cb for cb in self._done_callbacks if cb[0] > self.stats.ticks]
-            for tick, _ in self._done_callbacks:
-                self._notify_at_tick = min(self._notify_at_tick, tick)
-        for _, fn in due:
+            heap, due = self._done_callbacks, []
+            while heap and heap[0][0] <= self.stats.ticks:
+                due.append(heapq.heappop(heap)[2])
+            if heap:
+                self._notify_at_tick = heap[0][0]
+        for fn in due:
             fn(self.swarm.time_s)
 
     def _may_step(self) -> bool:
