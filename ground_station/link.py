@@ -1,5 +1,9 @@
-"""`VehicleLink`: one MAVLink connection to one vehicle (udpin/udpout/tcp URL), a receiver thread
-that keeps its `VehicleState`, and every frame in and out handed to an optional recorder.
+"""`VehicleLink`: one MAVLink connection to one vehicle (udpin/udpout/tcp URL) whose socket the swarm's one
+`Receiver` thread reads; it keeps the vehicle's `VehicleState` and hands every frame in and out to an optional
+recorder, with the state as it stood when the frame arrived.
+
+Received bytes are cut into CRC-checked frames (`ground_station.mavframe`) and decoded, the telemetry types
+without pymavlink's generic path; frames of another sysid (a shared port) are counted and ignored.
 
 A link is *lost* when nothing has come from its vehicle for `LINK_TIMEOUT_S`, or at once when its TCP
 connection is closed or reset. Losing it and getting it back log one line each, as MAVProxy's "link 1 down" /
@@ -19,12 +23,15 @@ from collections.abc import Callable
 
 from pymavlink import mavutil
 
+from ground_station.mavframe import Frame, FrameDecoder, FrameSplitter
+from ground_station.receiver import Receiver
 from ground_station.state import VehicleState, update_state
 
 log = logging.getLogger("swarm.gcs")
 GCS_SYSID, GCS_COMPID = 255, mavutil.mavlink.MAV_COMP_ID_MISSIONPLANNER
 
-Recorder = Callable[[int, str, bytes, object], None]   # (sysid, "in"/"out", frame, msg)
+# (sysid, "in"/"out", frame, msg, wall time it arrived or was sent, time.monotonic())
+Recorder = Callable[[int, str, bytes, object, float], None]
 StatusListener = Callable[[int, bool, str], None]      # (sysid, up, reason): the link was lost / is back
 LINK_TIMEOUT_S = 3.0          # silence after which a link is lost (MAVProxy's `timeout` setting is 5 s)
 RECONNECT_FIRST_S, RECONNECT_MAX_S = 0.5, 5.0
@@ -37,13 +44,10 @@ class LinkError(Exception):
     user_error = True      # swarm_cli prints it as one line, exit 2
 
 
-class _TcpClosed(Exception):
-    """Raised inside pymavlink's TCP receive path when the peer closed the connection."""
-
-
 class VehicleLink:
     def __init__(self, url: str, sysid: int, recorder: Recorder | None = None,
-                 on_status: StatusListener | None = None) -> None:
+                 on_status: StatusListener | None = None, receiver: Receiver | None = None) -> None:
+        """`receiver`: the swarm's shared receive thread (a GroundStation's); None starts one for this link."""
         self.url, self.sysid, self.recorder, self.on_status = url, sysid, recorder, on_status
         try:
             self.conn = mavutil.mavlink_connection(url, source_system=GCS_SYSID, source_component=GCS_COMPID,
@@ -56,29 +60,38 @@ class VehicleLink:
         self.cond = threading.Condition()
         self.listeners: list[Callable[[object], None]] = []
         self.rx_count = 0
+        self.foreign_frames = 0                  # frames of another sysid on this link's port (ignored)
         self.lost_reason: str | None = None      # why the link is lost; None while it is up
         self.lost_since_s = 0.0                  # time.monotonic() when it was lost
         self.losses = 0                          # times the link was lost
         self.reconnect_attempts = 0              # TCP connection attempts after losses
         self._status_lock = threading.Lock()
-        self._tcp_broken = False                 # the TCP socket is dead: the receiver reconnects
-        if type(self.conn) is mavutil.mavtcp:        # (not its Unix-socket subclass)
-            # pymavlink prints a line and returns on every EOF (a busy loop once the peer is gone) and would
-            # block its caller while reconnecting: mark the link lost instead and reconnect in our thread
-            self.conn.handle_eof = self._on_tcp_eof
-            self.conn.handle_disconnect = self._on_tcp_reset
+        self._splitter = FrameSplitter()
+        self._decoder = FrameDecoder(self.conn.mav)
+        self._is_tcp = type(self.conn) is mavutil.mavtcp        # (not its Unix-socket subclass)
+        self._udp_server = bool(getattr(self.conn, "udp_server", False))
+        self._tcp_broken = False                 # the TCP socket is dead: a reconnect thread is at work
+        if self._is_tcp:        # a send that finds the connection reset: reconnect in the background, never in
+            self.conn.handle_disconnect = lambda: self.on_closed("TCP connection reset by the vehicle")  # the sender
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._receive_loop, name=f"link-{sysid}", daemon=True)
-        self._thread.start()
+        self._own_receiver = receiver is None
+        self.receiver = receiver or Receiver(name=f"link-{sysid}")
+        self.receiver.add(self.conn.port, self)
 
     @property
     def mav(self):
         return self.conn.mav
 
+    @property
+    def bad_frames(self) -> int:
+        """Frames dropped: failed CRC, unknown message ids, refused by the decoder."""
+        s = self._splitter
+        return s.bad_crc + s.unknown + self._decoder.failures
+
     def _on_send(self, msg, *_args) -> None:
         if self.recorder is not None:
             try:
-                self.recorder(self.sysid, "out", bytes(msg.get_msgbuf()), msg)
+                self.recorder(self.sysid, "out", bytes(msg.get_msgbuf()), msg, time.time())
             except Exception:
                 log.exception("recorder failed on an outgoing %s", msg.get_type())
 
@@ -113,14 +126,14 @@ class VehicleLink:
             except Exception:
                 log.exception("link status listener failed")
 
-    def _on_tcp_eof(self) -> None:
+    def on_closed(self, reason: str) -> None:
+        """The receiver saw the TCP connection end: mark the link lost and reconnect in the background."""
+        if self._stop.is_set() or self._tcp_broken:
+            return
         self._tcp_broken = True
-        self._mark_lost("EOF on TCP socket: the vehicle closed the connection")
-        raise _TcpClosed
-
-    def _on_tcp_reset(self) -> None:       # also called from sending threads: only mark, never raise
-        self._tcp_broken = True
-        self._mark_lost("TCP connection reset by the vehicle")
+        self.receiver.remove(self.conn.port)
+        self._mark_lost(reason)
+        threading.Thread(target=self._reconnect_tcp, name=f"reconnect-{self.sysid}", daemon=True).start()
 
     def _reconnect_tcp(self) -> None:
         """Close the dead socket, then try to connect again with back-off until it works or the link closes."""
@@ -141,48 +154,52 @@ class VehicleLink:
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.conn.port, self.conn.fd = sock, sock.fileno()
+            self._splitter = FrameSplitter()
             self._tcp_broken = False
+            self.receiver.add(sock, self)
             log.debug("vehicle %d at %s: reconnected (attempt %d)", self.sysid, self.url, self.reconnect_attempts)
             return
 
-    def _check_silence(self, now: float) -> None:
+    def check_silence(self, now: float) -> None:
         last = self.state.last_message_wall_s
         if self.lost_reason is None and last and now - last > LINK_TIMEOUT_S:
             self._mark_lost(f"no messages for {LINK_TIMEOUT_S:g} s")
 
-    # ---- receiving --------------------------------------------------------------------------
-    def _receive_loop(self) -> None:
-        while not self._stop.is_set():
-            if self._tcp_broken:
-                self._reconnect_tcp()
-                continue
+    # ---- receiving (in the receiver's thread) -----------------------------------------------
+    def on_datagram(self, data: bytes, addr: object, wall_s: float) -> None:
+        conn = self.conn
+        if self._udp_server:                    # as pymavlink's udpin does: answer whoever sends to us
+            conn.clients.add(addr)
+            conn.clients_last_alive[addr] = time.time()
+        elif getattr(conn, "broadcast", False):
+            conn.last_address = addr
+        for frame in self._splitter.feed(data, stream=False):
+            self._on_frame(frame, wall_s)
+
+    def on_stream(self, data: bytes, wall_s: float) -> None:
+        for frame in self._splitter.feed(data):
+            self._on_frame(frame, wall_s)
+
+    def _on_frame(self, frame: Frame, now: float) -> None:
+        if frame.sysid != self.sysid:
+            self.foreign_frames += 1           # (a message of another vehicle on a shared port is not ours)
+            return
+        msg = self._decoder.decode(frame)
+        if msg is None:
+            return
+        self.rx_count += 1
+        if self.lost_reason is not None:
+            self._mark_restored()
+        with self.cond:
+            update_state(self.state, msg, now)
+            for listener in list(self.listeners):
+                listener(msg)
+            self.cond.notify_all()
+        if self.recorder is not None:         # after the update: derived records see the state at arrival
             try:
-                msg = self.conn.recv_match(blocking=True, timeout=0.1)
-            except _TcpClosed:
-                continue
-            except Exception as exc:       # socket closed or a decode error: keep going unless stopping
-                if self._stop.is_set():
-                    break
-                log.debug("vehicle %d: receive error %s", self.sysid, exc)
-                time.sleep(0.01)
-                continue
-            now = time.monotonic()
-            if msg is None or msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != self.sysid:
-                self._check_silence(now)   # (a message of another vehicle on a shared port is not ours)
-                continue
-            self.rx_count += 1
-            if self.lost_reason is not None:
-                self._mark_restored()
-            if self.recorder is not None:
-                try:
-                    self.recorder(self.sysid, "in", bytes(msg.get_msgbuf()), msg)
-                except Exception:
-                    log.exception("recorder failed on an incoming %s", msg.get_type())
-            with self.cond:
-                update_state(self.state, msg, now)
-                for listener in list(self.listeners):
-                    listener(msg)
-                self.cond.notify_all()
+                self.recorder(self.sysid, "in", frame.raw, msg, time.time())
+            except Exception:
+                log.exception("recorder failed on an incoming %s", msg.get_type())
 
     def expect(self, predicate: Callable[[object], bool]) -> Waiter:
         """Start watching for a message before sending the request it answers."""
@@ -190,7 +207,12 @@ class VehicleLink:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=1.0)
+        try:
+            self.receiver.remove(self.conn.port)
+        except Exception:
+            pass
+        if self._own_receiver:
+            self.receiver.close()
         try:
             self.conn.close()
         except Exception:

@@ -1,15 +1,27 @@
-"""`GroundStation`: links to N vehicles, our GCS heartbeat at 1 Hz, stream requests, and one MCAP
-log of the session (raw frames in/out, decoded JSON, poses, fixes, STATUSTEXT, events); optionally a
-live view (any RecordSink, e.g. flightlog.FoxgloveLiveView) gets the same poses, fixes, texts and events."""
+"""`GroundStation`: links to N vehicles read by one receive thread, our GCS heartbeat at 1 Hz, the telemetry
+streams the running step needs, and one MCAP log of the session (raw frames in/out, decoded JSON, poses, fixes,
+states, STATUSTEXT, events); optionally a live view (any RecordSink, e.g. flightlog.FoxgloveLiveView) gets the
+same poses, fixes, states, texts and events.
+
+The log is true to its stamps. Every record's log time is the vehicle's sim time when it was made (the newest
+sim time its telemetry had carried when the frame arrived; the planner's and the mission's events: the swarm's
+newest sim time) and its publish time is the wall time, so a log of a 4x flight plays at sim speed in Foxglove.
+A frame's derived records (`/vehicleN/pose`, `/state`, `/fix`, `/log`) are built from the frame and the state
+it updated, in the receive thread, when the frame arrives; one recorder thread writes them behind. If the writer
+falls behind (a slow disk, a busy CPU), derived records are dropped before raw frames, each kind said once and
+counted (`log_dropped_derived`, `log_dropped_raw`). Closing waits for every queued record, with a progress line.
+"""
 
 from __future__ import annotations
 
 import logging
-import queue
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from queue import SimpleQueue
+from typing import Any
 
 import numpy as np
 from pymavlink import mavutil
@@ -18,16 +30,23 @@ from frames import euler_to_quat
 from ground_station.flightlog import FlightLogWriter
 from ground_station.flightlog.records import RecordSink
 from ground_station.link import LinkError, VehicleLink
+from ground_station.receiver import Receiver
 from ground_station.vehicle import Vehicle
 
 log = logging.getLogger("swarm.gcs")
 mavlink = mavutil.mavlink
-STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0, mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0,
-                   mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
-                   mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 2.0}
-# frames waiting for the recorder thread (about 30 s of 16 vehicles' telemetry); beyond that new ones are dropped
-# and counted, as ArduPilot's logger drops what its buffer cannot take, rather than holding up the telemetry
-LOG_QUEUE_MAX = 100_000
+# What the ground station itself reads (ground_station.state), at the rates its waits and logs need: every other
+# stream of the vehicle is switched off, as MAVProxy's `set streamrate` does. A planner raises position and
+# attitude to its own rate while it flies (`GroundStation.set_stream_rates`).
+STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0, mavlink.MAVLINK_MSG_ID_ATTITUDE: 4.0,
+                   mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 2.0, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+                   mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+                   mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0, mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5}
+# recorder backlog (queued frames) beyond which derived records are dropped (raw frames are still queued), and
+# beyond which raw frames are dropped too (about 5 minutes of 128 vehicles' planner streams)
+DERIVED_BACKLOG = 20_000
+LOG_QUEUE_MAX = 1_000_000
+PROGRESS_EVERY_S = 2.0
 _STOP_RECORDING = object()
 
 
@@ -35,10 +54,11 @@ class _Flushed(threading.Event):
     """Queued behind the frames `flush_log` waits for; set when the recorder thread reaches it."""
 
 
-def request_streams(vehicle: Vehicle) -> None:
-    """Ask `vehicle` for the telemetry rates the ground station and the planner rely on (STREAM_RATES_HZ)."""
-    for msg_id, rate in STREAM_RATES_HZ.items():
-        vehicle.request_interval(msg_id, rate)
+def request_streams(vehicle: Vehicle, rates_hz: Mapping[int, float] | None = None) -> None:
+    """Switch off `vehicle`'s default streams (REQUEST_DATA_STREAM, all groups) and ask for the messages the
+    ground station reads at their rates (STREAM_RATES_HZ, or `rates_hz`)."""
+    vehicle.link.mav.request_data_stream_send(vehicle.sysid, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)
+    vehicle.request_intervals(STREAM_RATES_HZ if rates_hz is None else rates_hz)
 
 
 def sitl_urls(n_vehicles: int, udp_base: int = 14550, sysid_base: int = 1) -> dict[int, str]:
@@ -46,40 +66,129 @@ def sitl_urls(n_vehicles: int, udp_base: int = 14550, sysid_base: int = 1) -> di
     return {sysid_base + i: f"udpin:127.0.0.1:{udp_base + 10 * i}" for i in range(n_vehicles)}
 
 
+def _sim_ns(sim_s: float) -> int:
+    return int(sim_s * 1e9) if sim_s > 0 and math.isfinite(sim_s) else 0
+
+
 class GroundStation:
     def __init__(self, urls: Mapping[int, str], log_path: str | Path | None = None,
                  metadata: Mapping[str, object] | None = None, request_streams: bool = True,
                  live: RecordSink | None = None) -> None:
-        self.writer = FlightLogWriter(log_path, {k: str(v) for k, v in (metadata or {}).items()}) \
-            if log_path else None
+        meta = {k: str(v) for k, v in (metadata or {}).items()}
+        meta.setdefault("clock", "sim")       # log times are sim time; publish times are wall time
+        self.writer = FlightLogWriter(log_path, meta) if log_path else None
         self.log_path = Path(log_path) if log_path else None
         self.live = live
         self.vehicles: list[Vehicle] = []
-        recording = self.writer is not None or live is not None
-        # the log is written by one recorder thread: each vehicle's receive thread only queues what it got, so a
-        # writer falling behind never ages the planner's telemetry (16 receive threads writing under the
-        # writer's lock themselves, before updating their vehicle's state, left positions up to 1 s old)
-        self.log_dropped = 0
-        self._dropped_lock = threading.Lock()        # receive threads of every vehicle count drops
-        self._log_queue: queue.Queue = queue.Queue(maxsize=LOG_QUEUE_MAX)
+        self.by_sysid: dict[int, Vehicle] = {}
+        self.recording = self.writer is not None or live is not None
+        self.log_dropped_derived = 0        # derived records (poses, states, decoded JSON) not logged: backlog
+        self.log_dropped_raw = 0            # raw frames not logged: the backlog was full
+        self.events_after_close = 0
+        self._said: set[str] = set()
+        self._queue: SimpleQueue = SimpleQueue()
+        self._closing = False
         self._recorder: threading.Thread | None = None
-        if recording:
+        if self.recording:
             self._recorder = threading.Thread(target=self._recorder_loop, name="gcs-recorder", daemon=True)
             self._recorder.start()
+        self.receiver = Receiver()
         try:
             for sysid, url in urls.items():
-                self.vehicles.append(Vehicle(VehicleLink(url, sysid, self._record if recording else None,
-                                                         on_status=self._link_status)))
+                v = Vehicle(VehicleLink(url, sysid, self._record if self.recording else None,
+                                        on_status=self._link_status, receiver=self.receiver))
+                self.vehicles.append(v)
+                self.by_sysid[sysid] = v
         except LinkError:
             self.close()
             raise
-        self.by_sysid = {v.sysid: v for v in self.vehicles}
         self._stop = threading.Event()
         self._heartbeat = threading.Thread(target=self._heartbeat_loop, name="gcs-heartbeat", daemon=True)
         self._heartbeat.start()
         self.request_streams = request_streams
 
+    # ---- clocks -----------------------------------------------------------------------------
+    def sim_now(self) -> float:
+        """The newest sim time any vehicle's telemetry has carried (s; 0 before any)."""
+        return max((v.state.sim_time_s for v in self.vehicles), default=0.0)
+
+    def drain(self) -> None:
+        """Take in every frame already waiting in the links' sockets, in this thread (before acting on states)."""
+        self.receiver.drain()
+
     # ---- logging ----------------------------------------------------------------------------
+    @property
+    def log_dropped(self) -> int:
+        return self.log_dropped_derived + self.log_dropped_raw
+
+    def _say_once(self, key: str, text: str, *args: object) -> None:
+        if key not in self._said:
+            self._said.add(key)
+            log.warning(text, *args)
+
+    def _put(self, item: Any) -> None:
+        self._queue.put(item)
+
+    @property
+    def log_backlog(self) -> int:
+        """Records queued for the recorder thread and not yet written."""
+        return self._queue.qsize()
+
+    def _record(self, sysid: int, direction: str, frame: bytes, msg, wall_s: float | None = None) -> None:
+        """A frame sent or received (any thread) for the recorder thread, with its derived records built now
+        from the frame and the vehicle's state as it stands at its arrival."""
+        if self._closing:
+            return
+        backlog = self._queue.qsize()
+        if backlog >= LOG_QUEUE_MAX:
+            self.log_dropped_raw += 1
+            self._say_once("raw", "flight log: the writer is %d records behind; dropping frames (counted)", backlog)
+            return
+        wall_ns = time.time_ns() if wall_s is None else int(wall_s * 1e9)
+        v = self.by_sysid.get(sysid)
+        state = v.state if v is not None else None
+        sim_ns = _sim_ns(state.sim_time_s) if state is not None else 0
+        derived: list[tuple[str, tuple]] | None = None
+        if direction == "in" and msg is not None and state is not None:
+            if backlog >= DERIVED_BACKLOG:
+                self.log_dropped_derived += 1
+                self._say_once("derived", "flight log: the writer is %d records behind; dropping derived topics "
+                               "(poses, states, decoded messages) before raw frames (counted)", backlog)
+            else:
+                derived = self._derived(sysid, msg, state, sim_ns)
+        elif direction == "out" and backlog >= DERIVED_BACKLOG:
+            self.log_dropped_derived += 1
+        self._put(("frame", sysid, direction, frame, msg, sim_ns, wall_ns, derived is not None or
+                   (direction == "out" and backlog < DERIVED_BACKLOG), derived or ()))
+
+    @staticmethod
+    def _derived(sysid: int, msg, state, sim_ns: int) -> list[tuple[str, tuple]]:
+        kind = msg.get_type()
+        if kind == "LOCAL_POSITION_NED":
+            rpy = state.rpy_rad if np.all(np.isfinite(state.rpy_rad)) else np.zeros(3)
+            quat = euler_to_quat(*rpy).tolist()
+            return [("add_pose", (sysid, sim_ns, [msg.y, msg.x, -msg.z], quat)),
+                    ("add_state", (sysid, sim_ns, state.snapshot()))]
+        if kind == "GLOBAL_POSITION_INT":
+            return [("add_fix", (sysid, sim_ns, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0))]
+        if kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            return [("add_statustext", (sysid, sim_ns, msg.severity, text.rstrip("\x00")))]
+        return []
+
+    def _recorder_loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is _STOP_RECORDING:
+                return
+            if isinstance(item, _Flushed):
+                item.set()
+                continue
+            try:
+                self._write_item(item)
+            except Exception:
+                log.exception("recorder failed on a %s record", item[0])
+
     def _sinks(self) -> list[RecordSink]:
         """Where poses, fixes, texts, events and the scene go: the open log and the live view."""
         sinks: list[RecordSink] = [self.writer] if self.writer is not None and not self.writer.closed else []
@@ -87,58 +196,27 @@ class GroundStation:
             sinks.append(self.live)
         return sinks
 
-    def _record(self, sysid: int, direction: str, frame: bytes, msg) -> None:
-        """Queue a frame sent or received (any thread) for the recorder thread, stamped now."""
-        try:
-            self._log_queue.put_nowait((sysid, direction, frame, msg, time.time_ns()))
-        except queue.Full:
-            with self._dropped_lock:
-                self.log_dropped += 1
-                first = self.log_dropped == 1
-            if first:
-                log.warning("flight log: the writer is %d frames behind; dropping frames (counted in log_dropped)",
-                            LOG_QUEUE_MAX)
-
-    def _recorder_loop(self) -> None:
-        while True:
-            item = self._log_queue.get()
-            if item is _STOP_RECORDING:
-                return
-            if isinstance(item, _Flushed):
-                item.set()
-                continue
-            try:
-                self._write_record(*item)
-            except Exception:
-                log.exception("recorder failed on a %s frame", item[1])
-
-    def _write_record(self, sysid: int, direction: str, frame: bytes, msg, now: int) -> None:
-        w = self.writer
-        if w is not None and not w.closed:
-            w.add_mavlink(sysid, direction, frame, msg, log_time_ns=now)   # type: ignore[arg-type]
-        if direction != "in":
-            return
-        kind = msg.get_type()
-        if kind not in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "STATUSTEXT"):
-            return
-        sinks = self._sinks()
-        if kind == "LOCAL_POSITION_NED":
-            state = self.by_sysid[sysid].state if hasattr(self, "by_sysid") else None
-            rpy = state.rpy_rad if state is not None and np.all(np.isfinite(state.rpy_rad)) else np.zeros(3)
-            quat = euler_to_quat(*rpy).tolist()
-            snapshot = state.snapshot() if state is not None else None
-            for sink in sinks:
-                sink.add_pose(sysid, now, [msg.y, msg.x, -msg.z], quat)
-                if snapshot is not None:
-                    sink.add_state(sysid, now, snapshot)
-        elif kind == "GLOBAL_POSITION_INT":
-            for sink in sinks:
-                sink.add_fix(sysid, now, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
-        else:
-            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            text = text.rstrip("\x00")
-            for sink in sinks:
-                sink.add_statustext(sysid, now, msg.severity, text)
+    def _write_item(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == "frame":
+            _, sysid, direction, frame, msg, sim_ns, wall_ns, decoded, derived = item
+            w = self.writer
+            if w is not None and not w.closed:
+                w.add_mavlink(sysid, direction, frame, msg, log_time_ns=sim_ns, publish_time_ns=wall_ns,
+                              decoded=decoded)
+            for method, args in derived:
+                for sink in self._sinks():
+                    getattr(sink, method)(*args, wall_ns=wall_ns)
+        elif kind == "event":
+            _, topic, payload, level, sim_ns, wall_ns = item
+            for sink in self._sinks():
+                sink.add_event(sim_ns, topic, payload, wall_ns=wall_ns)
+                if level is not None:
+                    sink.add_log(sim_ns, level, f"{topic}: {payload}", "ground_station", wall_ns=wall_ns)
+        elif kind == "scene":
+            _, obstacles, goals, vehicles, sim_ns, wall_ns = item
+            for sink in self._sinks():
+                sink.add_scene(sim_ns, obstacles, goals, vehicles, wall_ns=wall_ns)
 
     def _link_status(self, sysid: int, up: bool, reason: str) -> None:
         self.event("link/restored" if up else "link/lost", {"sysid": sysid, "reason": reason},
@@ -149,19 +227,24 @@ class GroundStation:
         """Why the flight log stopped before the end (e.g. the disk is full), or None if it is complete."""
         return self.writer.error if self.writer is not None else None
 
-    def event(self, topic: str, payload: Mapping[str, object], level: str | None = None) -> None:
+    def event(self, topic: str, payload: Mapping[str, object], level: str | None = None,
+              sim_time_s: float | None = None) -> None:
         """A planner/mission decision into the log and the live view (and a foxglove Log line when `level`
-        is given)."""
-        now = time.time_ns()
-        for sink in self._sinks():
-            sink.add_event(now, topic, payload)
-            if level is not None:
-                sink.add_log(now, level, f"{topic}: {payload}", "ground_station")
+        is given), stamped `sim_time_s` (default: the swarm's newest sim time) with the wall time inside."""
+        if not self.recording:
+            return
+        if self._closing:
+            self.events_after_close += 1
+            return
+        sim_ns = _sim_ns(self.sim_now() if sim_time_s is None else sim_time_s)
+        self._put(("event", topic, dict(payload), level, sim_ns, time.time_ns()))
 
     def add_scene(self, obstacles: Sequence[Mapping[str, object]], goals: Sequence[Sequence[float]] = ()) -> None:
+        if not self.recording or self._closing:
+            return
         vehicles = {v.sysid: v.state.pos_enu_m.tolist() for v in self.vehicles if v.state.has_position}
-        for sink in self._sinks():
-            sink.add_scene(time.time_ns(), obstacles, goals, vehicles)
+        self._put(("scene", list(obstacles), [list(g) for g in goals], vehicles, _sim_ns(self.sim_now()),
+                   time.time_ns()))
 
     # ---- link housekeeping ------------------------------------------------------------------
     def _heartbeat_loop(self) -> None:
@@ -185,8 +268,11 @@ class GroundStation:
         for v in self.vehicles:
             v.wait_heartbeat(max(0.1, deadline - time.monotonic()))
         if self.request_streams:
-            for v in self.vehicles:
-                request_streams(v)
+            self.each(request_streams)
+
+    def set_stream_rates(self, rates_hz: Mapping[int, float], vehicles: Sequence[Vehicle] | None = None) -> None:
+        """Ask `vehicles` (default all) for these messages at these rates (Hz; 0 switches one off), all at once."""
+        self.each(lambda v: v.request_intervals(rates_hz), vehicles)
 
     def each(self, fn: Callable[[Vehicle], object], vehicles: Sequence[Vehicle] | None = None) -> None:
         """Run `fn(vehicle)` for every vehicle in parallel threads; re-raise the first failure."""
@@ -211,27 +297,37 @@ class GroundStation:
             v.wait_ready(timeout_sim_s)
 
     def close(self) -> None:
+        """Stop the links, then write every queued record (a progress line every PROGRESS_EVERY_S while that
+        takes long) and close the log."""
         if hasattr(self, "_stop"):
             self._stop.set()
         for v in self.vehicles:
             v.close()
             v.link.close()
+        self.receiver.close()
         if self._recorder is not None:
-            self._log_queue.put(_STOP_RECORDING)        # after every frame queued: they are written first
-            self._recorder.join(timeout=60.0)
+            self._put(_STOP_RECORDING)           # after every record queued: they are written first
+            self._closing = True
+            started = time.monotonic()
+            while self._recorder.is_alive():
+                self._recorder.join(PROGRESS_EVERY_S)
+                if self._recorder.is_alive():
+                    log.info("flight log: writing %d queued records (%.0f s)", self._queue.qsize(),
+                             time.monotonic() - started)
             self._recorder = None
+        self._closing = True
         if self.writer is not None and not self.writer.closed:
             self.writer.close()
+        if self.log_dropped:
+            log.warning("flight log: %d derived records and %d raw frames were not logged (the writer fell behind)",
+                        self.log_dropped_derived, self.log_dropped_raw)
 
     def flush_log(self, timeout_s: float = 60.0) -> None:
-        """Wait until the recorder thread has written every frame queued so far (or `timeout_s` passed)."""
+        """Wait until the recorder thread has written every record queued so far (or `timeout_s` passed)."""
         if self._recorder is None or not self._recorder.is_alive():
             return
         done = _Flushed()
-        try:
-            self._log_queue.put(done, timeout=timeout_s)
-        except queue.Full:
-            return
+        self._put(done)
         done.wait(timeout_s)
 
     def __enter__(self) -> GroundStation:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 from pymavlink import mavutil
@@ -266,7 +266,14 @@ class Vehicle:
         raise CommandError(f"vehicle {self.sysid}: parameter {key} not received (unknown parameter?)")
 
     def request_interval(self, msg_id: int, rate_hz: float) -> None:
-        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, 1e6 / rate_hz])
+        """MAV_CMD_SET_MESSAGE_INTERVAL for one message (rate 0 switches it off)."""
+        self.request_intervals({msg_id: rate_hz})
+
+    def request_intervals(self, rates_hz: Mapping[int, float]) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for several messages, one after another (rate 0 switches one off); run it
+        for many vehicles at once with `GroundStation.each`."""
+        for msg_id, rate in rates_hz.items():
+            self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, -1.0 if rate <= 0 else 1e6 / rate])
 
     def close(self) -> None:
         self.stream_velocity(None)

@@ -93,10 +93,12 @@ steps:
     summary = info(log)
     assert summary["vehicles"] == [1, 2, 3]
     assert summary["separation"]["min_3d_m"] > 0.5
-    # the wait_ready step asked for the ground station's stream rates (LOCAL_POSITION_NED at 50 Hz, not the
-    # vehicle's 4 Hz default)
-    positions = sum(1 for m in _raw_types(log, 1) if m.get_type() == "LOCAL_POSITION_NED")
-    assert positions > 30 * summary["sim_duration_s"] * 0.8, (positions, summary["sim_duration_s"])
+    # the wait_ready step asked for the ground station's stream rates (LOCAL_POSITION_NED at 10 Hz, not the
+    # vehicle's 4 Hz default) and switched off the streams nothing reads (VFR_HUD, 4 Hz by default)
+    types = [m.get_type() for m in _raw_types(log, 1)]
+    positions = types.count("LOCAL_POSITION_NED")
+    assert positions > 10 * summary["sim_duration_s"] * 0.8, (positions, summary["sim_duration_s"])
+    assert types.count("VFR_HUD") < 4 * 2, types.count("VFR_HUD")     # only before the request
     tlog = tmp_path / "flight.tlog"
     frames = export_tlog(log, tlog)
     raw = sum(n for topic, n in summary["channels"].items() if "/mavlink/" in topic)
@@ -123,7 +125,7 @@ steps:
                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 200_000):
+        while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 50_000):
             time.sleep(0.1)
         time.sleep(1.0)
     finally:
@@ -131,10 +133,12 @@ steps:
         proc.wait(10)
     killed_at_ns = time.time_ns()
     report = recover(log, tmp_path / "recovered.mcap")
-    assert report.messages > 1000
+    assert report.messages > 300
     summary = info(tmp_path / "recovered.mcap")
     assert summary["vehicles"] == [1]
-    assert (killed_at_ns - summary["end_ns"]) / 1e9 < 1.5      # at most about a second lost
+    with open(tmp_path / "recovered.mcap", "rb") as f:       # publish times are the wall clock
+        last_wall_ns = max(m.publish_time for _s, _c, m in make_reader(f).iter_messages())
+    assert (killed_at_ns - last_wall_ns) / 1e9 < 1.5      # at most about a second lost
 
 
 def test_wpl_mission_in_auto(sim_process, tmp_path: Path) -> None:
@@ -403,20 +407,22 @@ def test_shipped_missions_load(path: Path) -> None:
 
 def test_a_slow_log_writer_never_holds_up_the_receive_threads(tmp_path, monkeypatch) -> None:
     """Frames are logged by one recorder thread: queueing one returns at once however slow the writer is, every
-    queued frame is written by flush_log, and beyond the queue's capacity frames are dropped and counted."""
+    queued frame is written by flush_log, and beyond the backlog limits frames are dropped and counted, the
+    derived records (decoded JSON) first."""
     import threading
     import time
 
     import ground_station.station as station
     monkeypatch.setattr(station, "LOG_QUEUE_MAX", 10)
+    monkeypatch.setattr(station, "DERIVED_BACKLOG", 4)
     gs = station.GroundStation({}, log_path=tmp_path / "slow.mcap")
-    written: list[bytes] = []
+    written: list[tuple[bytes, bool]] = []
     entered, release = threading.Event(), threading.Event()
 
-    def slow_add_mavlink(sysid, direction, frame, msg=None, log_time_ns=None):
+    def slow_add_mavlink(sysid, direction, frame, msg=None, log_time_ns=None, publish_time_ns=None, decoded=True):
         entered.set()
         release.wait(10.0)                      # a disk that has stopped taking writes for now
-        written.append(frame)
+        written.append((frame, decoded))
 
     monkeypatch.setattr(gs.writer, "add_mavlink", slow_add_mavlink)
     try:
@@ -426,10 +432,12 @@ def test_a_slow_log_writer_never_holds_up_the_receive_threads(tmp_path, monkeypa
         for k in range(15):
             gs._record(1, "out", bytes([0xFD, k]), None)
         assert time.perf_counter() - t0 < 0.5   # the callers did not wait for the writer
-        assert gs.log_dropped == 5              # 10 queued, 5 over the capacity
+        assert gs.log_dropped_raw == 5          # 10 queued, 5 over the capacity
+        assert gs.log_dropped_derived == 6      # queued at a backlog of 4..9: raw only
         release.set()
         gs.flush_log(10.0)
-        assert len(written) == 11 and written[1:] == [bytes([0xFD, k]) for k in range(10)]
+        assert [f for f, _ in written[1:]] == [bytes([0xFD, k]) for k in range(10)]
+        assert [d for _, d in written[1:]] == [True] * 4 + [False] * 6
     finally:
         release.set()
         gs.close()

@@ -296,48 +296,63 @@ class RecordSink:
     def _emit(self, t_ns: int, records: Sequence[Record]) -> None:
         raise NotImplementedError
 
+    def _emit_at(self, t_ns: int, records: Sequence[Record], wall_ns: int | None) -> None:
+        """`_emit`, told the wall time the records were made at (`wall_ns`, None: the same as `t_ns`); a sink
+        that keeps both (the MCAP writer: log time and publish time) overrides this."""
+        self._emit(t_ns, records)
+
     def _due(self, topics: Sequence[str], t_ns: int) -> bool:
         return True
 
-    def add_pose(self, sysid: int, t_ns: int | None, pos_enu: Vec, quat_xyzw: Vec) -> None:
+    # Every add_* takes the record's time (`t_ns`: the log's clock, the sim clock in a ground station's log) and
+    # optionally the wall time it was made at (`wall_ns`).
+    def add_pose(self, sysid: int, t_ns: int | None, pos_enu: Vec, quat_xyzw: Vec, wall_ns: int | None = None) -> None:
         """Vehicle pose in the world (ENU) frame: ``/vehicle{sysid}/tf`` and ``/vehicle{sysid}/pose``."""
         t = log_time_ns(t_ns)
         if self._due((tf_topic(sysid), pose_topic(sysid)), t):
-            self._emit(t, pose_records(sysid, t, pos_enu, quat_xyzw))
+            self._emit_at(t, pose_records(sysid, t, pos_enu, quat_xyzw), wall_ns)
 
-    def add_fix(self, sysid: int, t_ns: int | None, lat: float, lon: float, alt: float) -> None:
+    def add_fix(self, sysid: int, t_ns: int | None, lat: float, lon: float, alt: float,
+                wall_ns: int | None = None) -> None:
         """GNSS fix (degrees, metres AMSL) on ``/vehicle{sysid}/fix``."""
         t = log_time_ns(t_ns)
         if self._due((fix_topic(sysid),), t):
-            self._emit(t, [fix_record(sysid, t, lat, lon, alt)])
+            self._emit_at(t, [fix_record(sysid, t, lat, lon, alt)], wall_ns)
 
     def add_scene(
         self, t_ns: int | None, obstacles: Sequence[Mapping[str, Any]], goals: Sequence[Sequence[float]],
-        vehicles: Mapping[int, Vec] | None = None,
+        vehicles: Mapping[int, Vec] | None = None, wall_ns: int | None = None,
     ) -> None:
         """Obstacles, goals and vehicles as one ``foxglove.SceneUpdate`` on ``/scene``."""
         t = log_time_ns(t_ns)
-        self._emit(t, [scene_record(t, obstacles, goals, vehicles)])
+        self._emit_at(t, [scene_record(t, obstacles, goals, vehicles)], wall_ns)
 
-    def add_log(self, t_ns: int | None, level: str, message: str, name: str) -> None:
+    def add_log(self, t_ns: int | None, level: str, message: str, name: str, wall_ns: int | None = None) -> None:
         """``foxglove.Log`` on ``/log``; level is debug/info/warning/error/fatal (case-insensitive)."""
         t = log_time_ns(t_ns)
-        self._emit(t, [log_record(t, level, message, name)])
+        self._emit_at(t, [log_record(t, level, message, name)], wall_ns)
 
-    def add_statustext(self, sysid: int, t_ns: int | None, severity: int, text: str) -> None:
+    def add_statustext(self, sysid: int, t_ns: int | None, severity: int, text: str,
+                       wall_ns: int | None = None) -> None:
         """A vehicle's STATUSTEXT (MAV_SEVERITY) on ``/log``; a collision report also on ``/sim/collision``."""
         t = log_time_ns(t_ns)
-        self._emit(t, statustext_records(sysid, t, severity, text))
+        self._emit_at(t, statustext_records(sysid, t, severity, text), wall_ns)
 
-    def add_event(self, t_ns: int | None, topic: str, payload: Mapping[str, Any]) -> None:
+    def add_event(self, t_ns: int | None, topic: str, payload: Mapping[str, Any], wall_ns: int | None = None) -> None:
         """Planner/mission/simulator event as JSON, e.g. topic ``"planner/setpoint"`` ->
-        ``/planner/setpoint``, ``"mission/result"``, ``"sim/collision"``."""
+        ``/planner/setpoint``, ``"mission/result"``, ``"sim/collision"``. With `wall_ns`, the record also
+        carries it as ``wall_time_ns``."""
         t = log_time_ns(t_ns)
-        self._emit(t, [event_record(t, topic, payload)])
+        if wall_ns is not None:
+            payload = {**payload, "wall_time_ns": int(wall_ns)}
+        self._emit_at(t, [event_record(t, topic, payload)], wall_ns)
 
-    def add_state(self, sysid: int, t_ns: int | None, state: Mapping[str, Any]) -> None:
+    def add_state(self, sysid: int, t_ns: int | None, state: Mapping[str, Any], wall_ns: int | None = None) -> None:
         """Vehicle state on ``/vehicle{sysid}/state``; ``pos``/``vel`` may be 3-sequences or
-        ``{"x", "y", "z"}`` dicts (ENU); other keys are kept as given."""
+        ``{"x", "y", "z"}`` dicts (ENU); other keys are kept as given. With `wall_ns`, the record also carries it
+        as ``wall_time_ns``."""
         t = log_time_ns(t_ns)
         if self._due((state_topic(sysid),), t):
-            self._emit(t, [state_record(sysid, t, state)])
+            if wall_ns is not None:
+                state = {**state, "wall_time_ns": int(wall_ns)}
+            self._emit_at(t, [state_record(sysid, t, state)], wall_ns)

@@ -185,18 +185,19 @@ class FlightLogWriter(RecordSink):
             return cid
         return self._channel(topic, schema["title"], "jsonschema", json.dumps(schema).encode(), "json")
 
-    def _write(self, cid: int, t_ns: int, data: bytes) -> None:
+    def _write(self, cid: int, t_ns: int, data: bytes, publish_ns: int | None = None) -> None:
         if self.error is not None:
             return
-        try:
-            self._writer.add_message(cid, t_ns, data, t_ns)  # writes to the file when a chunk fills
+        try:   # writes to the file when a chunk fills
+            self._writer.add_message(cid, t_ns, data, t_ns if publish_ns is None else publish_ns)
         except OSError as e:
             self._fail(e, "writing")
             return
         self.message_count += 1
 
-    def _write_json(self, topic: str, schema: Mapping[str, Any], t_ns: int, obj: Any) -> None:
-        self._write(self._json_channel(topic, schema), t_ns, dumps_json(obj))
+    def _write_json(self, topic: str, schema: Mapping[str, Any], t_ns: int, obj: Any,
+                    publish_ns: int | None = None) -> None:
+        self._write(self._json_channel(topic, schema), t_ns, dumps_json(obj), publish_ns)
 
     def _decode(self, frame: bytes) -> Any:
         try:
@@ -205,7 +206,7 @@ class FlightLogWriter(RecordSink):
             self.decode_failures += 1
             return None
 
-    def _write_decoded(self, sysid: int, direction: str, msg: Any, t_ns: int) -> None:
+    def _write_decoded(self, sysid: int, direction: str, msg: Any, t_ns: int, publish_ns: int | None = None) -> None:
         cls = type(msg)
         name = msg.get_type()
         if name == "BAD_DATA" or name.startswith("UNKNOWN") or not hasattr(cls, "ordered_fieldnames"):
@@ -222,17 +223,19 @@ class FlightLogWriter(RecordSink):
         sub = "" if direction == "in" else "out/"
         topic = f"/vehicle{sysid}/{sub}{name.lower()}"
         cid = self._channel(topic, f"mavlink.{name}", "jsonschema", data, "json")
-        self._write(cid, t_ns, dumps_json(obj))
+        self._write(cid, t_ns, dumps_json(obj), publish_ns)
 
     # public API
 
     def add_mavlink(
         self, vehicle_sysid: int, direction: Direction, frame: bytes, msg: Any = None,
-        log_time_ns: int | None = None,
+        log_time_ns: int | None = None, publish_time_ns: int | None = None, decoded: bool = True,
     ) -> None:
-        """Log a raw frame on ``/vehicle{sysid}/mavlink/{direction}`` and, when ``msg`` is given or
-        the frame decodes, the message as JSON on ``/vehicle{sysid}/{msgname}`` (``in``) or
-        ``/vehicle{sysid}/out/{msgname}`` (``out``). Pass ``msg`` to skip a second decode."""
+        """Log a raw frame on ``/vehicle{sysid}/mavlink/{direction}`` and, when ``decoded`` and ``msg`` is given
+        or the frame decodes, the message as JSON on ``/vehicle{sysid}/{msgname}`` (``in``) or
+        ``/vehicle{sysid}/out/{msgname}`` (``out``). Pass ``msg`` to skip a second decode. ``log_time_ns`` is the
+        log's clock (a ground station's: the vehicle's sim time at arrival), ``publish_time_ns`` the wall time
+        the frame arrived or was sent (default: the log time)."""
         if direction not in ("in", "out"):
             raise ValueError(f"direction must be 'in' or 'out', got {direction!r}")
         frame = bytes(frame)
@@ -250,19 +253,25 @@ class FlightLogWriter(RecordSink):
             schema_name = f"mavlink.{self.dialect}.frame"
             cid = self._channel(f"/vehicle{sysid}/mavlink/{direction}", schema_name, "", b"",
                                 RAW_MESSAGE_ENCODING, meta)
-            self._write(cid, t, frame)
+            self._write(cid, t, frame, publish_time_ns)
+            if not decoded:
+                self._after_write()
+                return
             if msg is None:
                 msg = self._decode(frame)
             if msg is not None:
-                self._write_decoded(sysid, direction, msg, t)
+                self._write_decoded(sysid, direction, msg, t, publish_time_ns)
             self._after_write()
 
     def _emit(self, t_ns: int, records: Sequence[Record]) -> None:
+        self._emit_at(t_ns, records, None)
+
+    def _emit_at(self, t_ns: int, records: Sequence[Record], wall_ns: int | None) -> None:
         with self._lock:
             if not self._writable():
                 return
             for r in records:
-                self._write_json(r.topic, r.schema, t_ns, r.message)
+                self._write_json(r.topic, r.schema, t_ns, r.message, wall_ns)
             self._after_write()
 
 
