@@ -53,9 +53,9 @@ MAX_SUMMARY_BYTES = 64 * 2**20
 #: Most bytes of schemas, channels and metadata records kept for one file.
 MAX_DEFINITION_BYTES = 64 * 2**20
 #: Most message bytes held to merge overlapping chunks into log-time order; past it, the oldest go out.
-ORDER_WINDOW_BYTES = 128 * 2**20
-#: What one held message costs besides its data, for that budget.
-_MESSAGE_OVERHEAD = 120
+ORDER_WINDOW_BYTES = 64 * 2**20
+#: What one held message costs in Python besides its data, for that budget.
+_MESSAGE_OVERHEAD = 300
 
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
@@ -294,14 +294,16 @@ def _parse_chunk(data: bytes, defs: _Defs, counts: dict[int, int] | None, offset
     return t_min, t_max, out
 
 
-def _ordered(units: Iterable[_Unit]) -> Iterator[_Msg]:
-    """Merge units (a chunk's messages and its earliest log time) that arrive in roughly log-time order into
-    log-time order, holding at most ORDER_WINDOW_BYTES (past that, the earliest held go out first)."""
+def _ordered(units: Iterable[_Unit], sorted_starts: bool) -> Iterator[_Msg]:
+    """Merge units (a chunk's wanted messages) into log-time order, holding at most ORDER_WINDOW_BYTES (past
+    that, the earliest held go out first). ``sorted_starts``: the units come in order of their earliest log
+    time (chunks read through the index), so what is held up to a unit's start can go out when it arrives;
+    else (file order) messages stay until the end or the budget, which sorts any file up to that size."""
     heap: list[tuple[int, int, _Msg]] = []
     seq = itertools.count()
     held = 0
     for t_min, _t_max, msgs in units:
-        if t_min is not None:
+        if sorted_starts and t_min is not None:
             while heap and heap[0][0] <= t_min:
                 m = heapq.heappop(heap)[2]
                 held -= len(m[2]) + _MESSAGE_OVERHEAD
@@ -673,7 +675,7 @@ class FlightLog:
         with open(self.path, "rb") as f:
             fl = _File(self.path, f)
             if self._summary is not None:
-                yield from _ordered(self._indexed_units(fl, pred))
+                yield from _ordered(self._indexed_units(fl, pred), sorted_starts=True)
                 return
             self._defs.want(pred)
             counts: dict[int, int] = {}
@@ -689,7 +691,7 @@ class FlightLog:
                 if self._stats is None:
                     self._stats = self._make_stats(counts, span[0], span[1])
 
-            yield from _ordered(units())
+            yield from _ordered(units(), sorted_starts=False)
 
     def _indexed_units(self, fl: _File, pred: Callable[[str], bool]) -> Iterator[_Unit]:
         assert self._summary is not None

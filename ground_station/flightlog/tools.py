@@ -550,7 +550,9 @@ def export_tlog(mcap_path: str | Path, tlog_path: str | Path) -> int:
     wall: Callable[[int], int] = lambda t: t   # noqa: E731
     if log.clock == "sim":
         pairs: list[tuple[int, int]] = []
-        for m in log.messages(lambda t: bool(_POSE_RE.match(t)) or t == "/log"):
+        first = min((int(v.group(1)) for t in log.stats().topics if (v := _VEHICLE_RE.match(t))), default=None)
+        clock_topics = {f"/vehicle{first}/pose", f"/vehicle{first}/state", "/log"}
+        for m in log.messages(clock_topics):
             try:
                 w = json.loads(m.data).get("wall_time_ns") if len(m.data) <= MAX_JSON_BYTES else None
             except (ValueError, RecursionError, AttributeError):
