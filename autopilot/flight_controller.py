@@ -12,6 +12,7 @@ from numba import njit
 
 from autopilot import guided
 from autopilot.airframe import GRAVITY_M_S2, Airframe
+from autopilot.avoidance import Avoidance
 from autopilot.battery import Battery
 from autopilot.control import (
     AirframeArrays,
@@ -20,9 +21,12 @@ from autopilot.control import (
     cascade_step,
     gains_from_params,
 )
-from autopilot.modes import VehicleAutopilot
+from autopilot.guided import GuidedKind
+from autopilot.modes import Mode, VehicleAutopilot
 from autopilot.params import ParamTable
 from frames import quat_to_matrix_into
+
+LOITER, GUIDED, HOLD = Mode.LOITER, Mode.GUIDED, GuidedKind.HOLD
 
 
 class FlightController:
@@ -46,6 +50,7 @@ class FlightController:
         self.params = params
         self.vehicles = [VehicleAutopilot(i, self.targets, params[i], batteries[i]) for i in range(self.n)]
         self._param_versions = [-1] * self.n
+        self.avoid = Avoidance(self.n)          # AVOID_*: the onboard last line of defence (autopilot.avoidance)
         self.gains = np.zeros((self.n, gains_from_params(params[0]).size))
         self._refresh_gains()
         self.rot = np.zeros((self.n, 3, 3))
@@ -126,6 +131,7 @@ class FlightController:
         for i, p in enumerate(self.params):
             if p.version != self._param_versions[i]:
                 self.gains[i] = gains_from_params(p)
+                self.avoid.refresh(i, p)
                 self._param_versions[i] = p.version
 
     def update(self, sample) -> np.ndarray:
@@ -137,12 +143,18 @@ class FlightController:
         elif self.ticks % self.mode_every == 0:
             self._mode_tick(sample.time_s, pos, sample.vel_m_s)
         self.ticks += 1
-        cascade_step(*self._cascade_args(pos, sample.vel_m_s, sample.gyro_rad_s))
+        vel_t = None
+        if self.avoid.any_enabled:           # off (the default, the training envs): the cascade flies t.vel itself
+            vel_t = self.avoid.step(self.dt, sample.time_s, pos, self.rot, sample.ranges_m, self.targets)
+        cascade_step(*self._cascade_args(pos, sample.vel_m_s, sample.gyro_rad_s, vel_t))
         return self.motor_cmd
 
-    def _cascade_args(self, pos: np.ndarray, vel: np.ndarray, gyro: np.ndarray) -> tuple:
+    def _cascade_args(self, pos: np.ndarray, vel: np.ndarray, gyro: np.ndarray,
+                      vel_t: np.ndarray | None = None) -> tuple:
+        """The cascade kernel's arguments; `vel_t` replaces the velocity targets (the avoidance's limited ones)."""
         st, t, af = self.state, self.targets, self.airframes
-        return (self.dt, pos, vel, self.rot, gyro, t.motor_state, t.xy_mode, t.z_mode, t.yaw_mode, t.pos, t.vel,
+        return (self.dt, pos, vel, self.rot, gyro, t.motor_state, t.xy_mode, t.z_mode, t.yaw_mode, t.pos,
+                t.vel if vel_t is None else vel_t,
                 t.acc, t.yaw, t.yaw_rate, t.speed_xy, t.speed_up, t.speed_dn, self.gains, af.mass, af.inertia, af.kf,
                 af.max_rpm, af.mixer_inv, af.rotor_max_n, st.vel_shaped, st.acc_shaped, st.vel_i, st.vel_err_prev,
                 st.rate_i, st.gyro_prev, st.yaw_cmd, st.saturated, st.thrust_ratio, st.att_target, st.acc_cmd,
@@ -157,6 +169,8 @@ class FlightController:
         args = self._cascade_args(sample.pos_m, sample.vel_m_s, sample.gyro_rad_s)
         copies: tuple[Any, ...] = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
         cascade_step(*copies)
+        if self.avoid.any_enabled:
+            self.avoid.warm(sample, rot, self.targets)
 
     def _mode_tick(self, time_s: float, pos: np.ndarray, vel: np.ndarray, which: list[int] | None = None) -> None:
         """The mode logic of the vehicles `which` (all if None), but for those suspended."""
@@ -172,6 +186,11 @@ class FlightController:
         for i in range(self.n) if which is None else which:
             yaw, tilt, tilt_err = rows[i]
             self.vehicles[i].update(time_s, dt, pos[i], vel[i], yaw, tilt, ratio[i], tilt_err)
+        if self.avoid.any_enabled:           # LOITER's and GUIDED's holds back away from what is inside the margin
+            holding = self.avoid.holding
+            for i in range(self.n) if which is None else which:
+                v = self.vehicles[i]
+                holding[i] = v.mode is LOITER or (v.mode is GUIDED and v.guided_kind is HOLD)
 
 
 @njit(cache=True)

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from autopilot import mission as m
+from autopilot.control import YAW_ANGLE, YAW_RATE
 from autopilot.events import MissionCurrent, MissionItemReached, Severity
 from autopilot.guided import GuidedKind
 
@@ -56,15 +57,25 @@ class HoldMode(FlightMode):
 
 
 _TIMED_OUT_KINDS = (GuidedKind.VELOCITY, GuidedKind.ACCELERATION)     # what GUID_TIMEOUT stops
-_BRAKE = GuidedKind.BRAKE
+_BRAKE, _POSITION_VEL = GuidedKind.BRAKE, GuidedKind.POSITION_VEL
 
 
 class GuidedMode(FlightMode):
+    """GUID_TIMEOUT as ArduCopter's ModeGuided: a velocity or acceleration target not renewed in time brakes to zero
+    velocity at the current heading (a yaw rate stops too); a position target's velocity feed-forward drops to zero
+    and the position stays (posvelaccel_control_run); a position alone never times out."""
+
     def run(self, v: VehicleAutopilot) -> None:
         kind = v.guided_kind
         if kind in _TIMED_OUT_KINDS and v.time_s - v.guided_last_s > v.params.values["GUID_TIMEOUT"]:
             v.guided_kind = GuidedKind.BRAKE
             v.brake_targets()
+        elif kind is _POSITION_VEL and v.time_s - v.guided_last_s > v.params.values["GUID_TIMEOUT"]:
+            v.guided_kind = GuidedKind.POSITION
+            v.t.vel[v.i] = 0.0
+            v.t.acc[v.i] = 0.0
+            if v.t.yaw_mode[v.i] == YAW_RATE:
+                v.t.yaw_mode[v.i], v.t.yaw[v.i] = YAW_ANGLE, v.yaw
         elif kind is _BRAKE and np.linalg.norm(v.vel) < 0.1:
             v.guided_kind = GuidedKind.HOLD
             v.hold_here()

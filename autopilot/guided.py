@@ -31,6 +31,7 @@ class GuidedKind(Enum):
 
     HOLD = "hold"               # holding a stopping point
     POSITION = "pos"
+    POSITION_VEL = "posvel"     # a position with a velocity feed-forward: GUID_TIMEOUT zeroes the feed-forward
     VELOCITY = "vel"            # GUID_TIMEOUT applies
     ACCELERATION = "acc"        # GUID_TIMEOUT applies
     BRAKE = "brake"             # a velocity/acceleration target timed out: braking to a stop, then HOLD
@@ -167,5 +168,5 @@ def command_position(vehicles: Sequence[VehicleAutopilot], pos_enu_m: ArrayLike,
     t.acc[rows] = 0.0
     for k, row in zip(ok, rows, strict=True):
         t.pos[row] = vehicles[k].clamp_to_fence(pos[k])
-    _finish(vehicles, ok, rows, yaw, yaw_rate, GuidedKind.POSITION)
+    _finish(vehicles, ok, rows, yaw, yaw_rate, GuidedKind.POSITION if vel_ff is None else GuidedKind.POSITION_VEL)
     return reasons

@@ -81,6 +81,11 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("RTL_ALT_FINAL", 0, 0, 1000, "cm", "RTL final altitude (0 = land)"),
     _p("RTL_SPEED", 0, 0, 2000, "cm/s", "RTL horizontal speed (0 = WPNAV_SPEED)"),
     _p("GUID_TIMEOUT", 3.0, 0.1, 5.0, "s", "GUIDED velocity/acceleration target timeout before braking"),
+    _p("AVOID_ENABLE", 0, 0, 1, "", "onboard avoidance of range-finder obstacles and ADS-B traffic: 0 off, 1 on "
+       "(GUIDED velocity and LOITER; swarm sim turns it on)", integer=True),
+    _p("AVOID_MARGIN", 2.0, 0.05, 10, "m", "avoidance: stay this far from obstacles (surface) and neighbours (centre)"),
+    _p("AVOID_BEHAVE", 0, 0, 1, "", "avoidance behaviour: 0 slide along, 1 stop", integer=True),
+    _p("AVOID_BACKUP_SPD", 0.75, 0, 2, "m/s", "avoidance: top speed backing away from inside the margin (0 = never)"),
     _p("DISARM_DELAY", 10, 0, 127, "s", "disarm after this long armed on the ground (0 = never)", integer=True),
     _p("ARMING_CHECK", 1, 0, 1, "", "0 = skip pre-arm checks", integer=True),
     _p("MOT_SPIN_ARM", 0.10, 0, 0.3, "", "motor output when armed on the ground"),
@@ -101,6 +106,9 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("BATT_FS_LOW_ACT", 2, 0, 3, "", "low battery action: 0 none, 1 LAND, 2 RTL", integer=True),
     _p("BATT_FS_CRT_ACT", 1, 0, 3, "", "critical battery action: 0 none, 1 LAND, 2 RTL", integer=True),
     _p("SIM_BATT_DRAIN", 1.0, 0, 100, "", "simulated battery drain multiplier"),
+    _p("SIM_ADSB_RATE", 10, 0, 50, "Hz", "simulated ADS-B / Remote ID position broadcasts a second (0 = none)"),
+    _p("SIM_ADSB_DELAY", 0.1, 0, 5, "s", "simulated ADS-B latency: a broadcast is heard this long after it is sent"),
+    _p("SIM_ADSB_RANGE", 100, 0, 10000, "m", "simulated ADS-B reach: receivers farther than this do not hear it"),
     _p("STAT_FLTTIME", 0, 0, 1e9, "s", "total flight time", integer=True, read_only=True),
 )
 

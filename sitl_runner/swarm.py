@@ -14,6 +14,7 @@ from sitl.physics import Effects
 from sitl.sensors import SensorSpec
 from sitl.vehicle_model import ROTOR_SPIN, VehicleModel
 from sitl.world import World
+from sitl_runner.adsb import AdsbBroadcast
 
 
 def airframe_from_model(model: VehicleModel) -> Airframe:
@@ -21,6 +22,20 @@ def airframe_from_model(model: VehicleModel) -> Airframe:
     xy = tuple((float(x), float(y)) for x, y in model.rotor_positions_m[:, :2])
     return Airframe(model.mass_kg, model.inertia_kg_m2, model.kf_n_per_rpm2, model.km_nm_per_rpm2, model.max_rpm,
                     xy, tuple(float(s) for s in ROTOR_SPIN))  # type: ignore[arg-type]
+
+
+# What `swarm sim` turns on over the parameter defaults (the in-process envs keep the defaults: avoidance off, so
+# training and `swarm eval` fly exactly as before): the onboard avoidance (autopilot.avoidance), with a margin
+# (centre to centre, 0.2 m: two Crazyflie hulls touch at 0.13 m) under the planner guard's 0.35 m and the policies'
+# 0.25 m minimum separation, so a flight that keeps its separation is never changed (bench/avoid_triggers.py).
+SWARM_SIM_PARAMS: dict[str, float] = {"AVOID_ENABLE": 1, "AVOID_MARGIN": 0.2}
+
+
+def swarm_sim_params(table: ParamTable) -> ParamTable:
+    """`table` with SWARM_SIM_PARAMS set (before saved or given parameters, which win)."""
+    for name, value in SWARM_SIM_PARAMS.items():
+        table.set(name, value)
+    return table
 
 
 def default_params(model: VehicleModel, sysid: int) -> ParamTable:
@@ -44,6 +59,8 @@ class SimSwarm:
         self.fc = FlightController([airframe_from_model(m) for m in models], self.params, batteries,
                                    loop_hz=physics_hz, mode_hz=mode_hz)
         self.vehicles = self.fc.vehicles
+        self.fc.avoid.range_max_m[:] = self.world.range_max     # what the range finders read when nothing is there
+        self.adsb = AdsbBroadcast(self.params, self.fc.avoid)  # the vehicles hear each other (when AVOID_ENABLE)
         self._sync_estimates()
 
     def _sync_estimates(self) -> None:
@@ -62,7 +79,9 @@ class SimSwarm:
         self.world.warm()
 
     def step(self) -> None:
-        cmd = self.fc.update(self.world.sensor_sample)
+        s = self.world.sensor_sample
+        self.adsb.update(s.time_s, s.pos_m, s.vel_m_s)
+        cmd = self.fc.update(s)
         self.world.step(cmd)
 
     def run_for(self, seconds: float, until=None) -> bool:

@@ -1,0 +1,341 @@
+"""The vehicle's own last line of defence, after ArduCopter's AC_Avoid ("simple avoidance"): GUIDED velocity
+targets and LOITER are limited so the vehicle can stop `AVOID_MARGIN` short of what its range finders see and of
+the neighbours it hears on ADS-B / Remote ID, whatever the ground station does. Batched over vehicles: one compiled
+kernel per control tick (`avoid_kernel`), run only while some vehicle has `AVOID_ENABLE` on, so with it off the
+cascade flies exactly what it flew before.
+
+What ArduCopter does (libraries/AC_Avoidance/AC_Avoid.cpp, `adjust_velocity`), and what is kept here:
+
+* Per obstacle, the desired velocity's component toward it is held to `get_max_speed(kP, accel, distance)`: the
+  speed from which the position controller's sqrt controller (gain kP = PSC_POSXY_P, deceleration accel) stops
+  within `distance` = the obstacle's distance less the margin (`limit_velocity_3D`). AVOID_BEHAVE 0 (slide)
+  takes off only that component, so the vehicle slides along a wall; 1 (stop) shortens the whole vector without
+  turning it (what AC_Avoid's stop does at fences), so the vehicle stops on its line.
+* Closer than the margin (by more than AVOID_BACKUP_DZ, 0.1 m in ArduCopter), it backs away at up to
+  AVOID_BACKUP_SPD, the speed that would clear the breach (`calc_backup_velocity`, 0.4 x accel), combined over
+  obstacles by the largest component per quadrant (`find_max_quadrant_velocity`), and the desired velocity is
+  raised to it per axis.
+* Range finders (ArduCopter: AP_Proximity's boundary): front, back, left and right are obstacles at their reading
+  along the ray, rotated into the world by the attitude; up limits climbing; down is the ground and never an
+  obstacle, and a horizontal ray that hits the ground (tilted) is ignored (as PRX_IGN_GND does). The deceleration
+  is ArduCopter's: min(WPNAV_ACCEL, 1 m/s^2) (`AC_AVOID_ACCEL_CMSS_MAX`).
+
+Where we differ, and why:
+
+* Neighbours from ADS-B / Remote ID are points, limited in 3D (distance less the margin, centre to centre), on the
+  closing speed (own desired velocity less the neighbour's reported one) instead of own speed toward a still
+  obstacle: a follower behind a leader that flies away at the same speed is not slowed, and one a neighbour flies
+  at moves off. Their deceleration is WPNAV_ACCEL, not 1 m/s^2: a pair closing shares the braking, and the
+  planner's own guard (rl_agents.runtime.safety) admits closing speeds that the gentle 1 m/s^2 would cut, so a
+  flight keeping its separation would be changed. ArduCopter puts ADS-B traffic through AP_Avoidance instead
+  (threat levels by time to closest approach, then a mode change or a perpendicular move).
+* The limit runs at the control rate on the velocity the cascade flies (`FlightController.update`), not inside
+  the mode: the GUIDED command itself (`Targets.vel`, what telemetry reports) is kept, so a new command is limited
+  from its first tick.
+* AVOID_ACCEL_MAX (AC_Avoid's smoothing of its own output) is not modelled: the cascade's velocity shaper is
+  already acceleration- and jerk-limited.
+* LOITER in SITL has no pilot sticks, so its desired velocity is zero and only the back-away acts: it moves the
+  hold point, as AC_Loiter integrates its (avoidance-adjusted) desired velocity into the target.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from autopilot.control import _sqrt_controller
+from autopilot.params import ParamTable
+from frames import RANGE_DIRECTIONS_FLU
+
+RESPONSE_S = 0.3             # a vehicle told to slow keeps its speed this long, then brakes at WPNAV_ACCEL (measured:
+#                              rl_agents.runtime.safety's response_s, from 1 m/s a Crazyflie told to stop covers 0.55 m)
+BRAKE_FRACTION = 0.75         # of WPNAV_ACCEL, the braking the rule counts on: the rest is for the vehicle to follow
+VERTICAL_ACCEL = 1.0         # m/s^2: braking toward a ceiling (AC_AVOID_ACCEL_CMSS_MAX)
+BACKUP_DEADZONE_M = 0.10     # AVOID_BACKUP_DZ's default: back away only from breaches deeper than this ...
+BACKUP_DEADZONE_FRACTION = 0.25   # ... or than this fraction of the margin, if less (our margins are centimetres)
+GROUND_TOLERANCE_M = 0.10    # a horizontal ray whose hit is this close to the ground below is the ground
+TRAFFIC_TIMEOUT_S = 5.0      # AP_ADSB's vehicle timeout: a neighbour not heard for this long is forgotten
+TRAFFIC_EXTRAPOLATE_S = 1.0  # a neighbour's reported position is carried on at its velocity for at most this long
+
+# per-vehicle parameter columns (Avoidance.cfg)
+C_ENABLE, C_MARGIN, C_BEHAVE, C_BACKUP, C_KP_XY, C_KP_Z, C_ACC_XY, C_ACC_Z = range(8)
+N_CFG = 8
+
+
+def config_row(p: ParamTable) -> np.ndarray:
+    """One vehicle's avoidance settings in SI units, from its parameter table."""
+    v = p.values
+    row = np.zeros(N_CFG)
+    row[C_ENABLE] = v["AVOID_ENABLE"]
+    row[C_MARGIN] = v["AVOID_MARGIN"]
+    row[C_BEHAVE] = v["AVOID_BEHAVE"]
+    row[C_BACKUP] = v["AVOID_BACKUP_SPD"]
+    row[C_KP_XY] = v["PSC_POSXY_P"]
+    row[C_KP_Z] = v["PSC_POSZ_P"]
+    row[C_ACC_XY] = v["WPNAV_ACCEL"] / 100.0
+    row[C_ACC_Z] = v["PSC_ACCZ_MAX"] / 100.0
+    return row
+
+
+class Avoidance:
+    """The avoidance state of N vehicles: settings, the ADS-B traffic each has heard, and the velocity targets the
+    cascade flies (`vel_in`). `receive` is the ADS-B receiver (sitl_runner.adsb feeds it); `step` the limiter."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.cfg = np.zeros((n, N_CFG))
+        self.any_enabled = False
+        self.range_max_m = np.full(n, np.inf)       # a reading at (or past) this is "nothing in range"
+        # set by the mode logic: LOITER, and GUIDED holding (after GUID_TIMEOUT's brake, as ArduCopter's zero velocity
+        # target), back away from what is inside the margin
+        self.holding = np.zeros(n, dtype=np.bool_)
+        # what receiver i last heard from transmitter j: position and velocity (ENU) and the time it was sent
+        self.traffic_pos = np.zeros((n, n, 3))
+        self.traffic_vel = np.zeros((n, n, 3))
+        self.traffic_time = np.full((n, n), -np.inf)
+        self.vel_in = np.zeros((n, 3))              # the velocity targets the cascade flies this tick
+        self.limited = np.zeros(n, dtype=np.bool_)  # changed this tick (ArduCopter's limits_active)
+        self.limited_ticks = np.zeros(n, dtype=np.int64)
+        self.backing_up = np.zeros(n, dtype=np.bool_)
+
+    def refresh(self, i: int, p: ParamTable) -> None:
+        self.cfg[i] = config_row(p)
+        self.any_enabled = bool(np.any(self.cfg[:, C_ENABLE] > 0))
+
+    @property
+    def receivers(self) -> np.ndarray:
+        """(N,) bool: whose avoidance is on (the ones an ADS-B broadcast needs to reach)."""
+        return self.cfg[:, C_ENABLE] > 0
+
+    def receive(self, tx: np.ndarray, heard: np.ndarray, pos: np.ndarray, vel: np.ndarray, sent_s: float) -> None:
+        """A broadcast from transmitters `tx` (k,), sent at `sent_s` with positions `pos` (k, 3) and velocities
+        `vel` (k, 3) ENU, heard by receiver i from tx[c] where `heard[i, c]` (N, k)."""
+        rx, col = np.nonzero(heard)
+        if rx.size == 0:
+            return
+        cols = tx[col]
+        self.traffic_pos[rx, cols] = pos[col]
+        self.traffic_vel[rx, cols] = vel[col]
+        self.traffic_time[rx, cols] = sent_s
+
+    def forget_traffic(self) -> None:
+        self.traffic_time[:] = -np.inf
+
+    def step(self, dt: float, time_s: float, pos: np.ndarray, rot: np.ndarray, ranges: np.ndarray,
+             targets) -> np.ndarray:
+        """Limit this tick's velocity targets; returns `vel_in`, what the cascade should fly (ENU, (N, 3)). May move
+        a LOITER hold point (`targets.pos`) while it backs away."""
+        avoid_kernel(dt, time_s, pos, rot, ranges, self.range_max_m, targets.motor_state, targets.xy_mode,
+                     targets.z_mode, targets.vel, targets.pos, self.holding, self.cfg, self.traffic_pos,
+                     self.traffic_vel, self.traffic_time, RANGE_DIRECTIONS_FLU, self.vel_in, self.limited,
+                     self.backing_up)
+        self.limited_ticks += self.limited
+        return self.vel_in
+
+    def warm(self, sample, rot: np.ndarray, targets) -> None:
+        """Load the compiled kernel now (from numba's cache), on copies: nothing here changes."""
+        avoid_kernel(0.01, sample.time_s, sample.pos_m.copy(), rot.copy(), sample.ranges_m.copy(),
+                     self.range_max_m.copy(), targets.motor_state.copy(), targets.xy_mode.copy(),
+                     targets.z_mode.copy(), targets.vel.copy(), targets.pos.copy(), self.holding.copy(),
+                     self.cfg.copy(), self.traffic_pos.copy(), self.traffic_vel.copy(), self.traffic_time.copy(),
+                     RANGE_DIRECTIONS_FLU, self.vel_in.copy(), self.limited.copy(), self.backing_up.copy())
+
+
+@njit(cache=True)
+def max_speed(kp: float, accel: float, distance: float, dt: float) -> float:
+    """AC_Avoid::get_max_speed: the speed from which the sqrt controller stops within `distance` (>= 0), no
+    more than the distance in one step."""
+    if distance <= 0.0:
+        return 0.0
+    if kp <= 0.0:
+        s = math.sqrt(2.0 * distance * accel)
+    else:
+        s = _sqrt_controller(distance, kp, accel)
+    return min(s, distance / dt) if dt > 0.0 else s
+
+
+@njit(cache=True)
+def approach_speed(distance: float, response_s: float, accel: float) -> float:
+    """The speed from which a vehicle that holds it for `response_s`, then brakes at `accel`, stops within
+    `distance` (0 at or inside it): AC_Avoid's stopping-distance rule with the response time in it."""
+    if distance <= 0.0:
+        return 0.0
+    return accel * (math.sqrt(response_s * response_s + 2.0 * distance / accel) - response_s)
+
+
+@njit(cache=True)
+def stopping_distance(kp: float, accel: float, speed: float) -> float:
+    """AC_Avoid::get_stopping_distance: how far the sqrt controller (kp, accel) takes to stop from `speed`."""
+    if accel <= 0.0 or speed <= 0.0:
+        return 0.0
+    if kp <= 0.0:
+        return 0.5 * speed * speed / accel
+    if speed < accel / kp:
+        return speed / kp
+    return accel / (2.0 * kp * kp) + speed * speed / (2.0 * accel)
+
+
+@njit(cache=True)
+def _limit(v: np.ndarray, ux: float, uy: float, uz: float, allowed: float, stop: bool, scale: np.ndarray) -> None:
+    """Hold v's component along the unit vector u to `allowed`: slide takes the excess off along u; stop
+    records the factor that would shorten all of v to it (the smallest over obstacles wins)."""
+    c = v[0] * ux + v[1] * uy + v[2] * uz
+    if c <= allowed:
+        return
+    if stop and allowed >= 0.0:          # c > allowed >= 0
+        scale[0] = min(scale[0], allowed / c)
+        return
+    # slide, or a neighbour closing faster than we could stop (no length of our own line is safe): move off
+    v[0] += ux * (allowed - c)
+    v[1] += uy * (allowed - c)
+    v[2] += uz * (allowed - c)
+
+
+@njit(cache=True)
+def _backup(quad: np.ndarray, bx: float, by: float) -> None:
+    """find_max_quadrant_velocity: keep the largest back-away component per quadrant (quad (4, 2))."""
+    if bx == 0.0 and by == 0.0:
+        return
+    q = 0 if bx >= 0.0 and by >= 0.0 else 1 if bx < 0.0 <= by else 2 if bx < 0.0 and by < 0.0 else 3
+    if bx >= 0.0:
+        quad[q, 0] = max(quad[q, 0], bx)
+    else:
+        quad[q, 0] = min(quad[q, 0], bx)
+    if by >= 0.0:
+        quad[q, 1] = max(quad[q, 1], by)
+    else:
+        quad[q, 1] = min(quad[q, 1], by)
+
+
+@njit(cache=True)
+def avoid_kernel(dt: float, now: float, pos: np.ndarray, rot: np.ndarray, ranges: np.ndarray, range_max: np.ndarray,
+                 motor_state: np.ndarray, xy_mode: np.ndarray, z_mode: np.ndarray, vel_t: np.ndarray,
+                 pos_t: np.ndarray, holding: np.ndarray, cfg: np.ndarray, tr_pos: np.ndarray, tr_vel: np.ndarray,
+                 tr_time: np.ndarray, ray_dirs: np.ndarray, out: np.ndarray, limited: np.ndarray,
+                 backing: np.ndarray) -> None:
+    n = pos.shape[0]
+    v = np.empty(3)
+    scale = np.empty(1)
+    quad = np.empty((4, 2))
+    for i in range(n):
+        out[i, 0], out[i, 1], out[i, 2] = vel_t[i, 0], vel_t[i, 1], vel_t[i, 2]
+        limited[i] = False
+        backing[i] = False
+        c = cfg[i]
+        if c[0] <= 0.0 or motor_state[i] != 2:
+            continue
+        guided_vel = xy_mode[i] == 1
+        hold = holding[i] and xy_mode[i] == 0
+        if not guided_vel and not hold:
+            continue
+        margin, stop, backup_max = c[1], c[2] >= 1.0, c[3]
+        kp_xy, kp_z = c[4], c[5]
+        acc, acc_z, response = BRAKE_FRACTION * c[6], min(c[7], VERTICAL_ACCEL), RESPONSE_S
+        deadzone = min(BACKUP_DEADZONE_M, BACKUP_DEADZONE_FRACTION * margin)
+        if guided_vel:
+            v[0], v[1] = vel_t[i, 0], vel_t[i, 1]
+            v[2] = vel_t[i, 2] if z_mode[i] == 1 else 0.0
+        else:
+            v[0], v[1], v[2] = 0.0, 0.0, 0.0
+        moving = v[0] != 0.0 or v[1] != 0.0 or v[2] != 0.0
+        scale[0] = 1.0
+        quad[:] = 0.0
+        back_up, back_dn = 0.0, 0.0
+        # ---- range finders: walls along the rays (front, back, left, right), a ceiling above ----------------
+        r_down = ranges[i, 5]
+        ground = r_down < range_max[i]
+        for k in range(5):
+            r = ranges[i, k]
+            if not r < range_max[i] or r <= 0.0:
+                continue
+            dx, dy, dz = ray_dirs[k, 0], ray_dirs[k, 1], ray_dirs[k, 2]
+            ux = rot[i, 0, 0] * dx + rot[i, 0, 1] * dy + rot[i, 0, 2] * dz
+            uy = rot[i, 1, 0] * dx + rot[i, 1, 1] * dy + rot[i, 1, 2] * dz
+            uz = rot[i, 2, 0] * dx + rot[i, 2, 1] * dy + rot[i, 2, 2] * dz
+            if k < 4 and ground and uz * r <= -r_down + GROUND_TOLERANCE_M:
+                continue                                    # a tilted horizontal ray that hit the floor
+            if k == 4:
+                ux, uy, uz = 0.0, 0.0, 1.0
+            breach = margin - r
+            if breach > deadzone:
+                b = max_speed(kp_z if k == 4 else kp_xy, 0.4 * (acc_z if k == 4 else acc), breach, dt)
+                if k == 4:
+                    back_dn = min(back_dn, -b)
+                else:
+                    _backup(quad, -ux * b, -uy * b)
+            if moving:
+                allowed = approach_speed(r - margin, response, acc_z if k == 4 else acc)
+                _limit(v, ux, uy, uz, allowed, stop, scale)
+        # ---- neighbours heard on ADS-B: points, limited on the closing speed --------------------------------
+        for j in range(n):
+            if j == i:
+                continue
+            t_j = tr_time[i, j]
+            age = now - t_j
+            if not age < TRAFFIC_TIMEOUT_S:
+                continue
+            ahead = min(max(age, 0.0), TRAFFIC_EXTRAPOLATE_S)
+            ox = tr_pos[i, j, 0] + tr_vel[i, j, 0] * ahead - pos[i, 0]
+            oy = tr_pos[i, j, 1] + tr_vel[i, j, 1] * ahead - pos[i, 1]
+            oz = tr_pos[i, j, 2] + tr_vel[i, j, 2] * ahead - pos[i, 2]
+            d2 = ox * ox + oy * oy + oz * oz
+            if d2 > 400.0:                                    # 20 m: nothing a copter could close in time
+                continue
+            d = math.sqrt(d2)
+            if d <= 1e-6:
+                continue
+            ux, uy, uz = ox / d, oy / d, oz / d
+            breach = margin - d
+            if breach > deadzone:
+                b = max_speed(kp_xy, 0.4 * acc, breach, dt)
+                _backup(quad, -ux * b, -uy * b)
+                if uz * b > 0.0:
+                    back_dn = min(back_dn, -uz * b)
+                elif uz * b < 0.0:
+                    back_up = max(back_up, -uz * b)
+            if moving:
+                # AC_Avoid's rule toward a still obstacle; a neighbour moving away adds its speed (a follower is not
+                # slowed by the leader it follows). One coming at us: the pair's closing speed is held to what stops
+                # at the margin with both braking (twice the deceleration), of which we take at least half, and
+                # all of what the neighbour leaves (never more than toward a still one)
+                away = tr_vel[i, j, 0] * ux + tr_vel[i, j, 1] * uy + tr_vel[i, j, 2] * uz
+                alone = approach_speed(d - margin, response, acc)
+                if away >= 0.0:
+                    allowed = alone + away
+                else:
+                    pair = approach_speed(d - margin, response, 2.0 * acc)
+                    allowed = min(alone, max(0.5 * pair, pair + away))
+                _limit(v, ux, uy, uz if z_mode[i] == 1 else 0.0, allowed, stop, scale)
+        if scale[0] < 1.0:
+            v[0] *= scale[0]
+            v[1] *= scale[0]
+            v[2] *= scale[0]
+        # ---- back away (AVOID_BACKUP_SPD), raising the desired velocity to it per axis ----------------------
+        bx = quad[0, 0] + quad[1, 0] + quad[2, 0] + quad[3, 0]
+        by = quad[0, 1] + quad[1, 1] + quad[2, 1] + quad[3, 1]
+        bn = math.sqrt(bx * bx + by * by)
+        if bn > 0.0 and backup_max > 0.0:
+            if bn > backup_max:
+                bx *= backup_max / bn
+                by *= backup_max / bn
+            backing[i] = True
+            v[0] = max(v[0], bx) if bx > 0.0 else min(v[0], bx) if bx < 0.0 else v[0]
+            v[1] = max(v[1], by) if by > 0.0 else min(v[1], by) if by < 0.0 else v[1]
+        bz = back_up + back_dn
+        if bz != 0.0 and backup_max > 0.0 and (guided_vel and z_mode[i] == 1):
+            bz = min(max(bz, -backup_max), backup_max)
+            backing[i] = True
+            v[2] = max(v[2], bz) if bz > 0.0 else min(v[2], bz)
+        if guided_vel:
+            zv = v[2] if z_mode[i] == 1 else vel_t[i, 2]
+            if v[0] != vel_t[i, 0] or v[1] != vel_t[i, 1] or zv != vel_t[i, 2]:
+                limited[i] = True
+            out[i, 0], out[i, 1], out[i, 2] = v[0], v[1], zv
+        elif backing[i]:
+            # LOITER: the hold point moves at the back-away velocity (fed forward too), as AC_Loiter's target does
+            pos_t[i, 0] += v[0] * dt
+            pos_t[i, 1] += v[1] * dt
+            out[i, 0], out[i, 1] = v[0], v[1]
+            limited[i] = True

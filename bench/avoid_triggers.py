@@ -1,0 +1,96 @@
+"""Does the onboard avoidance (autopilot.avoidance) ever change a flight the planner's policy flies? The task's own
+evaluation episodes in-process (as `swarm eval`), once with AVOID_ENABLE 0 and once with AVOID_ENABLE 1 at the margin
+`swarm sim` ships (and the simulated ADS-B it uses), side by side: ticks where avoidance changed a velocity target,
+vehicles it changed, success and closest approach.
+
+    .venv/bin/python bench/avoid_triggers.py [--task swarm_goto] [--checkpoint rl_agents/policies/swarm_goto.pt]
+        [--agents 8 16] [--episodes 20] [--margin M] [--seed 1000] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from sitl_runner.swarm import SWARM_SIM_PARAMS  # noqa: E402
+
+
+def run(task: str, checkpoint: str, agents: int, episodes: int, seed: int, avoid: bool, margin: float) -> dict:
+    from rl_agents.baselines import summarize
+    from rl_agents.evaluation import checkpoint_options
+    from rl_agents.policy import load_policy
+    from rl_agents.registry import make_options, make_vec_env, option_names, option_values, resolve_task
+    cls = resolve_task(task)
+    names = set(option_names(cls)) - set(cls.training_only_options)
+    opts = {k: v for k, v in checkpoint_options(checkpoint).items() if k in names}
+    opts["n_agents"] = agents
+    opts = option_values(cls, opts)
+    o = make_options(cls, **opts)
+    num_envs = max(1, min(episodes, 64 // (o.n_agents + cls.n_npcs)))
+    env = make_vec_env(task, num_envs=num_envs, seed=seed, **opts)
+    policy = load_policy(checkpoint, task=cls.name, obs_spec=env.obs_spec, act_dim=env.act_dim)
+    swarm = env.core.sim.swarm
+    fc = swarm.fc
+    if avoid:
+        for p in swarm.params:
+            for name, value in {**SWARM_SIM_PARAMS, "AVOID_MARGIN": margin}.items():
+                p.set(name, value)
+        update = fc.update
+
+        def with_adsb(sample):                 # the broadcast swarm sim runs before the autopilots, each tick
+            swarm.adsb.update(sample.time_s, sample.pos_m, sample.vel_m_s)
+            return update(sample)
+        fc.update = with_adsb
+    quota = [episodes // num_envs + (1 if e < episodes % num_envs else 0) for e in range(num_envs)]
+    per_slot: list[list[dict[str, Any]]] = [[] for _ in range(num_envs)]
+    t0 = time.perf_counter()
+    obs, _, _ = env.reset(seed)
+    try:
+        while any(len(per_slot[e]) < quota[e] for e in range(num_envs)):
+            obs, _, _, dones, _, _, infos = env.step(policy.act(obs))
+            for e in np.flatnonzero(dones):
+                if len(per_slot[e]) < quota[e]:
+                    per_slot[e].append(infos[e]["episode"])
+    finally:
+        env.close()
+    eps = [ep for slot in per_slot for ep in slot]
+    s = summarize(eps)
+    limited = fc.avoid.limited_ticks
+    return {"avoid": avoid, "margin_m": margin if avoid else None, "agents": agents, "episodes": len(eps),
+            "success_rate": s["success_rate"], "min_separation_m": s["min_separation_m"],
+            "time_to_goal_s": s["time_to_goal_s"], "collisions": s["collisions"],
+            "limited_ticks": int(limited.sum()), "vehicles_limited": int((limited > 0).sum()),
+            "wall_s": time.perf_counter() - t0}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", default="swarm_goto")
+    ap.add_argument("--checkpoint", default=str(REPO / "rl_agents/policies/swarm_goto.pt"))
+    ap.add_argument("--agents", type=int, nargs="+", default=[8, 16])
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--margin", type=float, default=SWARM_SIM_PARAMS["AVOID_MARGIN"])
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    rows = []
+    for n in a.agents:
+        for avoid in (False, True):
+            r = run(a.task, a.checkpoint, n, a.episodes, a.seed, avoid, a.margin)
+            rows.append(r)
+            print(json.dumps(r), flush=True)
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,78 @@
+"""The onboard avoidance (autopilot.avoidance) and the simulated ADS-B (sitl_runner.adsb), in-process on sim time;
+and GUID_TIMEOUT on a position target's velocity feed-forward (ArduCopter's posvelaccel_control_run)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopilot.guided import GuidedKind
+from autopilot.modes import LandedState, Mode
+from sitl.vehicle_model import load_vehicle_model
+from sitl_runner.swarm import SimSwarm, default_params
+
+
+def _swarm(n: int, **params: float) -> SimSwarm:
+    model = load_vehicle_model("crazyflie2x")
+    tables = [default_params(model, i + 1) for i in range(n)]
+    for t in tables:
+        for k, v in params.items():
+            t.set(k, v)
+    return SimSwarm(n, seed=0, params=tables)
+
+
+def _airborne(s: SimSwarm, spots: list[list[float]]) -> None:
+    for ap in s.vehicles:
+        assert ap.set_mode(Mode.GUIDED)[0] and ap.arm()[0] and ap.takeoff(1.0)[0]
+    assert s.run_for(8.0, until=lambda: all(a.landed_state == LandedState.IN_AIR for a in s.vehicles))
+    for ap, spot in zip(s.vehicles, spots, strict=True):
+        assert ap.guided_position(spot) == (True, "")
+    s.run_for(6.0)
+
+
+def _head_on(enable: int, margin: float) -> tuple[float, list]:
+    with _swarm(2, AVOID_ENABLE=enable, AVOID_MARGIN=margin) as s:
+        _airborne(s, [[-2.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
+        s.world.pop_events()
+        for k, ap in enumerate(s.vehicles):          # one setpoint each, never renewed: the GCS is gone
+            assert ap.guided_velocity([1.0 if k == 0 else -1.0, 0.0, 0.0]) == (True, "")
+        closest = np.inf
+        for _ in range(8 * 240):
+            s.step()
+            closest = min(closest, float(np.linalg.norm(s.world.state.pos_m[0] - s.world.state.pos_m[1])))
+        return closest, [e for e in s.world.pop_events() if e.kind == "vehicle"]
+
+
+def test_head_on_pair_without_a_ground_station_stops_short_of_contact() -> None:
+    closest, contacts = _head_on(0, 0.4)
+    assert contacts, "without avoidance the pair collides (the test can fail)"
+    closest, contacts = _head_on(1, 0.4)
+    assert not contacts and closest > 0.2, closest     # measured 0.24: the response lag eats into the margin
+
+
+def test_a_pass_3_m_apart_is_never_changed() -> None:
+    runs = []
+    for enable in (0, 1):
+        with _swarm(2, AVOID_ENABLE=enable, AVOID_MARGIN=0.4) as s:
+            _airborne(s, [[-3.0, -1.5, 1.0], [3.0, 1.5, 1.0]])
+            for k, ap in enumerate(s.vehicles):
+                ap.guided_velocity([1.0 if k == 0 else -1.0, 0.0, 0.0])
+            vel = []
+            for _ in range(6 * 240):
+                s.step()
+                vel.append(s.world.state.vel_m_s.copy())
+            runs.append(np.array(vel))
+            if enable:
+                assert s.fc.avoid.limited_ticks.sum() == 0 and s.adsb.heard > 0
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_guid_timeout_drops_a_position_targets_velocity_feed_forward() -> None:
+    with _swarm(1, GUID_TIMEOUT=1.0) as s:
+        _airborne(s, [[0.0, 0.0, 1.0]])
+        ap = s.vehicles[0]
+        assert ap.guided_position([0.0, 0.0, 1.0], vel_ff=[0.5, 0.0, 0.0]) == (True, "")
+        s.run_for(0.5)
+        assert ap.guided_kind is GuidedKind.POSITION_VEL
+        s.run_for(4.0)
+        assert ap.guided_kind is GuidedKind.POSITION and not s.fc.targets.vel[0].any()
+        assert np.linalg.norm(s.world.state.pos_m[0, :2]) < 0.1      # back on the position, no offset
