@@ -24,10 +24,10 @@ def airframe_from_model(model: VehicleModel) -> Airframe:
                     xy, tuple(float(s) for s in ROTOR_SPIN))  # type: ignore[arg-type]
 
 
-# What `swarm sim` turns on over the parameter defaults (the in-process envs keep the defaults: avoidance off, so
-# training and `swarm eval` fly exactly as before): the onboard avoidance (autopilot.avoidance), with a margin
-# (centre to centre, 0.2 m: two Crazyflie hulls touch at 0.13 m) under the planner guard's 0.35 m and the policies'
-# 0.25 m minimum separation, so a flight that keeps its separation is never changed (bench/avoid_triggers.py).
+# What `swarm sim` is meant to turn on over the parameter defaults (the in-process envs keep them: avoidance off):
+# the onboard avoidance with a margin (centre to centre; Crazyflie hulls touch at 0.13 m) under the planner guard's
+# 0.35 m. Not applied yet: at 0.2 m it still changes some planner flights and does not stop a head-on pair short of
+# contact (docs/avoidance.md, "Open"; bench/avoid_triggers.py measures it).
 SWARM_SIM_PARAMS: dict[str, float] = {"AVOID_ENABLE": 1, "AVOID_MARGIN": 0.2}
 
 
