@@ -407,10 +407,30 @@ def formation_positions(kind: str, n: int, spacing_m: float, center: list[float]
         r = max(r, spacing_m / 2 if n > 1 else 0.0)
         return [[cx + r * math.cos(2 * math.pi * i / n), cy + r * math.sin(2 * math.pi * i / n), cz]
                 for i in range(n)]
+    out = []
+    sizes = grid_row_sizes(n)
+    for row, size in enumerate(sizes):          # rows along x, spaced along y; each row centred on `center`
+        y = cy + (row - (len(sizes) - 1) / 2) * spacing_m
+        out.extend([cx + (col - (size - 1) / 2) * spacing_m, y, cz] for col in range(size))
+    return out
+
+
+def grid_row_sizes(n: int) -> list[int]:
+    """How many vehicles each row of an n-vehicle `grid` holds: ceil(sqrt(n)) rows' worth at most per row, in as
+    few rows as that needs, shared out as evenly as possible (sizes differ by at most one). The longer rows are
+    placed symmetrically about the middle row where the counts allow it, so the grid's centroid is `center`
+    (10 vehicles: 3 + 4 + 3; 8: 3 + 2 + 3; 12: 4 + 4 + 4)."""
+    if n <= 0:
+        return []
     cols = math.ceil(math.sqrt(n))
     rows = math.ceil(n / cols)
-    return [[cx + (i % cols - (cols - 1) / 2) * spacing_m, cy + (i // cols - (rows - 1) / 2) * spacing_m, cz]
-            for i in range(n)]
+    base, extra = divmod(n, rows)
+    middle = (rows - 1) / 2
+    order = sorted(range(rows), key=lambda r: (abs(r - middle), r))     # rows from the middle outwards
+    if rows % 2 == 1 and extra % 2 == 0:
+        order = order[1:]                       # an even count of longer rows: pairs about the middle row
+    longer = set(order[:extra])
+    return [base + (r in longer) for r in range(rows)]
 
 
 def assign_targets(starts: list[list[float]], targets: list[list[float]]) -> list[int]:

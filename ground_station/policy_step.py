@@ -110,7 +110,8 @@ def check_goals(goals: Any, step_vehicles: list[int], mission_vehicles: list[int
     if "formation" in goals or any(isinstance(k, str) for k in goals):
         unknown = sorted(str(k) for k in goals if k not in GOAL_FORMATION_KEYS)
         if unknown:
-            raise StepError(f"goals: unknown key {unknown[0]!r} (a formation takes "
+            hint = did_you_mean(unknown[0], GOAL_FORMATION_KEYS)
+            raise StepError(f"goals: unknown key {short_repr(unknown[0])}{hint} (a formation takes "
                             f"{', '.join(sorted(GOAL_FORMATION_KEYS))}; goals per vehicle are keyed by sysid)")
         if "formation" not in goals:
             raise StepError("goals: needs `formation` (one of " + ", ".join(POLICY_FORMATIONS) + ")")
@@ -131,7 +132,8 @@ def check_follow(follow: Any, step_vehicles: list[int], mission_vehicles: list[i
                         f"got {short_repr(follow)}")
     unknown = sorted(str(k) for k in follow if k not in FOLLOW_KEYS)
     if unknown:
-        raise StepError(f"follow: unknown key {unknown[0]!r} (valid: {', '.join(sorted(FOLLOW_KEYS))})")
+        raise StepError(f"follow: unknown key {short_repr(unknown[0])}{did_you_mean(unknown[0], FOLLOW_KEYS)} "
+                        f"(valid: {', '.join(sorted(FOLLOW_KEYS))})")
     if "leader" not in follow:
         raise StepError("follow: leader: required (the sysid of the vehicle to follow)")
     leader = follow["leader"]

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from frames.safe_input import did_you_mean
 from rl_agents.mappo.backends import RolloutBackend
 from rl_agents.mappo.config import MAPPOConfig
 from rl_agents.runtime.meta import PolicyMeta
@@ -64,7 +65,9 @@ def split_options(task: str, options: Mapping[str, Any]) -> tuple[dict[str, Any]
     task_keys, cfg_keys = set(option_names(cls)), set(config_names())
     unknown = sorted(k for k in options if k not in task_keys and k not in cfg_keys)
     if unknown:
-        raise OptionError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for "
+        valid = [*option_names(cls), *config_names()]
+        named = ", ".join(f"{name!r}{did_you_mean(name, valid)}" for name in unknown)
+        raise OptionError(f"unknown option{'s' if len(unknown) > 1 else ''} {named} for "
                           f"task {cls.name!r}; valid task options: {', '.join(option_names(cls))}; "
                           f"valid MAPPO options: {', '.join(config_names())}")
     task_opts = option_values(cls, {k: v for k, v in options.items() if k in task_keys})

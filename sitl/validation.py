@@ -8,7 +8,7 @@ from typing import Any
 
 import yaml
 
-from frames.safe_input import did_you_mean, file_size_problem, parse_yaml, short_repr
+from frames.safe_input import YamlLimitError, did_you_mean, file_size_problem, parse_yaml, short_repr
 from frames.safe_input import yaml_error_text as yaml_error_text  # re-exported (was defined here)
 
 
@@ -37,6 +37,8 @@ def load_yaml_mapping(path: Path) -> dict[str, Any]:
         raise ConfigError(path, "<file>", f"not UTF-8 text (line {line}, byte 0x{raw[exc.start]:02x})") from None
     try:
         data, _ = parse_yaml(text)
+    except YamlLimitError as exc:
+        raise ConfigError(path, "<file>", f"refused: {yaml_error_text(exc)}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(path, "<file>", f"not valid YAML ({yaml_error_text(exc)})") from None
     if not isinstance(data, dict):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from frames.safe_input import short_repr
 from sitl.validation import ConfigError, Fields, load_yaml_mapping
 
 MODELS_DIR = Path(__file__).parent / "models"
+URDF_MAX_BYTES = 4 << 20        # a quadrotor's URDF is a few KB (meshes are separate files)
 GRAVITY_M_S2 = 9.80665
 
 # X layout, rotor i at 45 + 90 i degrees (front-left first, counter-clockwise seen from above in FLU):
@@ -102,6 +104,46 @@ def resolve_model_path(name_or_path: str | Path) -> Path:
     return shipped
 
 
+def _is_number(text: str | None) -> bool:
+    try:
+        return text is not None and math.isfinite(float(text))
+    except ValueError:
+        return False
+
+
+def urdf_problem(urdf: Path) -> str | None:
+    """Why PyBullet would refuse this URDF file (its own error only says "Cannot load URDF file."), or None:
+    not well-formed XML, a DTD or entities (refused: a quadrotor's URDF needs none), no `<robot>` root, no named
+    `<link>`, an `<inertial>` without a numeric `<mass value=...>`."""
+    size = urdf.stat().st_size
+    if size > URDF_MAX_BYTES:
+        return f"file is {size} bytes, over the {URDF_MAX_BYTES}-byte limit for a URDF"
+    raw = urdf.read_bytes()
+    if b"<!DOCTYPE" in raw or b"<!ENTITY" in raw:
+        return "declares a DTD or entities (not allowed in a vehicle URDF)"
+    try:
+        root = ET.fromstring(raw)
+    except ET.ParseError as exc:
+        line, column = exc.position
+        return f"not well-formed XML (line {line}, column {column + 1}: {str(exc).split(':')[0]})"
+    if root.tag != "robot":
+        return f"the root element must be <robot>, got <{short_repr(root.tag, 40)}>"
+    links = root.findall("link")
+    if not links:
+        return "no <link> element (a vehicle needs at least its base link)"
+    for i, link in enumerate(links):
+        name = link.get("name")
+        if not name:
+            return f"link {i + 1} has no name"
+        for inertial in link.findall("inertial"):
+            mass = inertial.find("mass")
+            if mass is None:
+                return f"link {name!r}: <inertial> has no <mass>"
+            if not _is_number(mass.get("value")):
+                return f"link {name!r}: <mass value=...> must be a number, got {short_repr(mass.get('value'))}"
+    return None
+
+
 def load_vehicle_model(name_or_path: str | Path = "crazyflie2x") -> VehicleModel:
     """Load and validate a vehicle model file; a bad file raises ConfigError naming the field."""
     path = resolve_model_path(name_or_path)
@@ -110,6 +152,9 @@ def load_vehicle_model(name_or_path: str | Path = "crazyflie2x") -> VehicleModel
     urdf = path.parent / f.string("urdf")
     if not urdf.is_file():
         raise f.fail("urdf", f"URDF file not found: {urdf}")
+    problem = urdf_problem(urdf)
+    if problem:
+        raise f.fail("urdf", f"{urdf}: {problem}")
     inertia = f.vector("inertia_kg_m2", 3)
     if min(inertia) <= 0:
         raise f.fail("inertia_kg_m2", f"every component must be > 0, got {inertia}")

@@ -17,6 +17,7 @@ from sitl.parking import Parking
 from sitl.physics import SPIN, Effects, VehicleArrays, WindField, motor_lag_alpha, physics_step, state_from_raw
 from sitl.scenario import Scenario, load_scenario
 from sitl.sensors import RANGE_DIRECTIONS, SENSOR_PRESETS, SensorSample, SensorSpec, SensorSuite
+from sitl.validation import ConfigError
 from sitl.vehicle_model import GRAVITY_M_S2, VehicleModel, load_vehicle_model
 
 MAX_VEHICLES = 128
@@ -92,7 +93,11 @@ class World:
         self.bodies: list[int] = []
         self.rest_height_m = np.zeros(self.n)
         for i in range(self.n):
-            body = p.loadURDF(str(self.models[i].urdf_path), [0, 0, 1 + i], physicsClientId=c)
+            try:
+                body = p.loadURDF(str(self.models[i].urdf_path), [0, 0, 1 + i], physicsClientId=c)
+            except p.error as exc:    # what sitl.vehicle_model.urdf_problem does not catch: a one-line error
+                raise ConfigError(self.models[i].urdf_path, "<file>", f"PyBullet cannot load this URDF ({exc})") \
+                    from None
             aabb_lo, aabb_hi = p.getAABB(body, physicsClientId=c)
             self.rest_height_m[i] = (aabb_hi[2] - aabb_lo[2]) / 2 + 1e-3
             self.bodies.append(body)

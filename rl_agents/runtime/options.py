@@ -19,6 +19,7 @@ import typing
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, Literal, TypeVar, Union, get_args, get_origin
 
+from frames.safe_input import did_you_mean
 from rl_agents.errors import OptionError  # a ValueError the CLI prints as one line (exit 2); re-exported here
 
 T = TypeVar("T")
@@ -143,7 +144,8 @@ def coerce_all(cls: type, values: Mapping[str, Any], what: str) -> dict[str, Any
     types_ = field_types(cls)
     unknown = sorted(set(values) - set(types_))
     if unknown:
-        raise OptionError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for "
+        named = ", ".join(f"{name!r}{did_you_mean(name, types_)}" for name in unknown)
+        raise OptionError(f"unknown option{'s' if len(unknown) > 1 else ''} {named} for "
                           f"{what}; valid options: {', '.join(types_)}")
     return {k: coerce(k, v, types_[k]) for k, v in values.items()}
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from frames.safe_input import did_you_mean
 from rl_agents.runtime.options import OptionError, build, coerce_all, field_names
 from rl_agents.tasks.base import Task, TaskOptions
 from rl_agents.tasks.follow_leader import FollowLeader
@@ -58,7 +59,7 @@ def resolve_task(task: str | TaskClass) -> TaskClass:
     key = key.strip().lower().replace("-", "_")
     if key not in TASKS:
         valid = ", ".join(f"{n} ({env_id(n)})" for n in TASKS)
-        raise UnknownTaskError(f"unknown task {task!r}; valid tasks: {valid}")
+        raise UnknownTaskError(f"unknown task {task!r}{did_you_mean(key, TASKS)}; valid tasks: {valid}")
     return TASKS[key]
 
 
