@@ -303,3 +303,40 @@ def test_tcp_clients_sending_valid_mavlink_keep_their_places() -> None:
         for s in (a, b, *extra):
             s.close()
         link.close()
+
+
+# ---- 29.10: nothing per peer is left behind ---------------------------------------------------------------------
+def test_connect_disconnect_churn_leaves_no_per_peer_state_behind() -> None:
+    """1,500 UDP ground stations on new source ports and 150 TCP connections come and go at a running sim. Before
+    the fix every UDP source kept a row (and a dict entry) in the sender for the sim's life: memory grew with every
+    reconnect (issue 29 item 10). Every table a peer adds to is back within its bound after."""
+    sim = ThreadedSim(1, speedup=1)
+    server = sim.server
+    vehicle = ("127.0.0.1", server.udp[0].port)
+    hb = heartbeat(255)
+    try:
+        first = _udp()
+        first.sendto(hb, vehicle)
+        first.settimeout(10.0)
+        assert first.recv(4096)                       # served: the sender thread is attached from here on
+        first.close()
+        assert wait_until(lambda: server.sender is not None, 5.0)
+        for k in range(1500):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.sendto(hb, vehicle)
+            s.close()
+            if k % 10 == 0:
+                with socket.create_connection(("127.0.0.1", server.tcp[0].port), timeout=5) as c:
+                    c.sendall(hb)
+            if k % 100 == 99:                         # let the sim read them (its receive budget is per tick)
+                time.sleep(0.05)
+        udp, tcp, sender = server.udp[0], server.tcp[0], server.sender
+        assert wait_until(lambda: udp.evicted > 1000 and not tcp.clients, 10.0), (udp.evicted, len(tcp.clients))
+        held = sum(len(rows) for rows in sender._held.values())
+        assert held <= L.MAX_UDP_PEERS + len(udp.push_targets) + 1, held
+        assert len(udp.heard) <= L.MAX_UDP_PEERS and len(udp.valid) <= L.MAX_UDP_PEERS
+        assert not tcp.names and not tcp.pending and not tcp.last_valid and not tcp.gcs_clients
+        assert len(server.endpoints[0].parsers) <= 64
+        assert len(server.poller._readers) == 2       # the UDP socket and the TCP listener
+    finally:
+        sim.close()
