@@ -1,11 +1,14 @@
-# Plain targets: `make demo` runs the main job, `make test` runs the suite.
-# Both create .venv and install everything on first use (idempotent).
+# Plain targets: `make demo` runs the main job, `make test` runs the suite, `make test-fast` its quick part.
+# All create .venv, install everything and warm numba's cache on first use (idempotent).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+WARM := $(VENV)/.warmed
+# the files with numba kernels: an edit of one (or a fresh clone, a pull) warms the cache again
+KERNELS := $(shell grep -rl --include='*.py' 'njit' frames sitl sitl_runner autopilot rl_agents 2>/dev/null)
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-fast lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -17,11 +20,21 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-demo: $(STAMP)
+# Compile every numba kernel once into numba's cache (__pycache__/*.nbi, *.nbc next to each kernel's source), so
+# no first `swarm sim`, demo or test pays for it (about 30 s quiet, minutes on a busy machine).
+$(WARM): $(STAMP) $(KERNELS)
+	$(BIN)/python -m swarm_cli.warmup
+	touch $(WARM)
+
+demo: $(WARM)
 	$(BIN)/swarm demo
 
-test: $(STAMP)
+test: $(WARM)
 	$(BIN)/python -m pytest
+
+# the quick unit tests (the `fast` marker, tests/fast_tests.txt): at most 2 min on a quiet machine
+test-fast: $(WARM)
+	$(BIN)/python -m pytest -m fast
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -19,7 +19,7 @@ from ground_station.station import GroundStation, sitl_urls
 from rl_agents.policy import PolicyError, load_policy, scripted_baseline
 from swarm_cli.errors import UserError
 from swarm_cli.live_view import add_foxglove_argument, live_view
-from swarm_cli.processes import stop_process
+from swarm_cli.processes import StartError, start_sim, stop_process
 
 POLICIES_DIR = Path(__file__).resolve().parents[1] / "rl_agents" / "policies"
 DEMO_TASKS = ["swap", "swarm_goto"]
@@ -34,11 +34,10 @@ def default_task(vehicles: int) -> str:
 
 
 def default_speedup(vehicles: int) -> float:
-    """4x up to 4 vehicles, then 16 / vehicles (at least 1): the ground station's telemetry budget. With its MCAP
-    log it decodes about 340 messages per vehicle per sim second in one Python process; 16 vehicles at 2x (32
-    vehicle-x) left it seconds behind on a quiet machine, where the sim really runs at 2x (every vehicle but one
-    stale, the swarm holding), and 16 at 1x flew to success with no stale hold."""
-    return 4.0 if vehicles <= 4 else max(1.0, 16.0 / vehicles)
+    """2x up to 8 vehicles, 1x above. A result is SUCCESS only with at most 1 % of planner ticks late (more than the
+    guard's 0.2 s of sim time after the previous one): at speedup S a stall of 0.2 / S wall seconds in this process
+    makes a tick late, 50 ms at 4x, which a busy 2-core machine gives now and then; 2x allows 100 ms."""
+    return 2.0 if vehicles <= 8 else 1.0
 
 
 class DemoError(Exception):
@@ -55,8 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one for --task)")
     p.add_argument("--baseline", action="store_true", help="fly the scripted potential-field baseline instead")
     p.add_argument("--speedup", type=float, default=None,
-                   help="sim speed; 1 = real time, to watch in QGC (default 4, and 16 / vehicles above 4: the ground "
-                        "station decodes and logs every vehicle's telemetry in one Python process)")
+                   help="sim speed; 1 = real time, to watch in QGC (default 2 up to 8 vehicles, else 1: see "
+                        "default_speedup)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--udp-base", type=int, default=14650, help="GCS ports of the vehicles (+10 each)")
     p.add_argument("--tcp-base", type=int, default=5860)
@@ -73,21 +72,17 @@ def shipped_checkpoint(task: str, vehicles: int) -> Path:
 
 
 def _start_sim(args: argparse.Namespace) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--vehicles", str(args.vehicles), "--speedup",
-           str(args.speedup), "--seed", str(args.seed), "--udp-base", str(args.udp_base), "--tcp-base",
-           str(args.tcp_base), "--param-dir", ""]
+    """`swarm sim` for the demo, once it is ready (its ready line: every socket bound). No wall deadline: a first
+    run may compile numba kernels for minutes on a busy machine, and says so; this fails (DemoError) only if the sim
+    exits or prints nothing for a long time. Its output is read on in the background, so its pipe never fills."""
+    cmd = ["--vehicles", str(args.vehicles), "--speedup", str(args.speedup), "--seed", str(args.seed), "--udp-base",
+           str(args.udp_base), "--tcp-base", str(args.tcp_base), "--param-dir", ""]
     for out in args.gcs_out:
         cmd += ["--out", out]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
-    rows, deadline = 0, time.monotonic() + 60
-    assert proc.stdout is not None
-    while rows < args.vehicles:
-        line = proc.stdout.readline()
-        if not line or time.monotonic() > deadline:
-            proc.kill()
-            raise DemoError(f"swarm sim did not start (last output: {line.strip()!r})")
-        if line[:1].isdigit() and "127.0.0.1:" in line:
-            rows += 1
+    try:
+        proc, _watcher, _report = start_sim(cmd, progress=lambda line: print(f"swarm demo: {line}", flush=True))
+    except StartError as exc:
+        raise DemoError(f"swarm sim did not start: {exc}") from None
     return proc
 
 
@@ -122,19 +117,23 @@ def run(args: argparse.Namespace) -> int:
     summary = info(log_path)
     plot(log_path, png_path)
     collisions = _collisions(summary)
-    ok = result.success and landed and collisions == 0
+    status = result.status
+    if status == "SUCCESS" and (not landed or collisions):
+        status = "FAILED" if not landed else "DEGRADED"
     print(f"\nswarm demo: {args.task} with {args.vehicles} vehicles, policy {policy.path}")
-    print(f"  result          {'SUCCESS' if ok else 'FAILED'} ({result.reason}; landed and disarmed: {landed})")
+    print(f"  result          {status} ({result.reason}; landed and disarmed: {landed})")
     ttg = f"{result.time_to_goal_s:.1f} s" if result.time_to_goal_s is not None else "n/a"
     print(f"  time to goal    {ttg} sim ({result.ticks} planner ticks at {policy.policy_hz:g} Hz)")
     print(f"  min separation  {result.min_separation_m:.2f} m (planner view)")
     print(f"  collisions      {collisions}")
+    print(f"  late ticks      {result.late_ticks} of {result.ticks}; stale holds {result.stale_holds} of "
+          f"{result.vehicle_ticks} vehicle-ticks")
     print(f"  overrides       {result.overrides}")
     print(f"  duration        {wall:.1f} s wall at speedup {args.speedup:g}")
-    print(f"  log             {log_path}")
+    print(f"  log             {log_path}" + (f" (incomplete: {gs.log_incomplete})" if gs.log_incomplete else ""))
     print(f"  plot            {png_path}")
-    if not ok:
-        print(f"swarm demo: mission failed: {result.reason} {result.failed or ''}", file=sys.stderr)
+    if status != "SUCCESS":
+        print(f"swarm demo: mission {status}: {result.reason} {result.failed or ''}", file=sys.stderr)
         return 1
     return 0
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -12,10 +11,12 @@ from ground_station.mission_runner import MissionRunner
 from ground_station.station import GroundStation
 from swarm_cli.errors import UserError
 from swarm_cli.live_view import add_foxglove_argument, live_view
+from swarm_cli.processes import PORTS_FILE_WAIT_S, StartError, wait_for_ports_file
 
 EXIT_SUCCESS, EXIT_MISSION_FAILED = 0, 1
 EXIT_LOG_INCOMPLETE = 3            # the mission succeeded, the flight log stopped early
 EXIT_FAILED_LOG_INCOMPLETE = 4     # the mission failed and the flight log stopped early
+EXIT_DEGRADED = 5                  # every step done, but a run_policy step missed its safety margins
 EXIT_STATUS = f"""exit status:
   {EXIT_SUCCESS}  the mission succeeded and its flight log is complete
   {EXIT_MISSION_FAILED}  the mission failed (the summary names each failed vehicle and why)
@@ -24,6 +25,9 @@ EXIT_STATUS = f"""exit status:
      stopped with one warning, the flight and its summary went on); `swarm log recover LOG` keeps its
      complete chunks
   {EXIT_FAILED_LOG_INCOMPLETE}  the mission failed and the flight log is incomplete
+  {EXIT_DEGRADED}  every step was done, but a run_policy step was DEGRADED: its goals were reached with a contact, a
+     closest approach under the policy's minimum, or more than 1 % of stale holds or late ticks (the summary
+     says which)
 """
 
 
@@ -36,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ports-file", default=None, metavar="FILE",
                    help="reach the mission's vehicles over TCP at the ports a `swarm sim --ports-file FILE` "
                         "bound (overrides the mission's urls and --udp-base)")
+    p.add_argument("--ports-wait", type=float, default=PORTS_FILE_WAIT_S, metavar="S",
+                   help="wait up to S wall seconds for the ports file to appear, or for a stale one (its sim is no "
+                        f"longer running) to be replaced (default {PORTS_FILE_WAIT_S:g}; 0 = do not wait)")
     add_foxglove_argument(p, "the ground station's view (poses, fixes, STATUSTEXTs, the planner's setpoints)")
 
 
@@ -43,15 +50,18 @@ def default_log_path(name: str) -> Path:
     return Path("logs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
 
 
-def urls_from_ports_file(path: str | Path, sysids: list[int]) -> dict[int, str]:
-    """{sysid: tcp URL} for `sysids` from a `swarm sim --ports-file` JSON file; UserError names what is wrong."""
+def urls_from_ports_file(path: str | Path, sysids: list[int], wait_s: float = PORTS_FILE_WAIT_S) -> dict[int, str]:
+    """{sysid: tcp URL} for `sysids` from a `swarm sim --ports-file` JSON file; UserError names what is wrong.
+    A sim started just before writes the file once its sockets are bound (seconds; minutes when it compiles its
+    kernels on a cold cache), so a missing file, or a stale one (its sim is no longer running: it was killed), is
+    waited for up to `wait_s`, saying so (swarm_cli.processes.wait_for_ports_file)."""
     path = Path(path)
     try:
-        report = json.loads(path.read_text())
+        report = wait_for_ports_file(path, wait_s, progress=lambda text: print(f"swarm fly: {text}", flush=True))
         listed = {int(v["sysid"]): (str(v["host"]), int(v["tcp"])) for v in report["vehicles"]}
-    except FileNotFoundError:
-        raise UserError(f"{path}: ports file not found (is `swarm sim --ports-file {path}` running?)") from None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except StartError as exc:
+        raise UserError(str(exc)) from None
+    except (ValueError, KeyError, TypeError) as exc:
         raise UserError(f"{path}: not a swarm sim ports file: {exc!r}") from None
     missing = [s for s in sysids if s not in listed]
     if missing:
@@ -69,7 +79,7 @@ def scenario_obstacles(name: str) -> list[dict]:
 def run(args: argparse.Namespace) -> int:
     mission = load_mission_file(args.mission, scenario_obstacles)   # refused here, before anything is sent
     if args.ports_file is not None:
-        mission.urls = urls_from_ports_file(args.ports_file, list(mission.urls))
+        mission.urls = urls_from_ports_file(args.ports_file, list(mission.urls), args.ports_wait)
     elif args.udp_base is not None:
         mission.urls = {sysid: f"udpin:127.0.0.1:{args.udp_base + 10 * i}" for i, sysid in enumerate(mission.urls)}
     log_path = Path(args.log or mission.log or default_log_path(mission.name))
@@ -83,11 +93,13 @@ def run(args: argparse.Namespace) -> int:
     result.log_incomplete = gs.log_incomplete          # closing the log may have failed too
     print(result.summary())
     print(f"log: {log_path}" + (" (incomplete)" if result.log_incomplete else ""))
-    return exit_status(result.success, bool(result.log_incomplete))
+    return exit_status(result.success, bool(result.log_incomplete), bool(result.degraded))
 
 
-def exit_status(success: bool, log_incomplete: bool) -> int:
+def exit_status(success: bool, log_incomplete: bool, degraded: bool = False) -> int:
     """The exit status of `swarm fly` (EXIT_STATUS)."""
     if log_incomplete:
-        return EXIT_LOG_INCOMPLETE if success else EXIT_FAILED_LOG_INCOMPLETE
+        return EXIT_LOG_INCOMPLETE if success and not degraded else EXIT_FAILED_LOG_INCOMPLETE
+    if success and degraded:
+        return EXIT_DEGRADED
     return EXIT_SUCCESS if success else EXIT_MISSION_FAILED

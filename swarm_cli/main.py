@@ -15,6 +15,7 @@ import sys
 import traceback
 from collections.abc import Sequence
 
+from sitl_runner.startup import quiet_import_pybullet
 from swarm_cli.errors import UserError
 
 __all__ = ["COMMANDS", "UserError", "build_parser", "is_user_error", "main"]
@@ -63,7 +64,10 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser(_command_in(argv)).parse_args(argv)
+    command = _command_in(argv)
+    if command != "log":               # every other command (and `swarm --help`) loads pybullet: without its banner
+        quiet_import_pybullet()
+    args = build_parser(command).parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:

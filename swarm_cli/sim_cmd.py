@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import time
 from pathlib import Path
 
 from autopilot.mavlink.endpoint import load_signing_key
 from autopilot.mavlink.links import MAX_UDP_PEERS, RX_LINK_BYTES, RX_LINK_S, TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S
 from sitl.world import MAX_VEHICLES
-from sitl_runner.server import PACES, PORT_STRIDE, SimConfig, SwarmServer
+from sitl_runner.server import PACES, PORT_STRIDE, LoopStats, SimConfig, SwarmServer
+from sitl_runner.startup import CompileReporter, print_line
 from swarm_cli.errors import UserError
 from swarm_cli.live_view import add_foxglove_argument, live_view
 
@@ -89,8 +91,11 @@ def run(args: argparse.Namespace) -> int:
                     signing_key=key, sensor_preset=args.sensors, tcp_max_clients=args.tcp_max_clients,
                     pace=args.pace, control=args.control or args.pace == "client")
     ports_file = Path(args.ports_file) if args.ports_file else None
-    # the view first (a taken port fails before the world loads); the sim bounds its rate (sitl_runner.live_feed)
-    with live_view(args.foxglove, host=args.bind, max_rate_hz=None) as view:
+    t0 = time.monotonic()
+    # numba compiles (a cold cache: the first run after an install or an edit) are said as they happen, so that
+    # whoever waits for this sim sees it is alive (swarm_cli.processes); `make` warms the cache beforehand
+    with CompileReporter(print_line), live_view(args.foxglove, host=args.bind, max_rate_hz=None) as view:
+        # the view first (a taken port fails before the world loads); the sim bounds its rate (sitl_runner.live_feed)
         server = SwarmServer(cfg)
         try:
             if view is not None:
@@ -103,11 +108,26 @@ def run(args: argparse.Namespace) -> int:
             if ports_file is not None:
                 server.write_ports_file(ports_file)
             print(f"swarm sim: ready {json.dumps(server.ports_report(), separators=(',', ':'))}", flush=True)
+            t_ready = time.monotonic()
             stats = server.run(args.duration, install_signals=False)
+            t_end = time.monotonic()
         finally:
             server.close()
             if ports_file is not None:
                 ports_file.unlink(missing_ok=True)     # a stale file must not pass for a running sim
-    print(f"swarm sim: stopped after {stats.sim_s:.1f} sim s in {stats.wall_s:.1f} wall s "
-          f"({stats.achieved_speedup:.2f}x), deadline misses {stats.deadline_misses}/{stats.ticks}", flush=True)
+    print(run_report(stats, t_end - t_ready, t_ready - t0), flush=True)
     return 0
+
+
+def run_report(stats: LoopStats, wall_s: float, start_s: float | None = None) -> str:
+    """The last line of `swarm sim`: sim time over the wall time since it was ready (paused time included: a
+    `--pace client` sim waits for its client most of the time), the speed while it stepped, deadline misses."""
+    line = (f"swarm sim: stopped after {stats.sim_s:.1f} sim s in {wall_s:.1f} wall s "
+            f"({stats.sim_s / wall_s if wall_s > 0 else 0.0:.2f}x), deadline misses {stats.deadline_misses}/"
+            f"{stats.ticks}")
+    if stats.paused_wall_s >= 0.05:
+        line += (f"; paused {stats.paused_wall_s:.1f} wall s, {stats.achieved_speedup:.2f}x while running "
+                 f"({stats.wall_s:.1f} wall s)")
+    if start_s is not None:
+        line += f"; start-up {start_s:.1f} s"
+    return line

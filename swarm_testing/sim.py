@@ -24,13 +24,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ground_station.state import VehicleState
-from sitl.world import MAX_VEHICLES
-from sitl_runner.server import SimConfig, SwarmServer
-from swarm_testing.tap import StateTap, StatusText
+from sitl_runner.startup import CompileReporter, quiet_import_pybullet
+
+quiet_import_pybullet()         # before sitl loads it: no `pybullet build time` banner in test output
+
+from ground_station.state import VehicleState  # noqa: E402
+from sitl.world import MAX_VEHICLES  # noqa: E402
+from sitl_runner.server import SimConfig, SwarmServer  # noqa: E402
+from swarm_testing.tap import StateTap, StatusText  # noqa: E402
 
 WAIT_STEP_SIM_S = 0.02          # a paused sim is advanced this much between checks of a wait() predicate
-STALL_WALL_S = 60.0             # a running sim whose clock stands still this long (wall) has failed
+# A running sim whose clock stands still this long (wall), compiling nothing, has failed. Not a deadline: a busy
+# machine slows the clock but does not stop it, and numba compiles (a cold cache) count as signs of life.
+STALL_WALL_S = 120.0
 
 
 class SimError(RuntimeError):
@@ -100,7 +106,10 @@ class SwarmSim:
                  params: Mapping | None = None, speedup: float = 1.0, pace: str = "wall", *,
                  sysid_base: int = 1, udp_out: Iterable[tuple[str, int] | int] = (), sensors: str | None = None,
                  signing_key: bytes | None = None, physics_hz: float = 240.0,
-                 ready_timeout_wall_s: float = 120.0) -> None:
+                 ready_timeout_wall_s: float | None = None) -> None:
+        """Builds the sim (compiling its numba kernels here if the cache is cold) and starts its loop; returns once
+        every vehicle has sent a HEARTBEAT. `ready_timeout_wall_s` None (the default): no wall deadline, only
+        STALL_WALL_S without a sign of life fails (SimError); a number adds that deadline."""
         if not 1 <= vehicles <= MAX_VEHICLES:
             raise ValueError(f"vehicles must be 1..{MAX_VEHICLES}, got {vehicles}")
         if speedup < 0:
@@ -111,7 +120,13 @@ class SwarmSim:
                         sysid_base=sysid_base, param_dir=None, udp_base=0, tcp_base=0, signing_key=signing_key,
                         physics_hz=physics_hz, sensor_preset=sensors, pace=pace,
                         param_values=_param_values(params, sysids))
-        self.server = SwarmServer(cfg)
+        self.compiles = CompileReporter()          # numba compiles in this sim's threads: signs of life, not a stall
+        self.compiles.__enter__()
+        try:
+            self.server = SwarmServer(cfg)
+        except BaseException:
+            self.compiles.finish()
+            raise
         self.sysids = sysids
         self.vehicles = [VehicleInfo(p.sysid, p.host, p.tcp_port, p.udp_port) for p in self.server.ports()]
         self.tap = StateTap(sysids, lambda: self.server.time_s)
@@ -136,19 +151,27 @@ class SwarmSim:
             with self.tap.cond:
                 self.tap.cond.notify_all()
 
-    def _wait_ready(self, timeout_wall_s: float) -> None:
+    def _wait_ready(self, timeout_wall_s: float | None) -> None:
         """The loop runs and every vehicle has sent its first HEARTBEAT; unless paused, the first tick has run
-        too (numba compiles there on a cold cache, which can take a minute on a loaded machine: it belongs to
-        start-up, not to the test's first wait)."""
-        deadline = time.monotonic() + timeout_wall_s
+        too (numba compiles there on a cold cache, which can take minutes on a loaded machine: it belongs to
+        start-up, not to the test's first wait). Fails only if the loop died, or stood still (no tick, no compile)
+        for STALL_WALL_S, or after `timeout_wall_s` if one is given."""
+        t0 = time.monotonic()
+        last_ticks, last_change = -1, t0
         with self.tap.cond:
             while not (all(self.tap.heartbeats(s) for s in self.sysids)
                        and (self.server.paused or self.server.stats.ticks > 0)):
                 self._raise_if_dead()
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
+                now = time.monotonic()
+                if self.server.stats.ticks != last_ticks:
+                    last_ticks, last_change = self.server.stats.ticks, now
+                quiet_s = now - max(last_change, self.compiles.last_activity)
+                if quiet_s > STALL_WALL_S and not self.compiles.compiling:
+                    raise SimError(f"the sim was not ready (first HEARTBEAT and tick): its loop stood still for "
+                                   f"{STALL_WALL_S:.0f} wall s, at tick {last_ticks}")
+                if timeout_wall_s is not None and now - t0 > timeout_wall_s:
                     raise SimError(f"the sim was not ready (first HEARTBEAT and tick) within {timeout_wall_s} wall s")
-                self.tap.cond.wait(min(remaining, 0.1))
+                self.tap.cond.wait(0.1)
 
     # ---- what a test reads ------------------------------------------------------------------------
     def vehicle(self, sysid: int) -> VehicleInfo:
@@ -226,9 +249,9 @@ class SwarmSim:
             if self.server.paused:
                 self.run_for(min(WAIT_STEP_SIM_S, max(deadline - now, 1.0 / self.server.cfg.physics_hz)))
                 last_change = time.monotonic()
-            elif now != last_t:
+            elif now != last_t or self.compiles.compiling:
                 last_t, last_change = now, time.monotonic()
-            elif time.monotonic() - last_change > STALL_WALL_S:
+            elif time.monotonic() - max(last_change, self.compiles.last_activity) > STALL_WALL_S:
                 raise SimError(f"sim time stood still at {now:.3f} s for {STALL_WALL_S:.0f} wall s")
 
     def _holds(self, predicate: Callable[[VehicleState], Any], sysids: list[int]) -> dict | None:
@@ -278,6 +301,7 @@ class SwarmSim:
         self.server.stop()
         self._thread.join(10.0)
         self.server.close()
+        self.compiles.finish()
 
     def __enter__(self) -> SwarmSim:
         return self

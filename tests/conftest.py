@@ -36,6 +36,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot.modes import LandedState, Mode, VehicleAutopilot
 from sitl_runner.server import SimConfig, SwarmServer
+from swarm_cli.processes import OutputWatcher, StartError
 from swarm_testing.net import udp_listener
 
 mavutil.set_dialect("ardupilotmega")
@@ -43,18 +44,16 @@ mavutil.set_dialect("ardupilotmega")
 pytest_plugins = ["swarm_testing.pytest_plugin"]     # the entry point does this for installed copies
 
 REPO = Path(__file__).resolve().parents[1]
-READY_PREFIX = "swarm sim: ready "
 
 
 @pytest.fixture(scope="session", autouse=True)
 def compiled_stream_kernel() -> None:
-    """Compile the stream kernel now, or load it from numba's cache, so that a `swarm sim` process a test starts
-    finds it cached: after an edit of autopilot/mavlink/stream_kernel.py a first compile takes seconds, which a
-    test's start-up timeout would count."""
-    from autopilot.mavlink.stream_kernel import warm
-    warm()
-    from rl_agents.runtime.safety import warm_guard
-    warm_guard()                     # the planner's guard, which a ground station in a test compiles otherwise
+    """Warm numba's cache now, as `make` does (swarm_cli.warmup: the sim's loop, the planner's guard and features),
+    so that a `swarm sim` process a test starts finds every kernel cached: after an edit of a kernel's file a first
+    compile takes seconds to minutes, which a test's waits on wall time would count. A warm cache: about a second."""
+    from swarm_cli.warmup import warm_planner, warm_sim
+    warm_sim()
+    warm_planner()
 
 
 # ---- waiting ------------------------------------------------------------------------------------
@@ -250,22 +249,19 @@ class SimProcess:
                "--udp-base", str(udp_base), "--tcp-base", "0", "--param-dir", str(param_dir), *(extra or [])]
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      bufsize=1)
-        self.lines: list[str] = []
+        self.watcher = OutputWatcher(self.proc)
         self.report: dict | None = None
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-        if not wait_until(lambda: self.report is not None or self.proc.poll() is not None, 60.0) or not self.ready:
+        try:       # no wall deadline: only a sim that exits, or prints nothing for long, fails (swarm_cli.processes)
+            self.report = self.watcher.wait_ready()
+        except StartError as exc:
             out = self.stop()
-            raise RuntimeError(f"swarm sim did not start:\n{out}")
+            raise RuntimeError(f"swarm sim did not start: {exc}\n{out}") from None
         self.ports = self.report["vehicles"]
 
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            line = line.rstrip("\n")
-            if line.startswith(READY_PREFIX) and self.report is None:
-                self.report = json.loads(line[len(READY_PREFIX):])
-            self.lines.append(line)
+    @property
+    def lines(self) -> list[str]:
+        """Every line the sim printed so far (stderr included)."""
+        return list(self.watcher.lines)
 
     @property
     def ready(self) -> bool:
@@ -274,7 +270,7 @@ class SimProcess:
 
     @property
     def output(self) -> str:
-        return "\n".join(self.lines)
+        return self.watcher.output
 
     def udp(self, i: int = 0) -> str:
         """The vehicle's own UDP socket (it answers whoever sends to it, so send first: `Gcs` does)."""
@@ -301,7 +297,7 @@ class SimProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
-        self._reader.join(5)
+        self.watcher.join(5)
         return self.output
 
 

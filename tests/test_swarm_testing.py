@@ -316,7 +316,7 @@ def test_fly_ports_file_errors_are_one_line(tmp_path: Path, capsys: pytest.Captu
     from swarm_cli.main import main as swarm_main
     missing = tmp_path / "none.json"
     assert swarm_main(["fly", str(REPO / "missions" / "formation.yaml"), "--ports-file", str(missing),
-                       "--log", str(tmp_path / "x.mcap")]) == 2
+                       "--ports-wait", "0", "--log", str(tmp_path / "x.mcap")]) == 2
     err = capsys.readouterr().err
     assert f"{missing}: ports file not found" in err and "Traceback" not in err
     assert not (tmp_path / "x.mcap").exists()
