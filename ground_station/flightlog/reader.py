@@ -15,9 +15,8 @@ give a one-line :class:`LogError` naming the file and the reason. Messages are s
 
 from __future__ import annotations
 
-import heapq
+import bisect
 import io
-import itertools
 import json
 import struct
 import zlib
@@ -299,24 +298,32 @@ def _ordered(units: Iterable[_Unit], sorted_starts: bool) -> Iterator[_Msg]:
     that, the earliest held go out first). ``sorted_starts``: the units come in order of their earliest log
     time (chunks read through the index), so what is held up to a unit's start can go out when it arrives;
     else (file order) messages stay until the end or the budget, which sorts any file up to that size."""
-    heap: list[tuple[int, int, _Msg]] = []
-    seq = itertools.count()
+    pending: list[_Msg] = []      # sorted by log time; ties keep file order (the sort is stable)
     held = 0
     for t_min, _t_max, msgs in units:
-        if sorted_starts and t_min is not None:
-            while heap and heap[0][0] <= t_min:
-                m = heapq.heappop(heap)[2]
-                held -= len(m[2]) + _MESSAGE_OVERHEAD
-                yield m
-        for m in msgs:
-            heapq.heappush(heap, (m[0], next(seq), m))
-            held += len(m[2]) + _MESSAGE_OVERHEAD
-        while held > ORDER_WINDOW_BYTES and heap:
-            m = heapq.heappop(heap)[2]
-            held -= len(m[2]) + _MESSAGE_OVERHEAD
-            yield m
-    while heap:
-        yield heapq.heappop(heap)[2]
+        if sorted_starts and t_min is not None and pending:
+            k = bisect.bisect_right(pending, t_min, key=_log_time)
+            if k:
+                held -= sum(len(m[2]) for m in pending[:k]) + k * _MESSAGE_OVERHEAD
+                yield from pending[:k]
+                del pending[:k]
+        if not msgs:
+            continue
+        pending.extend(msgs)
+        pending.sort(key=_log_time)
+        held += sum(len(m[2]) for m in msgs) + len(msgs) * _MESSAGE_OVERHEAD
+        if held > ORDER_WINDOW_BYTES:
+            k = 0
+            while held > ORDER_WINDOW_BYTES * 3 // 4 and k < len(pending):
+                held -= len(pending[k][2]) + _MESSAGE_OVERHEAD
+                k += 1
+            yield from pending[:k]
+            del pending[:k]
+    yield from pending
+
+
+def _log_time(m: _Msg) -> int:
+    return m[0]
 
 
 class _Summary:
@@ -711,13 +718,57 @@ class FlightLog:
                     _op, body = fl.record_at(ci.chunk_start_offset, OP_CHUNK, "chunk")
                     data = _chunk_body(self.path, ci.chunk_start_offset, body)
                     del body
-                    yield _parse_chunk(data, defs, counts if counting else None, ci.chunk_start_offset)
+                    offsets = None if counting else _indexed_offsets(fl, ci, defs)
+                    if offsets is None:
+                        yield _parse_chunk(data, defs, counts if counting else None, ci.chunk_start_offset)
+                    else:
+                        yield _messages_at(data, offsets, ci)
                 except _Damage as e:
                     raise LogError(self.path, str(e)) from None
 
         yield from _spanned(units(), span)
         if counting:
             self._stats = self._make_stats(counts, span[0], span[1])
+
+
+def _indexed_offsets(fl: _File, ci: ChunkIndex, defs: _Defs) -> list[int] | None:
+    """Where in the chunk's uncompressed records the wanted channels' messages start, from the message
+    index records that follow the chunk; None when the chunk has a channel the summary does not know or
+    its indexes do not read (then the chunk is walked record by record)."""
+    if not ci.message_index_offsets or any(cid not in defs.channels for cid in ci.message_index_offsets):
+        return None
+    block_at = ci.chunk_start_offset + ci.chunk_length
+    if ci.message_index_length > MAX_RECORD_BYTES or block_at + ci.message_index_length > fl.size:
+        return None
+    fl.f.seek(block_at)
+    block = fl.f.read(ci.message_index_length)
+    out: list[int] = []
+    for cid, at in ci.message_index_offsets.items():
+        if cid not in defs.wanted:
+            continue
+        pos = at - block_at
+        if pos < 0 or pos + 15 > len(block):
+            return None
+        op, length, _cid, n = struct.unpack_from("<BQHI", block, pos)
+        if op != OP_MESSAGE_INDEX or _cid != cid or n > length - 6 or pos + 15 + n > len(block) or n % 16:
+            return None
+        out.extend(struct.unpack_from(f"<{n // 8}Q", block, pos + 15)[1::2])
+    out.sort()
+    return out
+
+
+def _messages_at(data: bytes, offsets: list[int], ci: ChunkIndex) -> _Unit:
+    """The message records at ``offsets`` in a chunk's records (known wanted channels)."""
+    out: list[_Msg] = []
+    n = len(data)
+    for pos in offsets:
+        if pos + 31 > n:
+            raise _Damage(f"chunk at byte {ci.chunk_start_offset}: a message index points past its end")
+        op, length, cid, seq, log_t, pub_t = _MSG.unpack_from(data, pos)
+        if op != OP_MESSAGE or length < 22 or pos + 9 + length > n:
+            raise _Damage(f"chunk at byte {ci.chunk_start_offset}: a message index points at no message")
+        out.append((log_t, cid, data[pos + 31:pos + 9 + length], seq, pub_t))
+    return ci.message_start_time, ci.message_end_time, out
 
 
 def _spanned(units: Iterable[_Unit], span: list[int | None]) -> Iterator[_Unit]:

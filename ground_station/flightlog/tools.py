@@ -173,8 +173,39 @@ class _LogData:
         self.pos_source = self._position_sources()
         self.separation = _Separation(self.start_ns) if purpose == "info" and self.start_ns is not None else None
         self._stx = {s for s in self.vehicles if self.channels.get(f"/vehicle{s}/statustext")}
+        self._sample_bin: int | None = None
+        self._pending: dict[int, LogMessage] = {}
         for m in self.log.messages(self._wanted):
+            if not self._sampled(m):
+                self._take(m)
+        self._flush_samples()
+
+    def _sampled(self, m: LogMessage) -> bool:
+        """For info, hold a vehicle's position message until its separation bin is over: only a bin's last
+        sample counts, so the ones it replaces are never decoded."""
+        if self.separation is None:
+            return False
+        veh = _VEHICLE_RE.match(m.topic)
+        if not veh:
+            return False
+        s = int(veh.group(1))
+        src = self.pos_source.get(s)
+        if src is None or not ((src == "pose" and _POSE_RE.match(m.topic)) or (src == "state" and _STATE_RE.match(
+                m.topic)) or (src == "lpn" and _LPN_RE.match(m.topic))):
+            return False
+        b = (m.log_time_ns - self.separation.start_ns) // self.separation.bin_ns
+        if b != self._sample_bin:
+            self._flush_samples()
+            self._sample_bin = b
+        if s == self._clock_vehicle and src == "lpn":
+            return False        # the sim clock needs every sample: taken now, in its bin
+        self._pending[s] = m
+        return True
+
+    def _flush_samples(self) -> None:
+        for m in self._pending.values():
             self._take(m)
+        self._pending = {}
 
     def _mavlink_types(self) -> Counter[str]:
         """Frames per MAVLink message name, from the decoded topics' counts (the writer decodes every frame it
