@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ from ground_station.cooperative import fly_swap  # noqa: E402
 from ground_station.station import GroundStation, sitl_urls  # noqa: E402
 from rl_agents.baselines import evaluate  # noqa: E402
 from rl_agents.policy import load_policy, scripted_baseline  # noqa: E402
+from swarm_cli.processes import start_sim  # noqa: E402
 
 
 def in_process(policy, episodes: int, seed: int, n: int) -> dict:
@@ -37,12 +37,11 @@ def in_process(policy, episodes: int, seed: int, n: int) -> dict:
 
 
 def over_mavlink(policy, episodes: int, seed: int, n: int, speedup: float, udp_base: int) -> dict:
-    cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--vehicles", str(n), "--speedup", str(speedup),
+    cmd = ["--vehicles", str(n), "--speedup", str(speedup),
            "--udp-base", str(udp_base), "--tcp-base", str(udp_base - 8000), "--param-dir", "", "--seed", str(seed)]
-    sim = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim, _out, _report = start_sim(cmd, cwd=REPO, progress=print)     # once every socket is bound: no fixed sleep
     results = []
     try:
-        time.sleep(3.0)
         with GroundStation(sitl_urls(n, udp_base)) as gs:
             gs.wait_connected()
             for v in gs.vehicles:        # many flights back to back: keep the simulated battery from running flat

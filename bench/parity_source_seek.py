@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ from rl_agents.evaluation import checkpoint_options  # noqa: E402
 from rl_agents.policy import load_policy  # noqa: E402
 from rl_agents.registry import make_options  # noqa: E402
 from rl_agents.tasks.source_seek import SourceSeek  # noqa: E402
+from swarm_cli.processes import start_sim  # noqa: E402
 
 
 def in_process(policy, options: dict, episodes: int, seed: int) -> dict:
@@ -45,13 +45,12 @@ def over_mavlink(policy, options: dict, episodes: int, seed: int, speedup: float
     task = SourceSeek(make_options(SourceSeek, **options), 1)
     alt, min_gap = float(task.o.altitude_m), float(task.o.min_start_source_m)
     rng = np.random.default_rng(seed)
-    cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--vehicles", "1", "--scenario", "room", "--speedup",
+    cmd = ["--vehicles", "1", "--scenario", "room", "--speedup",
            str(speedup), "--udp-base", str(udp_base), "--tcp-base", str(udp_base - 8000), "--param-dir", "",
            "--seed", str(seed)]
-    sim = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim, _out, _report = start_sim(cmd, cwd=REPO, progress=print)     # once every socket is bound: no fixed sleep
     results = []
     try:
-        time.sleep(3.0)
         with GroundStation(sitl_urls(1, udp_base)) as gs:
             v = gs.vehicles[0]
             gs.wait_ready(timeout_sim_s=60)

@@ -26,7 +26,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -41,7 +40,7 @@ from ground_station.cooperative import fly_swap  # noqa: E402
 from ground_station.station import GroundStation  # noqa: E402
 from rl_agents.policy import load_policy, scripted_baseline  # noqa: E402
 from rl_agents.runtime.tasks import start_layout  # noqa: E402
-from swarm_cli.processes import stop_process  # noqa: E402
+from swarm_cli.processes import start_sim, stop_process  # noqa: E402
 
 TASK = "swarm_goto"
 
@@ -107,19 +106,10 @@ def in_process(policy, n: int, eps: list[tuple[np.ndarray, np.ndarray]], physics
 
 def over_mavlink(policy, n: int, seed: int, episodes: int, speedup: float) -> list[dict]:
     """Fly episodes seed .. seed + episodes - 1 against one `swarm sim` over UDP, back to back."""
-    cmd = [sys.executable, "-m", "swarm_cli.main", "sim", "--vehicles", str(n), "--speedup", str(speedup),
-           "--udp-base", "0", "--tcp-base", "0", "--param-dir", ""]
-    sim = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    cmd = ["--vehicles", str(n), "--speedup", str(speedup), "--udp-base", "0", "--tcp-base", "0", "--param-dir", ""]
+    sim, _out, report = start_sim(cmd, cwd=REPO, progress=print)    # its ready line: no wall deadline
     results = []
     try:
-        assert sim.stdout is not None
-        report = None
-        for line in sim.stdout:
-            if line.startswith("swarm sim: ready "):
-                report = json.loads(line[len("swarm sim: ready "):])
-                break
-        if report is None:
-            raise RuntimeError("swarm sim did not start")
         urls = {v["sysid"]: f"udpout:127.0.0.1:{v['udp']}" for v in report["vehicles"]}
         with GroundStation(urls) as gs:               # no MCAP log: the ground station's CPU goes to the flight
             gs.wait_connected()

@@ -44,7 +44,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +56,7 @@ for p in (ROOT, ROOT / "bench"):
 from soak_peers import fuzz_main, gcs_main, proxy_main, write_mission  # noqa: E402
 
 from ground_station.mission_file import load_mission_file  # noqa: E402
-from swarm_cli.processes import stop_process  # noqa: E402
+from swarm_cli.processes import OutputWatcher, StartError, stop_process  # noqa: E402
 
 GOAL_RSS_GROWTH_PCT = 5.0
 MIN_SUCCESS_SHARE = 0.5     # fewer successful missions than this means the soak flew nothing worth measuring
@@ -71,11 +70,11 @@ STEP_SLACK_S = 60.0         # a mission step taking 2 x its timeout + this (wall
 
 
 # ---- the sim process and what it prints -----------------------------------------------------------------
-class SimOutput(threading.Thread):
-    """Reads the sim's output: the ready line, the drop counters it logs per vehicle, tracebacks, the last line."""
+class SimOutput:
+    """Parses the sim's output, line by line as swarm_cli.processes.OutputWatcher reads it: the ready line, the
+    drop counters it logs per vehicle, tracebacks, the last line."""
 
     def __init__(self, proc: subprocess.Popen) -> None:
-        super().__init__(daemon=True)
         self.proc = proc
         self.report: dict | None = None
         self.drops: dict[int, dict[str, int]] = {}
@@ -86,31 +85,43 @@ class SimOutput(threading.Thread):
         self.lines = 0
         self._in_traceback: list[str] | None = None
 
-    def run(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            line = line.rstrip("\n")
-            self.lines += 1
-            self.tail.append(line)
-            if self._in_traceback is not None:
-                self._in_traceback.append(line)
-                if not line.startswith((" ", "Traceback")) or len(self._in_traceback) > 60:
-                    self._in_traceback = None
-            if line.startswith(READY_PREFIX) and self.report is None:
-                self.report = json.loads(line[len(READY_PREFIX):])
-            elif (m := DROPS_RE.search(line)) is not None:
-                self.drops[int(m.group(1))] = ast.literal_eval(m.group(2))
-            elif line.startswith("Traceback"):
-                self._in_traceback = [line]
-                if len(self.tracebacks) < 20:
-                    self.tracebacks.append(self._in_traceback)
-            elif (m := STOPPED_RE.search(line)) is not None:
-                sim_s, wall_s, speed, misses, ticks = m.groups()
-                self.stopped = {"sim_s": float(sim_s), "wall_s": float(wall_s), "speedup": float(speed),
-                                "misses": int(misses), "ticks": int(ticks)}
-            elif "ERROR" in line or "error:" in line:
-                if len(self.errors) < 50:
-                    self.errors.append(line)
+    def start(self) -> None:
+        """Read the sim's output in the background; `wait_ready()` then waits for its ready line."""
+        self.watcher = OutputWatcher(self.proc, keep=200, on_line=self.feed)
+
+    def wait_ready(self) -> None:
+        """No wall deadline: only a sim that exits or prints nothing for a long time fails (RuntimeError)."""
+        try:
+            self.watcher.wait_ready(progress=print)
+        except StartError as exc:
+            raise RuntimeError(f"swarm sim did not start: {exc}") from None
+
+    def join(self, timeout: float | None = None) -> None:
+        self.watcher.join(timeout)
+
+    def feed(self, line: str) -> None:
+        """One line of the sim's output (called in the reading thread)."""
+        self.lines += 1
+        self.tail.append(line)
+        if self._in_traceback is not None:
+            self._in_traceback.append(line)
+            if not line.startswith((" ", "Traceback")) or len(self._in_traceback) > 60:
+                self._in_traceback = None
+        if line.startswith(READY_PREFIX) and self.report is None:
+            self.report = json.loads(line[len(READY_PREFIX):])
+        elif (m := DROPS_RE.search(line)) is not None:
+            self.drops[int(m.group(1))] = ast.literal_eval(m.group(2))
+        elif line.startswith("Traceback"):
+            self._in_traceback = [line]
+            if len(self.tracebacks) < 20:
+                self.tracebacks.append(self._in_traceback)
+        elif (m := STOPPED_RE.search(line)) is not None:
+            sim_s, wall_s, speed, misses, ticks = m.groups()
+            self.stopped = {"sim_s": float(sim_s), "wall_s": float(wall_s), "speedup": float(speed),
+                            "misses": int(misses), "ticks": int(ticks)}
+        elif "ERROR" in line or "error:" in line:
+            if len(self.errors) < 50:
+                self.errors.append(line)
 
 
 class Control:
@@ -247,11 +258,8 @@ def soak(args: argparse.Namespace, workdir: Path) -> bool:
                                text=True, bufsize=1, start_new_session=True)    # stopped by us, also on Ctrl-C
         out = SimOutput(sim)
         out.start()
-        deadline = time.monotonic() + 120
-        while out.report is None and sim.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.1)
-        if out.report is None:
-            raise RuntimeError("swarm sim did not start:\n" + "\n".join(out.tail))
+        out.wait_ready()
+        assert out.report is not None
         vehicles = out.report["vehicles"]
         control = Control(out.report["control"])
         flown = vehicles[:-1]

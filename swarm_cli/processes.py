@@ -40,9 +40,11 @@ def say(text: str) -> None:
 
 class OutputWatcher:
     """Reads a child's stdout (stderr merged in, text mode) line by line in a daemon thread, so its pipe never fills
-    up, keeps the lines, and lets the caller wait for one of them."""
+    up, keeps the lines (the last `keep`, or all), hands each to `on_line` (in the reading thread) and lets the
+    caller wait for one of them."""
 
-    def __init__(self, proc: subprocess.Popen, name: str = "swarm sim", keep: int | None = None) -> None:
+    def __init__(self, proc: subprocess.Popen, name: str = "swarm sim", keep: int | None = None,
+                 on_line: Callable[[str], None] | None = None) -> None:
         if proc.stdout is None:
             raise ValueError("OutputWatcher needs a process started with stdout=subprocess.PIPE")
         self.proc = proc
@@ -51,6 +53,7 @@ class OutputWatcher:
         self.count = 0                              # lines read so far
         self.last_line_at = time.monotonic()
         self.eof = False
+        self.on_line = on_line
         self._cond = threading.Condition()
         self._thread = threading.Thread(target=self._read, name=f"{name}-output", daemon=True)
         self._thread.start()
@@ -59,8 +62,11 @@ class OutputWatcher:
         assert self.proc.stdout is not None
         try:
             for raw in self.proc.stdout:
+                line = raw.rstrip("\n")
+                if self.on_line is not None:
+                    self.on_line(line)
                 with self._cond:
-                    self.lines.append(raw.rstrip("\n"))
+                    self.lines.append(line)
                     self.count += 1
                     self.last_line_at = time.monotonic()
                     self._cond.notify_all()
