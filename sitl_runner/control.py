@@ -49,17 +49,19 @@ _short.maxstring = _short.maxother = 60
 _short.maxlevel = 2
 
 
+def _nothing() -> None:
+    return None
+
+
 class _Client:
     """One connection: its unparsed bytes and what it has spent of this tick's budget."""
 
-    __slots__ = ("sock", "buf", "skipping", "tick", "rx_bytes", "spent_s", "resting", "blocked",
-                 "pending_run_for")
+    __slots__ = ("sock", "buf", "skipping", "rx_bytes", "spent_s", "resting", "blocked", "pending_run_for")
 
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
         self.buf = bytearray()
         self.skipping = False           # inside a line that passed MAX_LINE_BYTES (answered already)
-        self.tick = -1                  # the tick whose budget rx_bytes and spent_s count
         self.rx_bytes = 0
         self.spent_s = 0.0
         self.resting = False            # out of the selector until the next tick
@@ -80,7 +82,6 @@ class ControlServer:
         self.clients: dict[socket.socket, _Client] = {}
         self.rested = 0                  # times a connection used up its budget of a tick (a flood's mark)
         self.lines = 0                   # lines handled (empty ones too)
-        self._refill_due = False
         server.selector.register(self.sock, selectors.EVENT_READ, self._accept)
 
     def _accept(self) -> None:
@@ -96,13 +97,18 @@ class ControlServer:
         self.server.selector.register(client, selectors.EVENT_READ, lambda: self._read(c))
 
     # ---- receiving, within the budget -----------------------------------------------------------
-    def _budget_for_this_tick(self, c: _Client) -> None:
-        ticks = self.server.stats.ticks
-        if c.tick != ticks:
-            c.tick, c.rx_bytes, c.spent_s = ticks, 0, 0.0
+    def start_tick(self) -> None:
+        """Called by the loop where a tick's receive budgets start (and at each wait while paused): every
+        connection's budget is refilled; resting ones handle their waiting lines, then rejoin the selector."""
+        for c in list(self.clients.values()):
+            c.rx_bytes, c.spent_s = 0, 0.0
+            if c.resting and not c.blocked:
+                c.resting = False
+                self._serve(c)                # may rest it again: lines still waiting for the next tick
+                if c.sock in self.clients and not c.resting:
+                    self.server.selector.register(c.sock, selectors.EVENT_READ, lambda c=c: self._read(c))
 
     def _read(self, c: _Client) -> None:
-        self._budget_for_this_tick(c)
         want = RX_CLIENT_BYTES - c.rx_bytes
         if want <= 0:
             self._rest(c)
@@ -164,7 +170,7 @@ class ControlServer:
             buf.clear()
 
     def _rest(self, c: _Client) -> None:
-        """Out of the selector until the next tick (the loop calls _refill before it)."""
+        """Out of the selector until the next tick (start_tick)."""
         if c.resting or c.sock not in self.clients:
             return
         c.resting = True
@@ -174,22 +180,13 @@ class ControlServer:
         except (KeyError, ValueError):
             pass
         if not c.blocked:
-            self._schedule_refill()
+            self._wake_if_paused()
 
-    def _schedule_refill(self) -> None:
-        if not self._refill_due:
-            self._refill_due = True
-            self.server.call_soon(self._refill)
-
-    def _refill(self) -> None:
-        """Before the next tick: resting connections handle their waiting lines, then go back to the selector."""
-        self._refill_due = False
-        for c in [c for c in self.clients.values() if c.resting and not c.blocked]:
-            c.resting = False
-            c.tick, c.rx_bytes, c.spent_s = self.server.stats.ticks, 0, 0.0
-            self._serve(c)                    # may rest it again: lines still waiting for the next tick
-            if c.sock in self.clients and not c.resting:
-                self.server.selector.register(c.sock, selectors.EVENT_READ, lambda c=c: self._read(c))
+    def _wake_if_paused(self) -> None:
+        """Paused, the loop waits up to PAUSED_POLL_S (0.1 s) between budgets: end that wait, so a paused sim
+        serves a resting connection at once (a budget per wait, in turn with the links)."""
+        if self.server.paused:
+            self.server.call_soon(_nothing)
 
     # ---- commands ------------------------------------------------------------------------------
     def _handle(self, c: _Client, line: bytes) -> None:
@@ -226,8 +223,8 @@ class ControlServer:
         c.pending_run_for -= 1
         self._reply(c, self._status(sim_time_s))
         if c.blocked and c.sock in self.clients:
-            c.blocked = False                 # its next lines, before the next tick
-            self._schedule_refill()
+            c.blocked = False                 # its next lines at the next tick
+            self._wake_if_paused()
 
     def _status(self, sim_time_s: float) -> dict:
         srv = self.server

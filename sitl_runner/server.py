@@ -592,11 +592,17 @@ class SwarmServer:
             self._idle = True
             self._cond.notify_all()
         while self.running and not self._may_step() and not self._calls:
-            self.poller.start_tick(PAUSED_POLL_S)     # while paused each wait is a tick's worth of receive budget
+            self._start_tick(PAUSED_POLL_S)           # while paused each wait is a tick's worth of receive budget
             self._service_io(PAUSED_POLL_S)
         with self._cond:
             self._idle = False
         self.stats.paused_wall_s += time.perf_counter() - t0
+
+    def _start_tick(self, period: float) -> None:
+        """The receive budgets start afresh: the links' and the control socket's."""
+        self.poller.start_tick(period)
+        if self.control is not None:
+            self.control.start_tick()
 
     def _tick(self, deadline: float, period: float) -> None:
         """Serve the sockets until the tick's wall-clock deadline, then step physics, autopilots and endpoints.
@@ -604,12 +610,12 @@ class SwarmServer:
         or at every tick while the last read found something."""
         now = time.perf_counter()
         if period > 0 and now < deadline:
-            self.poller.start_tick(period)
+            self._start_tick(period)
             while now < deadline:
                 self._service_io(deadline - now)
                 now = time.perf_counter()
         elif period > 0 or now >= self._next_poll_wall or self.poller.found:
-            self.poller.start_tick(period)
+            self._start_tick(period)
             self._service_io(0.0)
             self._next_poll_wall = time.perf_counter() + FREE_RUN_POLL_S     # from the end of this read
         self.swarm.step()
