@@ -82,6 +82,8 @@ class ControlServer:
         self.clients: dict[socket.socket, _Client] = {}
         self.rested = 0                  # times a connection used up its budget of a tick (a flood's mark)
         self.lines = 0                   # lines handled (empty ones too)
+        self.max_tick_lines = 0          # the most lines handled between two start_tick calls
+        self._tick_lines0 = 0
         server.selector.register(self.sock, selectors.EVENT_READ, self._accept)
 
     def _accept(self) -> None:
@@ -100,6 +102,8 @@ class ControlServer:
     def start_tick(self) -> None:
         """Called by the loop where a tick's receive budgets start (and at each wait while paused): every
         connection's budget is refilled; resting ones handle their waiting lines, then rejoin the selector."""
+        self.max_tick_lines = max(self.max_tick_lines, self.lines - self._tick_lines0)
+        self._tick_lines0 = self.lines
         for c in list(self.clients.values()):
             c.rx_bytes, c.spent_s = 0, 0.0
             if c.resting and not c.blocked:

@@ -155,6 +155,21 @@ def test_a_flood_of_lines_is_read_over_many_ticks(running: Sim) -> None:
         ctl.close()
 
 
+def test_a_flood_of_answered_lines_is_spread_over_ticks(running: Sim) -> None:
+    ctl = Ctl(running.port)
+    n = 20_000
+    try:
+        ctl.send(b"x\n" * n)
+        assert all(ctl.answer()["ok"] is False for _ in range(n))
+        assert ctl.call({"cmd": "status"})["ok"] is True
+    finally:
+        ctl.close()
+    control = running.server.control
+    assert control is not None
+    # an error answer costs some microseconds (parse, encode, send): RX_CLIENT_S allows a few hundred a tick
+    assert 0 < control.max_tick_lines <= 1000
+
+
 def test_a_client_that_never_reads_is_dropped_and_others_are_served(running: Sim) -> None:
     hog = socket.create_connection(("127.0.0.1", running.port), timeout=30)
     hog.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
