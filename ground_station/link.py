@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ground_station.mavframe import Frame, FrameDecoder, FrameSplitter
 from ground_station.receiver import Receiver
@@ -55,6 +56,11 @@ class VehicleLink:
         except Exception as exc:
             raise LinkError(f"vehicle {sysid} at {url}: cannot open link: {exc}") from None
         self.conn.target_system, self.conn.target_component = sysid, 1
+        # MAVLink 2 from the first frame, whatever the process's MAVLINK20 setting: the receiver decodes with the
+        # v2 dialect's classes (pymavlink switches a link to them only inside its own recv path, not used here)
+        self.conn.mav = mavlink2.MAVLink(self.conn, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        self.conn.mav.robust_parsing = True
+        self.conn.WIRE_PROTOCOL_VERSION = "2.0"
         self.conn.mav.set_send_callback(self._on_send)
         self.state = VehicleState(sysid)
         self.cond = threading.Condition()

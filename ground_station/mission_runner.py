@@ -35,12 +35,19 @@ class MissionResult:
     duration_wall_s: float = 0.0
     notes: list[str] = field(default_factory=list)
     log_incomplete: str | None = None      # why the flight log stopped early (GroundStation.log_incomplete)
+    degraded: list[str] = field(default_factory=list)   # steps that met their goal but not their safety margins
+
+    @property
+    def status(self) -> str:
+        """SUCCESS, DEGRADED (every step done, but a run_policy step was degraded: see `degraded`) or FAILED."""
+        return "FAILED" if not self.success else "DEGRADED" if self.degraded else "SUCCESS"
 
     def summary(self) -> str:
-        status = "SUCCESS" if self.success else "FAILED"
+        status = self.status
         lines = [f"mission '{self.name}': {status} ({self.steps_done}/{self.steps_total} steps, "
                  f"{self.duration_wall_s:.1f} s wall)"]
         lines += [f"  vehicle {sysid}: {reason}" for sysid, reason in sorted(self.failed.items())]
+        lines += [f"  degraded: {why}" for why in self.degraded]
         lines += [f"  {note}" for note in self.notes]
         if self.log_incomplete:
             lines.append(f"  flight log incomplete: {self.log_incomplete}; `swarm log recover` keeps its "
@@ -53,6 +60,7 @@ class MissionRunner:
         self.gs, self.mission = gs, mission
         self.active: list[Vehicle] = list(gs.vehicles)
         self.failed: dict[int, str] = {}
+        self.degraded: list[str] = []
         self.handlers: dict[str, VehicleStep] = {
             "wait_ready": _wait_ready,
             "arm": lambda v, s, r: v.arm(force=s.options.get("force", False)),
@@ -118,8 +126,10 @@ class MissionRunner:
             done += 1
         success = not self.failed and done == len(self.mission.steps)
         result = MissionResult(self.mission.name, success, done, len(self.mission.steps), dict(self.failed),
-                               time.monotonic() - t0, self._link_notes())
-        self.gs.event("mission/result", {"name": result.name, "success": success, "steps_done": done,
+                               time.monotonic() - t0, self._link_notes(), degraded=list(self.degraded))
+        success = result.status == "SUCCESS"
+        self.gs.event("mission/result", {"name": result.name, "success": success, "status": result.status,
+                                         "degraded": result.degraded, "steps_done": done,
                                          "steps_total": result.steps_total,
                                          "failed": {str(k): v for k, v in self.failed.items()}},
                       level="info" if success else "error")
@@ -316,7 +326,10 @@ def _run_policy(step: Step, runner: MissionRunner) -> None:
     for sysid, reason in result.failed.items():
         runner.failed[sysid] = f"{step.where()}: {reason}"
     runner.active = [v for v in runner.active if v.sysid not in result.failed]
-    if not result.success and not result.failed:
+    if result.status == "DEGRADED":
+        runner.degraded.append(f"{step.where()}: {result.reason}")
+        log.warning("%s: DEGRADED: %s", step.where(), result.reason)
+    elif not result.success and not result.failed:
         raise TimeoutError(f"run_policy: {result.reason} (min separation {result.min_separation_m:.2f} m)")
 
 

@@ -22,13 +22,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 from pymavlink import mavutil
 
 from frames import euler_to_quat, quat_to_matrix
 from ground_station.goals import GoalSource, StaticGoals
 from ground_station.link import LinkError
-from ground_station.station import GroundStation
-from ground_station.vehicle import Vehicle
+from ground_station.station import STREAM_RATES_HZ, GroundStation
+from ground_station.vehicle import CommandError, Vehicle
 from rl_agents.runtime.features import StepContext, TaskFeatures
 from rl_agents.runtime.meta import PolicyError
 from rl_agents.runtime.observations import OBSTACLE_COLS, build_observations, obstacle_array
@@ -42,9 +43,14 @@ log = logging.getLogger("swarm.planner")
 ActFn = Callable[[np.ndarray], np.ndarray]
 
 
+MAX_SHARE_DEGRADED = 0.01    # stale holds (of vehicle-ticks) and late ticks (of ticks) a SUCCESS may have
+POSITION_RATE_PER_TICK = 2.0    # LOCAL_POSITION_NED asked for at this many times the policy rate (at most 50 Hz)
+
+
 @dataclass
 class SafetyConfig:
-    stale_after_s: float = 0.5          # sim seconds without a position sample: that vehicle holds
+    stale_after_s: float | None = None  # sim seconds a position may be old and flown on (None: the guard's budget,
+    #                                     latency_s); an older one brakes that vehicle (a zero velocity)
     lost_after_s: float = 3.0           # sim seconds without a position sample: that vehicle has failed ...
     lost_after_wall_s: float = 1.0      # ... if none arrived in this many wall seconds either
     latency_s: float = 0.2              # telemetry age + one planner tick (each position's measured age is added)
@@ -68,6 +74,11 @@ class PlannerResult:
     failed: dict[int, str] = field(default_factory=dict)
     late_ticks: int = 0                 # ticks that came more than the guard's latency_s after the previous one
     max_tick_gap_s: float = 0.0         # the longest sim time between two ticks
+    status: str = "FAILED"              # SUCCESS, DEGRADED (goals reached, but `degraded` says what was not met)
+    degraded: list[str] = field(default_factory=list)   # or FAILED
+    stale_holds: int = 0
+    vehicle_ticks: int = 0              # ticks x vehicles flown in them
+    contacts: int = 0                   # collision reports (STATUSTEXT "Collision: ...") during the run
 
 
 class Planner:
@@ -123,11 +134,20 @@ class Planner:
         self._alive_all = np.ones(len(self._pos_all), dtype=bool)
         self._age_all = np.zeros(len(self._pos_all))    # sim seconds since each vehicle's position sample
         self._next_goal_event = -np.inf
+        self._guard_latency_s = self.safety.latency_s     # grows after a late tick, back to latency_s after
+        self.vehicle_ticks = 0
         warm_guard()                  # the guard's kernel compiled / loaded now, not at the first tick of a flight
 
     # ---- one tick -------------------------------------------------------------------------------
     def sim_now(self) -> float:
+        """The newest sim time any of the vehicles' telemetry has carried (call `gs.drain()` first for the
+        freshest)."""
         return max(v.state.sim_time_s for v in self.vehicles + self.others)
+
+    @property
+    def stale_after_s(self) -> float:
+        s = self.safety
+        return s.latency_s if s.stale_after_s is None else s.stale_after_s
 
     def _count(self, kind: str, sysid: int, detail: dict) -> None:
         self.overrides[kind] += 1
@@ -141,7 +161,7 @@ class Planner:
         seen = self.vehicles + self.others
         pos = np.array([v.state.pos_enu_m for v in seen])
         vel = np.array([v.state.vel_enu_m_s for v in seen])
-        fresh = np.array([v.sysid not in self.failed and now - v.state.position_sim_s <= self.safety.stale_after_s
+        fresh = np.array([v.sysid not in self.failed and now - v.state.position_sim_s <= self.stale_after_s
                           and np.all(np.isfinite(v.state.pos_enu_m)) for v in self.vehicles])
         alive = np.array([v.sysid not in self.failed for v in self.vehicles]
                          + [v.state.has_position and v.state.armed for v in self.others], dtype=bool)
@@ -153,7 +173,7 @@ class Planner:
         if self.uses_ranges:
             raw = np.array([v.state.ranges_m for v in self.vehicles])
             fresh &= np.array([np.all(np.isfinite(v.state.ranges_m))
-                               and now - v.state.ranges_sim_s <= self.safety.stale_after_s for v in self.vehicles])
+                               and now - v.state.ranges_sim_s <= self.stale_after_s for v in self.vehicles])
             ranges = np.where(np.isfinite(raw), raw, self.policy.spec.config.range_max_m)
             ranges = np.concatenate([ranges, np.full((len(self.others), ranges.shape[1]),
                                                      self.policy.spec.config.range_max_m)])
@@ -190,7 +210,7 @@ class Planner:
         s = self.safety
         g = guard_velocities(cmd[None], self._pos_all[None], self._vel_all[None], self._alive_all[None],
                              max_speed_m_s=self.meta.max_speed_m_s, max_climb_m_s=self.meta.max_climb_m_s,
-                             latency_s=s.latency_s, age_s=self._age_all[None],
+                             latency_s=self._guard_latency_s, age_s=self._age_all[None],
                              obstacles=self.obstacle_rows[None],
                              arena=(np.asarray(s.fence_lo_m), np.asarray(s.fence_hi_m)), config=s.guard)
         seen = self.vehicles + self.others
@@ -240,8 +260,10 @@ class Planner:
                 continue
             if bad[i]:
                 self._count("bad_action", v.sysid, {"action": [float(a) for a in actions[i]]})
-            if not fresh[i]:
-                self._count("stale_hold", v.sysid, {"age_s": self.sim_now() - v.state.position_sim_s})
+            self.vehicle_ticks += 1
+            if not fresh[i]:            # too old to fly on: brake (ArduCopter's GUIDED brakes on a zero velocity)
+                self._count("stale_hold", v.sysid, {"age_s": self.sim_now() - v.state.position_sim_s,
+                                                    "budget_s": self.stale_after_s})
                 v.send_velocity([0.0, 0.0, 0.0])
                 continue
             flying[i] = True
@@ -292,8 +314,22 @@ class Planner:
                 log.warning(reason)
 
     def run(self, duration_sim_s: float = 60.0, until_success: bool = True) -> PlannerResult:
+        """Fly until every vehicle has held its goal for the task's hold time (`until_success`) or for
+        `duration_sim_s` of sim time. The actor runs on one torch thread meanwhile: a small network on a few
+        hundred rows gains nothing from more, and torch's default of a thread per core took CPU from the receive
+        thread (11 ms a tick for 4 vehicles on a busy 2-core machine)."""
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return self._run(duration_sim_s, until_success)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _run(self, duration_sim_s: float, until_success: bool) -> PlannerResult:
         period = 1.0 / self.policy.policy_hz
+        self._raise_streams()
         start = self.sim_now()
+        contacts_before = self._contacts()
         next_tick, ticks = start, 0
         last_tick: float | None = None        # sim time of the previous tick
         late, max_gap = 0, 0.0
@@ -318,17 +354,24 @@ class Planner:
                 if wall_guard and all(time.monotonic() - v.state.last_message_wall_s > 3.0 for v in wall_guard):
                     self._check_links()
                 continue
+            self.gs.drain()                 # act on what is already in the sockets, not on what was read last
+            now = self.sim_now()
             next_tick = max(next_tick + period, now - period)
             if last_tick is not None:
                 gap = now - last_tick
                 max_gap = max(max_gap, gap)
-                if gap > self.safety.latency_s:     # the guard assumed each command replaced within latency_s
+                base = self.safety.latency_s
+                if gap > base:     # the guard assumed each command replaced within latency_s: assume the gap now
                     late += 1
                     if late == 1:
-                        log.warning("planner tick %.2f s after the previous one (the guard assumes %.2f s): this "
-                                    "process is falling behind the sim", gap, self.safety.latency_s)
-                    self.gs.event("planner/late", {"gap_s": gap, "latency_s": self.safety.latency_s},
-                                  level="warning")
+                        log.warning("planner tick %.3f s of sim time after the previous one, more than the %.3f s "
+                                    "the guard allows for: this process is falling behind the sim (counted; the "
+                                    "guard assumes the longer latency until ticks are on time again)", gap, base)
+                    self.gs.event("planner/late", {"gap_s": gap, "latency_s": base}, level="warning",
+                                  sim_time_s=now)
+                    self._guard_latency_s = max(self._guard_latency_s, gap)
+                else:
+                    self._guard_latency_s = max(base, 0.8 * self._guard_latency_s)
             last_tick = now
             self._check_links()
             if self.failed and (self.on_failure == "land_all" or len(self.failed) == len(self.vehicles)):
@@ -350,22 +393,70 @@ class Planner:
         for v in self.vehicles:
             if v.sysid not in self.failed and v.state.has_position:
                 v.send_position(v.state.pos_enu_m)          # hold where it is
-        if reason == "success" and self.min_sep < self.meta.min_separation_m:
-            reason = (f"goals reached, but the closest approach {self.min_sep:.2f} m was below the policy's minimum "
-                      f"separation {self.meta.min_separation_m:g} m")
+        self._restore_streams()
+        contacts = self._contacts() - contacts_before
+        degraded = self._degraded(contacts, ticks, late)
+        if reason == "success" and degraded:
+            reason = "goals reached, but " + "; ".join(degraded)
         success = reason == "success" and not self.failed
+        status = "SUCCESS" if success else "DEGRADED" if reason.startswith("goals reached") and not self.failed \
+            else "FAILED"
         # as `swarm eval` counts it (rl_agents.envs.core): to the first tick every vehicle was at its goal, even if
         # one drifted out and back before the hold was done (counting to the start of the last, unbroken hold
         # compared another quantity with swarm eval's)
         ttg = (first_there - start) if reason.startswith(("success", "goals reached")) and first_there is not None \
             else None
         result = PlannerResult(success, reason, self.sim_now() - start, ttg, float(self.min_sep), ticks,
-                               dict(self.overrides), dict(self.failed), late, max_gap)
-        self.gs.event("planner/result", {"success": success, "reason": reason, "ticks": ticks,
+                               dict(self.overrides), dict(self.failed), late, max_gap, status, degraded,
+                               self.overrides["stale_hold"], self.vehicle_ticks, contacts)
+        self.gs.event("planner/result", {"success": success, "status": status, "reason": reason, "ticks": ticks,
+                                         "degraded": degraded, "stale_holds": result.stale_holds,
+                                         "vehicle_ticks": result.vehicle_ticks, "contacts": contacts,
                                          "late_ticks": late, "max_tick_gap_s": max_gap,
                                          "time_to_goal_s": ttg, "min_separation_m": result.min_separation_m,
                                          "overrides": result.overrides,
                                          "failed": {str(k): v for k, v in self.failed.items()}},
                       level="info" if success else "error")
         return result
+
+    def _contacts(self) -> int:
+        return sum(v.state.collisions for v in self.vehicles + self.others)
+
+    def _degraded(self, contacts: int, ticks: int, late: int) -> list[str]:
+        """What keeps goals reached from being a SUCCESS: contacts, a closest approach under the policy's minimum,
+        more than MAX_SHARE_DEGRADED of vehicle-ticks stale or of ticks late."""
+        out = []
+        if contacts:
+            out.append(f"{contacts} collision report(s)")
+        if self.min_sep < self.meta.min_separation_m:
+            out.append(f"the closest approach {self.min_sep:.2f} m was below the policy's minimum separation "
+                       f"{self.meta.min_separation_m:g} m")
+        stale = self.overrides["stale_hold"]
+        if stale > MAX_SHARE_DEGRADED * max(1, self.vehicle_ticks):
+            out.append(f"{stale} stale holds in {self.vehicle_ticks} vehicle-ticks (at most "
+                       f"{MAX_SHARE_DEGRADED:.0%}): positions older than {self.stale_after_s:g} s")
+        if late > MAX_SHARE_DEGRADED * max(1, ticks):
+            out.append(f"{late} late ticks of {ticks} (at most {MAX_SHARE_DEGRADED:.0%})")
+        return out
+
+    def _stream_rates(self) -> dict[int, float]:
+        hz = self.policy.policy_hz
+        return {mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: min(50.0, max(10.0, POSITION_RATE_PER_TICK * hz)),
+                mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE: min(50.0, max(4.0, hz))}
+
+    def _raise_streams(self) -> None:
+        """Position and attitude at the planner's rate while it flies (as MAVProxy's `set streamrate`)."""
+        if self.gs.request_streams:
+            try:
+                self.gs.set_stream_rates(self._stream_rates(), self.vehicles + self.others)
+            except (CommandError, LinkError) as exc:     # that vehicle's link check fails it at the first tick
+                log.warning("raising stream rates: %s", exc)
+
+    def _restore_streams(self) -> None:
+        if self.gs.request_streams:
+            base = {mid: STREAM_RATES_HZ[mid] for mid in self._stream_rates()}
+            try:
+                self.gs.set_stream_rates(base, [v for v in self.vehicles + self.others if v.sysid not in self.failed])
+            except Exception as exc:          # a vehicle that stopped answering: its failure is reported elsewhere
+                log.debug("restoring stream rates: %s", exc)
 

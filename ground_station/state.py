@@ -51,6 +51,7 @@ class VehicleState:
     position_sim_s: float = -1.0         # sim time of the last LOCAL_POSITION_NED
     last_message_wall_s: float = 0.0
     statustexts: list[tuple[float, int, str]] = field(default_factory=list)
+    collisions: int = 0                  # collision reports received (STATUSTEXT "Collision: ...", from swarm sim)
     # range finders (DISTANCE_SENSOR), metres, the sensor's maximum when nothing is in range; NaN until heard
     ranges_m: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
     ranges_sim_s: float = -1.0
@@ -121,5 +122,8 @@ def update_state(state: VehicleState, msg, now_wall_s: float) -> None:
         state.items_reached.append(msg.seq)
     elif kind == "STATUSTEXT":
         text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-        state.statustexts.append((now_wall_s, msg.severity, text.rstrip("\x00")))
+        text = text.rstrip("\x00")
+        state.statustexts.append((now_wall_s, msg.severity, text))
+        if text.startswith("Collision:"):
+            state.collisions += 1
         del state.statustexts[:-50]

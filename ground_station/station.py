@@ -224,8 +224,14 @@ class GroundStation:
 
     @property
     def log_incomplete(self) -> str | None:
-        """Why the flight log stopped before the end (e.g. the disk is full), or None if it is complete."""
-        return self.writer.error if self.writer is not None else None
+        """Why the flight log is not complete (the disk filled up, or the writer fell behind and records were
+        dropped), or None if it is complete."""
+        if self.writer is not None and self.writer.error:
+            return self.writer.error
+        if self.log_dropped:
+            return (f"the writer fell behind: {self.log_dropped_derived} derived records and {self.log_dropped_raw} "
+                    "raw frames were not logged")
+        return None
 
     def event(self, topic: str, payload: Mapping[str, object], level: str | None = None,
               sim_time_s: float | None = None) -> None:

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from conftest import REPO, wait_until
-from mcap.reader import make_reader
+from mcap_events import events
 
 from ground_station.flightlog import info, recover
 from ground_station.link import RECONNECT_FIRST_S
@@ -30,8 +30,7 @@ from swarm_cli.main import main as swarm_main
 
 
 def _events(log: Path, topic: str) -> list[dict]:
-    with open(log, "rb") as f:
-        return [json.loads(m.data) for _, _ch, m in make_reader(f).iter_messages(topics=[topic])]
+    return events(log, topic)
 
 
 def _lines(records: list[logging.LogRecord], text: str) -> list[str]:
@@ -194,8 +193,8 @@ def test_full_disk_during_a_flight_keeps_the_flight_and_its_summary(threaded_sim
           - hold: {{seconds: 10}}
           - land: {{}}
     """))
-    log = tmp_path / "fulldisk.mcap"   # about 100 kB a second of flight: full in the 2nd or 3rd chunk
-    proc = subprocess.run([sys.executable, "-c", _LIMITED_FLY, "150000", str(mission), "--log", str(log)],
+    log = tmp_path / "fulldisk.mcap"   # about 10 kB a second of flight with the GCS's streams: full in a few seconds
+    proc = subprocess.run([sys.executable, "-c", _LIMITED_FLY, "30000", str(mission), "--log", str(log)],
                           cwd=REPO, capture_output=True, text=True, timeout=120,
                           env={**os.environ, "PYTHONPATH": str(REPO)})
     assert proc.returncode == EXIT_LOG_INCOMPLETE, (proc.returncode, proc.stdout, proc.stderr[-3000:])
@@ -206,7 +205,7 @@ def test_full_disk_during_a_flight_keeps_the_flight_and_its_summary(threaded_sim
     warnings = [ln for ln in proc.stderr.splitlines() if "WARNING" in ln]
     assert len(warnings) == 1 and f"flight log {log}" in warnings[0], warnings
     assert "step 5 (land" in proc.stderr          # the flight went on to the end
-    assert log.stat().st_size <= 150_000
+    assert log.stat().st_size <= 30_000
     report = recover(log, tmp_path / "recovered.mcap")
     assert report.messages > 100
     assert info(tmp_path / "recovered.mcap")["vehicles"] == [1]

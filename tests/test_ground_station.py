@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap_events import events
 from pymavlink import mavutil
 from udp_relay import UdpRelay
 
@@ -31,8 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _events(log: Path, topic: str) -> list[dict]:
-    with open(log, "rb") as f:
-        return [json.loads(m.data) for _, _ch, m in make_reader(f).iter_messages(topics=[topic])]
+    return events(log, topic)
 
 
 def _poses(log: Path, sysid: int) -> np.ndarray:

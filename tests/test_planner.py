@@ -3,13 +3,13 @@ vehicle lost mid-mission and a lossy radio; the planner's safety layer on bad ac
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap_events import events
 from udp_relay import UdpRelay
 
 from ground_station.cooperative import fly_swap
@@ -29,8 +29,7 @@ def _topics(log: Path) -> dict[str, str]:
 
 
 def _events(log: Path, topic: str) -> list[dict]:
-    with open(log, "rb") as f:
-        return [json.loads(m.data) for _, _c, m in make_reader(f).iter_messages(topics=[topic])]
+    return events(log, topic)
 
 
 def test_swarm_goto_flies_the_transit_to_its_start_layout_too(sim_process, tmp_path: Path) -> None:

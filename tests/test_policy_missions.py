@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap_events import events
 
 from ground_station.assignment import assign_slots, min_cost_assignment
 from ground_station.flightlog import info
@@ -31,8 +32,7 @@ CHECKPOINT = REPO / "rl_agents" / "policies" / "swarm_goto.pt"
 
 
 def _events(log: Path, topic: str) -> list[dict]:
-    with open(log, "rb") as f:
-        return [json.loads(m.data) for _, _ch, m in make_reader(f).iter_messages(topics=[topic])]
+    return events(log, topic)
 
 
 def _last_poses(log: Path, sysids: list[int]) -> dict[int, np.ndarray]:
