@@ -36,8 +36,9 @@ def live_view(port: int | None, host: str = "127.0.0.1", **options: Any) -> Iter
         yield None
         return
     from ground_station.flightlog.foxglove_live import FoxgloveLiveView, open_connection_hint
-    if not logging.getLogger().isEnabledFor(logging.DEBUG):    # the SDK's per-client INFO lines only with -v
-        logging.getLogger("foxglove").setLevel(logging.WARNING)
+    if not logging.getLogger().isEnabledFor(logging.DEBUG):    # the SDK's per-client lines only with -v: the
+        logging.getLogger("foxglove").setLevel(logging.WARNING)  # gate logs one line per client (its address;
+        logging.getLogger("foxglove.websocket").setLevel(logging.CRITICAL)  # the SDK sees only the gate's)
     view = FoxgloveLiveView(port, host, name="swarm-sitl", **options)
     try:
         print(open_connection_hint(view.port), flush=True)

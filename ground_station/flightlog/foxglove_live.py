@@ -6,12 +6,18 @@ fixes, the scene, status texts and events to a log can hand the same calls to a 
 with the same schemas. The server is the official ``foxglove-sdk`` (``pip install 'swarm-sitl[foxglove]'``).
 
 Publishing never blocks the caller: the SDK queues up to ``backlog`` messages per client and drops the
-oldest when a client reads too slowly. A periodic topic (pose, fix, state) is sent at most
-``max_rate_hz`` times per second of message time, and its message is not even built while no client
-subscribes to it.
+oldest when a client reads too slowly. The public port is a :class:`~.foxglove_gate.FoxgloveGate`'s: at most
+``max_clients`` clients (16), a bounded buffer for each and a bounded rate of what each sends, one log line per
+client; the SDK's server listens behind it on a free port of 127.0.0.1.
+
+A periodic topic (pose, fix, state) is sent at most ``max_rate_hz`` times per second of message time, and
+its message is not even built while no client subscribes to it.
 A topic is advertised when its first message comes, which therefore reaches no client yet; so one-off
 topics (the scene, events, log lines) are latched: their last message is sent again when a client
-subscribes, so a late subscriber gets the scene and, say, ``/mission/result``. ``/log`` is advertised at
+subscribes, so a late subscriber gets the scene and, say, ``/mission/result``. The SDK's Python API cannot
+address one client (its ``Client`` has no sink id), so the resend goes to every subscriber of the topic; it is
+sent at most once per LATCH_RESEND_S per topic (subscriptions meanwhile are served by one resend at the end of
+that time), so subscribe/unsubscribe churn cannot multiply the scene. ``/log`` is advertised at
 start, so that "Arming motors" is not lost behind the next line.
 """
 
@@ -23,10 +29,12 @@ from collections.abc import Sequence
 from typing import Any
 
 from . import schemas as S
+from .foxglove_gate import MAX_CLIENTS, FoxgloveGate
 from .records import LOG_TOPIC, Record, RecordSink, dumps_json
 
 DEFAULT_RATE_HZ = 30.0
 LINGER_S = 0.25          # close() waits this long after the newest advertisement, for its subscribers
+LATCH_RESEND_S = 0.25    # a latched topic's last message is sent again at most this often
 INSTALL_HINT = "pip install 'swarm-sitl[foxglove]' (or: pip install foxglove-sdk)"
 
 
@@ -61,7 +69,8 @@ class FoxgloveLiveView(RecordSink):
     port is 8765)."""
 
     def __init__(self, port: int, host: str = "127.0.0.1", name: str = "swarm-sitl",
-                 max_rate_hz: float | None = DEFAULT_RATE_HZ, backlog: int = 1024) -> None:
+                 max_rate_hz: float | None = DEFAULT_RATE_HZ, backlog: int = 1024,
+                 max_clients: int = MAX_CLIENTS) -> None:
         try:
             import foxglove
         except ImportError as exc:
@@ -78,14 +87,22 @@ class FoxgloveLiveView(RecordSink):
         self._latched: dict[str, tuple[int, Record]] = {}   # every other topic -> its last message
         self._closed = False
         self._advertised_at = 0.0
+        self._resent_at: dict[str, float] = {}            # latched topic -> when its last resend went out
+        self._resend_timers: dict[str, threading.Timer] = {}
         self.published = 0                 # messages handed to the SDK
+        self.resends = 0                   # latched messages sent again for new subscribers
         try:
-            self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self._ctx,
+            self._server = foxglove.start_server(name=name, host="127.0.0.1", port=0, context=self._ctx,
                                                  server_listener=_Listener(self), message_backlog_size=backlog)
         except Exception as exc:           # the SDK raises its own error types for a bind failure
-            raise LiveViewError(f"Foxglove live view: cannot listen on {host}:{port}: {exc}") from None
+            raise LiveViewError(f"Foxglove live view: cannot start its server: {exc}") from None
+        try:
+            self.gate = FoxgloveGate(host, int(port), int(self._server.port), max_clients)
+        except OSError as exc:
+            self._server.stop()
+            raise LiveViewError(f"Foxglove live view: cannot listen on {host}:{port}: {exc.strerror or exc}") from None
         self.host = host
-        self.port = int(self._server.port)
+        self.port = self.gate.port
         # a channel is advertised when first used, so its first message reaches nobody: /log, whose first
         # message may be the only one for a while ("Arming motors"), is advertised from the start
         self._channel(Record(LOG_TOPIC, S.LOG, {}))
@@ -132,14 +149,35 @@ class FoxgloveLiveView(RecordSink):
                     self.published += 1
 
     def _send_latched(self, topic: str) -> None:
-        """The last message of a one-off topic, to a client that has just subscribed to it. The SDK cannot
-        address one client, so a client subscribed before gets it a second time."""
+        """The last message of a one-off topic, for a client that has just subscribed to it: at once, or, if
+        it was sent less than LATCH_RESEND_S ago, once at the end of that time for every subscriber meanwhile
+        (the SDK cannot address one client: a client subscribed before gets it again)."""
         with self._lock:
-            if self._closed or topic not in self._latched:
+            if self._closed or topic not in self._latched or topic in self._resend_timers:
                 return
-            t_ns, r = self._latched[topic]
-            self._channel(r).log(dumps_json(r.message), log_time=t_ns)
+            wait_s = self._resent_at.get(topic, -LATCH_RESEND_S) + LATCH_RESEND_S - time.monotonic()
+            if wait_s > 0:
+                timer = threading.Timer(wait_s, self._resend, args=(topic,))
+                timer.daemon = True
+                self._resend_timers[topic] = timer
+                timer.start()
+                return
+            self._resend_now(topic)
+
+    def _resend(self, topic: str) -> None:
+        with self._lock:
+            self._resend_timers.pop(topic, None)
+            if not self._closed:
+                self._resend_now(topic)
+
+    def _resend_now(self, topic: str) -> None:
+        t_ns, r = self._latched[topic]
+        self._resent_at[topic] = time.monotonic()
+        ch = self._channel(r)
+        if ch.has_sinks():
+            ch.log(dumps_json(r.message), log_time=t_ns)
             self.published += 1
+            self.resends += 1
 
     # ---- lifecycle ----------------------------------------------------------------------------
     def close(self) -> None:
@@ -153,6 +191,10 @@ class FoxgloveLiveView(RecordSink):
                 return
             self._closed = True
             channels, self._channels = list(self._channels.values()), {}
+            timers, self._resend_timers = list(self._resend_timers.values()), {}
+        for timer in timers:
+            timer.cancel()
+        self.gate.close()                  # the clients first: the SDK then sees each connection close
         for ch in channels:
             ch.close()
         self._server.stop()
