@@ -189,6 +189,8 @@ class MissionRunner:
 
 def _try_land(v: Vehicle) -> None:
     v.stream_velocity(None)
+    if v.state.last_message_wall_s == 0.0:     # never heard from: nothing of ours is flying there
+        return
     if v.link.lost:             # no ACK can come back: send LAND once and leave the rest to its failsafe
         v.link.mav.command_long_send(v.sysid, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)
         return
@@ -291,7 +293,9 @@ def policy_goals(spec, vehicles: list[Vehicle]) -> np.ndarray:
 
 
 def _wait_ready(v: Vehicle, step: Step, runner: MissionRunner) -> None:
-    v.wait_heartbeat()
+    # the step's timeout is sim seconds, but before the first heartbeat there is no sim clock: wait as many wall
+    # seconds for it
+    v.wait_heartbeat(max(1.0, step.timeout_s))
     if runner.gs.request_streams:
         request_streams(v)              # the telemetry rates the planner and goto legs rely on
     v.wait_ready(step.timeout_s)

@@ -27,7 +27,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from frames import euler_to_quat
-from ground_station.flightlog import FlightLogWriter
+from ground_station.flightlog import FlightLogWriter, LogError
 from ground_station.flightlog.records import RecordSink
 from ground_station.link import LinkError, VehicleLink
 from ground_station.receiver import Receiver
@@ -73,20 +73,28 @@ def _sim_ns(sim_s: float) -> int:
 class GroundStation:
     def __init__(self, urls: Mapping[int, str], log_path: str | Path | None = None,
                  metadata: Mapping[str, object] | None = None, request_streams: bool = True,
-                 live: RecordSink | None = None) -> None:
+                 live: RecordSink | None = None, open_log_on_first_frame: bool = False) -> None:
+        """`open_log_on_first_frame`: create the log file only when the first frame from a vehicle arrives (what
+        came before waits in the recorder's queue), so a mission whose vehicles never answer writes no file."""
         meta = {k: str(v) for k, v in (metadata or {}).items()}
         meta.setdefault("clock", "sim")       # log times are sim time; publish times are wall time
-        self.writer = FlightLogWriter(log_path, meta) if log_path else None
+        self._log_meta = meta
         self.log_path = Path(log_path) if log_path else None
+        self.log_error: str | None = None     # the log could not be opened when the first frame came
+        self.writer: FlightLogWriter | None = None
+        self._log_pending = bool(log_path) and open_log_on_first_frame
+        if log_path and not open_log_on_first_frame:
+            self.writer = FlightLogWriter(log_path, meta)
         self.live = live
         self.vehicles: list[Vehicle] = []
         self.by_sysid: dict[int, Vehicle] = {}
-        self.recording = self.writer is not None or live is not None
+        self.recording = self.writer is not None or self._log_pending or live is not None
         self.log_dropped_derived = 0        # derived records (poses, states, decoded JSON) not logged: backlog
         self.log_dropped_raw = 0            # raw frames not logged: the backlog was full
         self.events_after_close = 0
         self._said: set[str] = set()
         self._queue: SimpleQueue = SimpleQueue()
+        self._held: list[tuple] = []          # records waiting for the log to open (open_log_on_first_frame)
         self._closing = False
         self._recorder: threading.Thread | None = None
         if self.recording:
@@ -189,6 +197,19 @@ class GroundStation:
             except Exception:
                 log.exception("recorder failed on a %s record", item[0])
 
+    def _open_log(self) -> None:
+        """The first frame from a vehicle came: create the log, then write what waited for it."""
+        self._log_pending = False
+        assert self.log_path is not None
+        try:
+            self.writer = FlightLogWriter(self.log_path, self._log_meta)
+        except LogError as exc:
+            self.log_error = str(exc)
+            log.warning("%s; the flight goes on without its log", exc)
+        held, self._held = self._held, []
+        for item in held:
+            self._write_item(item)
+
     def _sinks(self) -> list[RecordSink]:
         """Where poses, fixes, texts, events and the scene go: the open log and the live view."""
         sinks: list[RecordSink] = [self.writer] if self.writer is not None and not self.writer.closed else []
@@ -200,6 +221,11 @@ class GroundStation:
         kind = item[0]
         if kind == "frame":
             _, sysid, direction, frame, msg, sim_ns, wall_ns, decoded, derived = item
+            if self._log_pending:
+                if direction != "in":
+                    self._held.append(item)       # until a vehicle answers
+                    return
+                self._open_log()
             w = self.writer
             if w is not None and not w.closed:
                 w.add_mavlink(sysid, direction, frame, msg, log_time_ns=sim_ns, publish_time_ns=wall_ns,
@@ -207,6 +233,8 @@ class GroundStation:
             for method, args in derived:
                 for sink in self._sinks():
                     getattr(sink, method)(*args, wall_ns=wall_ns)
+        elif self._log_pending:
+            self._held.append(item)
         elif kind == "event":
             _, topic, payload, level, sim_ns, wall_ns = item
             for sink in self._sinks():
@@ -226,6 +254,8 @@ class GroundStation:
     def log_incomplete(self) -> str | None:
         """Why the flight log is not complete (the disk filled up, or the writer fell behind and records were
         dropped), or None if it is complete."""
+        if self.log_error:
+            return self.log_error
         if self.writer is not None and self.writer.error:
             return self.writer.error
         if self.log_dropped:

@@ -86,7 +86,9 @@ class Vehicle:
         deadline = time.monotonic() + timeout_wall_s
         while self.state.heartbeat_wall_s == 0.0:
             if time.monotonic() > deadline:
-                raise LinkError(f"vehicle {self.sysid} at {self.link.url}: no heartbeat within {timeout_wall_s:g} s")
+                hint = " (is `swarm sim` running, and pushing to this port?)" if self.link.rx_count == 0 else ""
+                raise LinkError(f"vehicle {self.sysid} at {self.link.url}: no heartbeat within {timeout_wall_s:g} s"
+                                + hint)
             time.sleep(0.02)
 
     def wait_ready(self, timeout_sim_s: float = 30.0) -> None:

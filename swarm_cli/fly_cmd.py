@@ -36,6 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("mission", help="mission YAML file (see missions/)")
     p.add_argument("--log", default=None, help="MCAP output (default logs/<mission>-<time>.mcap)")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite the log file even if it is not a flight log this tool wrote")
     p.add_argument("--udp-base", type=int, default=None, help="override the mission's UDP base port")
     p.add_argument("--ports-file", default=None, metavar="FILE",
                    help="reach the mission's vehicles over TCP at the ports a `swarm sim --ports-file FILE` "
@@ -83,17 +85,43 @@ def run(args: argparse.Namespace) -> int:
     elif args.udp_base is not None:
         mission.urls = {sysid: f"udpin:127.0.0.1:{args.udp_base + 10 * i}" for i, sysid in enumerate(mission.urls)}
     log_path = Path(args.log or mission.log or default_log_path(mission.name))
+    check_log_path(log_path, args.force)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     meta = {"mission_file": str(Path(args.mission).resolve()), "mission": mission.name,
             "vehicles": ",".join(map(str, mission.urls)), "scenario": mission.scenario or ""}
-    with live_view(args.foxglove) as view, GroundStation(mission.urls, log_path, meta, live=view) as gs:
+    with live_view(args.foxglove) as view, GroundStation(mission.urls, log_path, meta, live=view,
+                                                         open_log_on_first_frame=True) as gs:
         if mission.scenario:
             gs.add_scene(mission.obstacles)
         result = MissionRunner(gs, mission).run()
     result.log_incomplete = gs.log_incomplete          # closing the log may have failed too
     print(result.summary())
-    print(f"log: {log_path}" + (" (incomplete)" if result.log_incomplete else ""))
+    if gs.writer is not None:
+        print(f"log: {log_path}" + (" (incomplete)" if result.log_incomplete else ""))
+    else:
+        print(f"log: none written ({log_path}: no vehicle ever answered)")
     return exit_status(result.success, bool(result.log_incomplete), bool(result.degraded))
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+OUR_LIBRARY = b"swarm-sitl flightlog"
+
+
+def check_log_path(path: Path, force: bool) -> None:
+    """Refuse (UserError) to overwrite a file that is not a flight log this tool wrote, unless `force`: a
+    mission's `log:` field must not be able to replace any file the user can write."""
+    if path.is_dir():
+        raise UserError(f"{path}: the log path is a directory")
+    if not path.exists() or force:
+        return
+    try:
+        with open(path, "rb") as f:
+            head = f.read(256)
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read the existing file: {exc.strerror or exc}") from None
+    if not (head.startswith(MCAP_MAGIC) and OUR_LIBRARY in head):
+        raise UserError(f"{path}: exists and is not a flight log written by swarm; refusing to overwrite it "
+                        "(choose another --log, or pass --force)")
 
 
 def exit_status(success: bool, log_incomplete: bool, degraded: bool = False) -> int:

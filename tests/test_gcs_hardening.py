@@ -11,6 +11,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -209,3 +210,53 @@ def test_full_disk_during_a_flight_keeps_the_flight_and_its_summary(threaded_sim
     report = recover(log, tmp_path / "recovered.mcap")
     assert report.messages > 100
     assert info(tmp_path / "recovered.mcap")["vehicles"] == [1]
+
+
+def test_no_sim_running_fails_on_the_steps_timeout_with_a_hint_and_lands_nothing(tmp_path) -> None:
+    """Friction 2 of issue 33: with nothing listening, wait_ready waits its own timeout for the first heartbeat,
+    says that no sim may be running, and sends no LAND to vehicles it never heard from."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))                 # a free port nobody pushes to
+    port = sock.getsockname()[1]
+    sock.close()
+    mission = tmp_path / "nosim.yaml"
+    mission.write_text(textwrap.dedent(f"""
+        name: nosim
+        urls: {{1: "udpin:127.0.0.1:{port}"}}
+        on_failure: abort_all
+        steps:
+          - wait_ready: {{timeout: 3}}
+          - arm: {{}}
+    """))
+    proc = subprocess.run([sys.executable, "-m", "swarm_cli.main", "fly", str(mission), "--log",
+                           str(tmp_path / "nosim.mcap")], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, (proc.returncode, proc.stdout, proc.stderr[-2000:])
+    assert "no heartbeat within 3 s (is `swarm sim` running" in proc.stdout, proc.stdout
+    assert "LAND" not in proc.stdout + proc.stderr and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+
+
+def test_a_missions_log_field_never_overwrites_a_file_that_is_not_our_log(tmp_path) -> None:
+    """Issue 29.6: `log:` naming an unrelated file is refused before anything is sent (the file is untouched);
+    --force overrides; a mission whose vehicles never answer writes no log file at all."""
+    victim = tmp_path / "notes.txt"
+    victim.write_text("precious")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    mission = tmp_path / "overwrite.yaml"
+    mission.write_text(textwrap.dedent(f"""
+        name: overwrite
+        urls: {{1: "udpin:127.0.0.1:{port}"}}
+        log: {victim}
+        steps:
+          - wait_ready: {{timeout: 1}}
+    """))
+    fly = [sys.executable, "-m", "swarm_cli.main", "fly", str(mission)]
+    proc = subprocess.run(fly, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "not a flight log written by swarm" in proc.stderr, (proc.stdout, proc.stderr)
+    assert victim.read_text() == "precious"
+    proc = subprocess.run(fly + ["--force"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, (proc.stdout, proc.stderr[-2000:])
+    assert victim.read_text() == "precious"         # no vehicle answered: the log was never opened
+    assert "log: none written" in proc.stdout
