@@ -71,6 +71,7 @@ TICK_S = 0.1                    # the tick loop's period (sim s): the shipped po
 POLL_S = 0.002                  # how often a waiting tick loop looks at the clock (the planner's)
 PROBE_S = 0.1                   # how often the parent asks the sim for its clock (wall s)
 GOAL_CPU_PCT_128 = 50.0
+PLANNER_LATENCY_S = 0.2         # SafetyConfig.latency_s: a tick this long after the previous one is late (Planner)
 
 
 def planner_rates() -> dict[int, float]:
@@ -97,7 +98,8 @@ def _cpu_s() -> float:
 
 def tick_loop(sim_now, drain, read_states, duration_sim_s: float) -> tuple[list[list[float]], float]:
     """The planner's loop: every TICK_S of (this client's) sim time, drain, then read every state. Returns
-    ([wall after reading, due sim time, client's sim time, oldest position sim time, newest], sim s run)."""
+    ([wall after reading, due sim time, client's sim time, oldest position sim time, newest, wall s in drain],
+    sim s run)."""
     start = sim_now()
     next_tick = start
     ticks: list[list[float]] = []
@@ -107,10 +109,12 @@ def tick_loop(sim_now, drain, read_states, duration_sim_s: float) -> tuple[list[
             time.sleep(POLL_S)
             continue
         due = next_tick
+        d0 = time.monotonic()
         drain()
+        d1 = time.monotonic()
         now = sim_now()
         oldest, newest = read_states()
-        ticks.append([time.monotonic(), due, now, oldest, newest])
+        ticks.append([time.monotonic(), due, now, oldest, newest, d1 - d0])
         next_tick = max(next_tick + TICK_S, now - TICK_S)
         if now - start >= duration_sim_s:
             return ticks, now - start
@@ -136,10 +140,23 @@ def run_ours(spec: dict) -> dict:
     notes: list[str] = []
     try:
         gs.wait_connected(timeout_wall_s=spec["connect_wall_s"])
-        try:
-            gs.each(lambda v: request_streams(v, rates))
-        except Exception as exc:           # reported, and the run goes on: the counts show what came
-            notes.append(f"stream request: {exc}")
+        todo = list(gs.vehicles)
+        for _attempt in range(4):          # a vehicle whose requests failed (the default streams' flood) is asked again
+            failed: list = []
+
+            def ask(v, failed=failed) -> None:
+                try:
+                    request_streams(v, rates)
+                except Exception as exc:   # reported, and the run goes on: the counts show what came
+                    failed.append((v, exc))
+            gs.each(ask, todo)
+            if failed:
+                notes.append(f"stream request failed for {len(failed)} vehicles (asked again), e.g. {failed[0][1]}")
+            todo = [v for v, _ in failed]
+            if not todo:
+                break
+        if todo:
+            notes.append(f"{len(todo)} vehicles never acknowledged every stream request")
         wait_sim(gs.sim_now, spec["warmup_sim_s"])
 
         vehicles = gs.vehicles
@@ -463,6 +480,10 @@ def run_client(kind: str, n: int, ports: list[dict], work: Path, args: argparse.
     late = sorted(s - t[1] for s, t in zip(true, ticks, strict=True) if math.isfinite(s))
     age = sorted(s - t[3] for s, t in zip(true, ticks, strict=True) if math.isfinite(s) and math.isfinite(t[3]))
     r["ticks"] = len(ticks)
+    gaps = [b[2] - a[2] for a, b in zip(ticks, ticks[1:], strict=False)]
+    r["planner_late"] = sum(g > PLANNER_LATENCY_S for g in gaps)          # as Planner counts late ticks
+    r["max_gap_s"] = max(gaps, default=math.nan)
+    r["drain_max_ms"] = 1e3 * max((t[5] for t in ticks), default=math.nan)
     r["late"] = _pcts(late)
     r["late_over_period"] = sum(x > TICK_S for x in late)
     r["age"] = _pcts(age)
@@ -494,6 +515,8 @@ def summarize(kind: str, n: int, r: dict) -> dict:
             "decoded_share": r["decoded"] / r["window_wall_s"] / expected if expected else math.nan,
             "late_p50_ms": 1e3 * r["late"]["p50"], "late_p99_ms": 1e3 * r["late"]["p99"],
             "late_max_ms": 1e3 * r["late"]["max"], "late_ticks": r["late_over_period"], "ticks": r["ticks"],
+            "planner_late": r["planner_late"], "max_gap_s": r["max_gap_s"], "drain_max_ms": r["drain_max_ms"],
+            "ticks_due": int(r["window_sim_s"] / TICK_S) + 1,
             "age_p99_ms": 1e3 * r["age"]["p99"], "age_max_ms": 1e3 * r["age"]["max"],
             "raw_logged": raw_total, "frames_counted": counted, "vehicles_complete": per_vehicle_ok,
             "states": lg["states"], "states_agree": lg["agree"], "states_wall_ok": lg["wall_ok"],
@@ -507,18 +530,22 @@ def print_n(rows: list[dict]) -> None:
     n = rows[0]["n"]
     print(f"\n== {n} vehicles ==", flush=True)
     hdr = (f"{'client':<9} {'CPU %':>6} {'%/veh':>6} {'life %':>6} {'decoded/s':>9} {'of req':>6} "
-           f"{'late p50/p99/max ms':>21} {'>0.1s':>7} {'age p99/max ms':>15} {'raw logged/counted':>19} "
+           f"{'late p50/p99/max ms':>21} {'>0.1s':>7} {'gap>0.2s':>8} {'age p99/max ms':>15} "
+           f"{'raw logged/counted':>19} "
            f"{'states agree':>14} {'flush s':>7}")
     print(hdr)
     for s in rows:
         print(f"{s['client']:<9} {s['cpu_pct']:6.1f} {s['cpu_pct_per_vehicle']:6.2f} {s['life_cpu_pct']:6.1f} "
               f"{s['decoded_per_s']:9.0f} {s['decoded_share']:6.1%} "
               f"{s['late_p50_ms']:6.0f}/{s['late_p99_ms']:6.0f}/{s['late_max_ms']:6.0f} "
-              f"{s['late_ticks']:3d}/{s['ticks']:<3d} {s['age_p99_ms']:7.0f}/{s['age_max_ms']:<7.0f} "
+              f"{s['late_ticks']:3d}/{s['ticks']:<3d} {s['planner_late']:8d} "
+              f"{s['age_p99_ms']:7.0f}/{s['age_max_ms']:<7.0f} "
               f"{s['raw_logged']:>9}/{s['frames_counted']:<9} {s['states_agree']:>6}/{s['states']:<7} "
               f"{s['flush_s']:7.1f}")
     for s in rows:
         extra = [f"sim {s['sim_speed']:.3f}x, {s['sim_misses']} deadline misses of {s['sim_ticks']} ticks",
+                 f"{s['ticks']} ticks of {s['ticks_due']} due, longest gap {s['max_gap_s']:.2f} s, longest drain "
+                 f"{s['drain_max_ms']:.0f} ms",
                  f"vehicles whose raw frames all logged {s['vehicles_complete']}/{n}",
                  f"log clock {s['log_clock']}, log times {s['log_time_s'][0]:.1f}..{s['log_time_s'][1]:.1f} s"
                  if s["log_time_s"] else "no raw frames", f"log {s['log_mb']:.0f} MB",
