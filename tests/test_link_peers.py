@@ -340,3 +340,22 @@ def test_connect_disconnect_churn_leaves_no_per_peer_state_behind() -> None:
         assert len(server.poller._readers) == 2       # the UDP socket and the TCP listener
     finally:
         sim.close()
+
+
+def _rss_kb() -> int:
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+
+
+@needs_sender
+def test_the_senders_rings_are_resident_from_the_start() -> None:
+    """Before the fix the rings were zeroed pages the kernel mapped only at their first write, so a sim's RSS crept
+    up by their size (2 MB + 1.3 MB by default) over its first minutes, as the rings filled for the first time:
+    the growth issue 29 item 10 measured under churn."""
+    before = _rss_kb()
+    sender = UdpSender(max_links=1, ring_bytes=16 << 20, ring_entries=1 << 18)     # 16 MB + 10 MB
+    try:
+        grown_mb = (_rss_kb() - before) / 1024
+        assert grown_mb > 0.9 * (16 + 10), f"RSS grew {grown_mb:.1f} MB for 26 MB of rings"
+    finally:
+        sender.close()

@@ -161,6 +161,9 @@ class UdpSender:
         self._data = np.zeros(ring_bytes, dtype=np.uint8)
         self.max_datagram = ring_bytes // 4
         self._addrs = np.zeros(max_addresses * SOCKADDR_IN_BYTES, dtype=np.uint8)
+        for ring in (self._entries, self._data, self._addrs):   # written now, so resident from the start: the
+            ring.fill(0)          # kernel maps zeroed pages at their first write, which made RSS creep up as the
+        # rings filled for the first time (3.3 MB over the first minutes of a sim, issue 29 item 10)
         self.errors = np.zeros(max_links, dtype=np.int64)     # failed sends per link id
         self.addresses_per_link = addresses_per_link
         self._held: dict[int | None, dict[Address, int]] = {}   # per link (None: rows() without one): addr -> row
