@@ -512,6 +512,7 @@ def summarize(kind: str, n: int, r: dict) -> dict:
     return {"client": kind, "n": n, "cpu_pct": cpu_pct, "cpu_pct_per_vehicle": cpu_pct / n,
             "life_cpu_pct": 100.0 * r["life_cpu_s"] / r["life_wall_s"],
             "decoded_per_s": r["decoded"] / r["window_wall_s"],
+            "cpu_us_per_msg": 1e6 * r["cpu_s"] / r["decoded"] if r["decoded"] else math.nan,
             "decoded_share": r["decoded"] / r["window_wall_s"] / expected if expected else math.nan,
             "late_p50_ms": 1e3 * r["late"]["p50"], "late_p99_ms": 1e3 * r["late"]["p99"],
             "late_max_ms": 1e3 * r["late"]["max"], "late_ticks": r["late_over_period"], "ticks": r["ticks"],
@@ -543,7 +544,8 @@ def print_n(rows: list[dict]) -> None:
               f"{s['raw_logged']:>9}/{s['frames_counted']:<9} {s['states_agree']:>6}/{s['states']:<7} "
               f"{s['flush_s']:7.1f}")
     for s in rows:
-        extra = [f"sim {s['sim_speed']:.3f}x, {s['sim_misses']} deadline misses of {s['sim_ticks']} ticks",
+        extra = [f"CPU {s['cpu_us_per_msg']:.0f} us per message taken in",
+                 f"sim {s['sim_speed']:.3f}x, {s['sim_misses']} deadline misses of {s['sim_ticks']} ticks",
                  f"{s['ticks']} ticks of {s['ticks_due']} due, longest gap {s['max_gap_s']:.2f} s, longest drain "
                  f"{s['drain_max_ms']:.0f} ms",
                  f"vehicles whose raw frames all logged {s['vehicles_complete']}/{n}",
@@ -561,7 +563,8 @@ def print_n(rows: list[dict]) -> None:
         o, b = rows
         def ratio(k: str) -> str:
             return f"{o[k] / b[k]:.2f}" if b[k] else "-"
-        print(f"  ours/baseline: CPU {ratio('cpu_pct')}, decoded/s {ratio('decoded_per_s')}, "
+        print(f"  ours/baseline: CPU {ratio('cpu_pct')}, CPU per message {ratio('cpu_us_per_msg')}, decoded/s "
+              f"{ratio('decoded_per_s')} (of requested {ratio('decoded_share')}), "
               f"late p99 {ratio('late_p99_ms')}, age p99 {ratio('age_p99_ms')}", flush=True)
 
 
