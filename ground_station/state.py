@@ -67,12 +67,16 @@ class VehicleState:
         return (time.monotonic() if now_wall_s is None else now_wall_s) - self.position_wall_s
 
     def snapshot(self) -> dict:
-        """A JSON-friendly copy (for the MCAP state channel)."""
+        """A plain-JSON copy (for the MCAP state channel): NaN (not yet heard) as None."""
+        def num(x: float) -> float | None:
+            return x if math.isfinite(x) else None
+
         def vec(v: np.ndarray) -> dict:
-            return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+            x, y, z = v.tolist()
+            return {"x": num(x), "y": num(y), "z": num(z)}
         return {"sysid": self.sysid, "sim_time_s": self.sim_time_s, "pos": vec(self.pos_enu_m),
                 "vel": vec(self.vel_enu_m_s), "rpy": vec(self.rpy_rad), "mode": self.mode, "armed": self.armed,
-                "landed_state": self.landed_state, "battery_v": self.battery_v}
+                "landed_state": self.landed_state, "battery_v": num(self.battery_v)}
 
 
 def update_state(state: VehicleState, msg, now_wall_s: float) -> None:

@@ -45,6 +45,10 @@ STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0, mavlink.MAVL
 # recorder backlog (queued frames) beyond which derived records are dropped (raw frames are still queued), and
 # beyond which raw frames are dropped too (about 5 minutes of 128 vehicles' planner streams)
 DERIVED_BACKLOG = 20_000
+# /vehicleN/pose, /tf and /state at most this often (sim time): 10 Hz is smooth in Foxglove's 3D panel and plots,
+# and the planner's 20 Hz LOCAL_POSITION_NED would otherwise spend most of the recorder on them
+POSE_RATE_HZ = 10.0
+POSE_PERIOD_NS = int(1e9 / POSE_RATE_HZ)
 LOG_QUEUE_MAX = 1_000_000
 PROGRESS_EVERY_S = 2.0
 _STOP_RECORDING = object()
@@ -95,6 +99,7 @@ class GroundStation:
         self._said: set[str] = set()
         self._queue: SimpleQueue = SimpleQueue()
         self._held: list[tuple] = []          # records waiting for the log to open (open_log_on_first_frame)
+        self._pose_due_ns: dict[int, int] = {}   # sysid -> sim time its next pose and state record is due
         self._closing = False
         self._recorder: threading.Thread | None = None
         if self.recording:
@@ -169,10 +174,13 @@ class GroundStation:
         self._put(("frame", sysid, direction, frame, msg, sim_ns, wall_ns, derived is not None or
                    (direction == "out" and backlog < DERIVED_BACKLOG), derived or ()))
 
-    @staticmethod
-    def _derived(sysid: int, msg, state, sim_ns: int) -> list[tuple[str, tuple]]:
+    def _derived(self, sysid: int, msg, state, sim_ns: int) -> list[tuple[str, tuple]]:
         kind = msg.get_type()
         if kind == "LOCAL_POSITION_NED":
+            due = self._pose_due_ns.get(sysid, 0)
+            if sim_ns < due:                  # at most POSE_RATE_HZ of sim time (the raw frames are all logged)
+                return []
+            self._pose_due_ns[sysid] = max(due + POSE_PERIOD_NS, sim_ns - POSE_PERIOD_NS)
             rpy = state.rpy_rad if np.all(np.isfinite(state.rpy_rad)) else np.zeros(3)
             quat = euler_to_quat(*rpy).tolist()
             return [("add_pose", (sysid, sim_ns, [msg.y, msg.x, -msg.z], quat)),

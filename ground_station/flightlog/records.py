@@ -65,9 +65,17 @@ def jsonable(obj: Any) -> Any:
     raise TypeError(f"cannot log value of type {type(obj).__name__} as JSON")
 
 
+_ENCODE = json.JSONEncoder(allow_nan=False, separators=(",", ":"), check_circular=False).encode
+
+
 def dumps_json(obj: Any) -> bytes:
-    """Compact JSON bytes of ``jsonable(obj)`` (what every JSON topic carries)."""
-    return json.dumps(jsonable(obj), allow_nan=False, separators=(",", ":")).encode()
+    """Compact JSON bytes of ``jsonable(obj)`` (what every JSON topic carries). Records of plain Python values
+    (nearly all of them) are encoded as they are, without the copy `jsonable` makes (a third of a record's cost);
+    NaN, numpy values, bytes and the rest fall back to it."""
+    try:
+        return _ENCODE(obj).encode()
+    except (ValueError, TypeError, RecursionError):
+        return _ENCODE(jsonable(obj)).encode()
 
 
 def _vec3(v: Vec | Mapping[str, float], name: str = "vector") -> dict[str, float]:
@@ -273,8 +281,11 @@ def state_record(sysid: int, t_ns: int, state: Mapping[str, Any]) -> Record:
     """``swarm.VehicleState``; ``pos``/``vel`` may be 3-sequences or ``{"x", "y", "z"}`` dicts (ENU)."""
     obj = {k: v for k, v in state.items() if k not in ("pos", "vel", "att")}
     for key in ("pos", "vel"):
-        if state.get(key) is not None:
-            obj[key] = _vec3(state[key], key)
+        v = state.get(key)
+        if isinstance(v, Mapping):            # components may be None (not yet heard)
+            obj[key] = {k: None if v[k] is None else float(v[k]) for k in "xyz"}
+        elif v is not None:
+            obj[key] = _vec3(v, key)
     if state.get("att") is not None:
         att = state["att"]
         obj["att"] = dict(att) if isinstance(att, Mapping) else _quat(att)

@@ -8,6 +8,7 @@ enums and ``required`` lists; long descriptions shortened, the optional ``messag
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -385,8 +386,9 @@ MAVLINK_HEADER: dict[str, Any] = {
 }
 
 
+@functools.lru_cache(maxsize=1024)
 def mavlink_fields(msg_cls: type) -> list[tuple[str, str, int]]:
-    """(name, C type, array length or 0) per field, in pymavlink's ``fieldnames`` order.
+    """(name, C type, array length or 0) per field, in pymavlink's ``fieldnames`` order (cached per class).
 
     ``fieldtypes`` follows ``fieldnames`` but ``array_lengths`` follows ``ordered_fieldnames``
     (wire order), so the lengths are matched by name.
