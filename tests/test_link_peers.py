@@ -5,7 +5,9 @@ way to a new one at the cap."""
 
 from __future__ import annotations
 
+import ctypes
 import logging
+import os
 import socket
 import threading
 import time
@@ -342,9 +344,15 @@ def test_connect_disconnect_churn_leaves_no_per_peer_state_behind() -> None:
         sim.close()
 
 
-def _rss_kb() -> int:
-    with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+def _resident_share(arr) -> float:
+    """The share of the pages of numpy array `arr` that are in memory (mincore(2))."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    page = os.sysconf("SC_PAGE_SIZE")
+    start = arr.ctypes.data - arr.ctypes.data % page
+    length = arr.ctypes.data + arr.nbytes - start
+    vec = (ctypes.c_ubyte * ((length + page - 1) // page))()
+    assert libc.mincore(ctypes.c_void_p(start), ctypes.c_size_t(length), vec) == 0, os.strerror(ctypes.get_errno())
+    return sum(v & 1 for v in vec) / len(vec)
 
 
 @needs_sender
@@ -352,10 +360,8 @@ def test_the_senders_rings_are_resident_from_the_start() -> None:
     """Before the fix the rings were zeroed pages the kernel mapped only at their first write, so a sim's RSS crept
     up by their size (2 MB + 1.3 MB by default) over its first minutes, as the rings filled for the first time:
     the growth issue 29 item 10 measured under churn."""
-    before = _rss_kb()
     sender = UdpSender(max_links=1, ring_bytes=16 << 20, ring_entries=1 << 18)     # 16 MB + 10 MB
     try:
-        grown_mb = (_rss_kb() - before) / 1024
-        assert grown_mb > 0.9 * (16 + 10), f"RSS grew {grown_mb:.1f} MB for 26 MB of rings"
+        assert _resident_share(sender._data) > 0.99 and _resident_share(sender._entries) > 0.99
     finally:
         sender.close()
