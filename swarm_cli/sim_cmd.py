@@ -9,7 +9,14 @@ import time
 from pathlib import Path
 
 from autopilot.mavlink.endpoint import load_signing_key
-from autopilot.mavlink.links import MAX_UDP_PEERS, RX_LINK_BYTES, RX_LINK_S, TCP_MAX_CLIENTS, UDP_PEER_TIMEOUT_S
+from autopilot.mavlink.links import (
+    MAX_UDP_PEERS,
+    RX_LINK_BYTES,
+    RX_LINK_S,
+    TCP_IDLE_S,
+    TCP_MAX_CLIENTS,
+    UDP_PEER_TIMEOUT_S,
+)
 from sitl.world import MAX_VEHICLES
 from sitl_runner.server import PACES, PORT_STRIDE, LoopStats, SimConfig, SwarmServer
 from sitl_runner.startup import CompileReporter, print_line
@@ -60,8 +67,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="open a control socket on 127.0.0.1 (a free port, in the ports file): pause, resume, "
                         "run_for, status, stop as JSON lines")
     p.add_argument("--tcp-max-clients", type=int, default=TCP_MAX_CLIENTS, metavar="N",
-                   help=f"TCP clients served at once per vehicle; more are closed at once (default {TCP_MAX_CLIENTS}: "
-                        "128 vehicles with a client each stay well under the usual limit of 1024 open files)")
+                   help=f"TCP clients served at once per vehicle; at the cap a new one replaces one that sent no "
+                        f"MAVLink for {TCP_IDLE_S:g} s, else it is closed at once (default {TCP_MAX_CLIENTS}: 128 "
+                        "vehicles with a client each stay well under the usual limit of 1024 open files)")
     p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
     p.add_argument("--sensors", default=None, choices=["ideal", "realistic"], help="override the scenario's preset")
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
