@@ -10,6 +10,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from ground_station.link import GCS_COMPID, GCS_SYSID
 from ground_station.vehicle import CommandError, Vehicle
 
 mavlink = mavutil.mavlink
@@ -118,8 +119,10 @@ def upload_mission(vehicle: Vehicle, items: list[WireItem], mission_type: int = 
     kinds = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
     pending: list = []
 
-    def listener(msg) -> None:
-        if msg.get_type() in kinds and getattr(msg, "mission_type", 0) == mission_type:
+    def listener(msg) -> None:      # only what is addressed to us: a vehicle denies another GCS's upload too
+        if msg.get_type() in kinds and getattr(msg, "mission_type", 0) == mission_type and \
+                getattr(msg, "target_system", GCS_SYSID) in (0, GCS_SYSID) and \
+                getattr(msg, "target_component", GCS_COMPID) in (0, GCS_COMPID):
             pending.append(msg)
     link = vehicle.link
     with link.cond:
