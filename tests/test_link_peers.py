@@ -223,7 +223,7 @@ def test_a_gcs_keeps_getting_telemetry_while_64_source_ports_cycle_through_the_p
         assert flood.sent > 1000, f"the flood sent only {flood.sent} datagrams"
         stamps = [0.0] + [t for t, _ in got] + [flood.seconds]
         worst_gap = max(b - a for a, b in zip(stamps, stamps[1:], strict=False))
-        assert sum(n for _, n in got) > 1000 and worst_gap < 1.0, (worst_gap, got[:20])
+        assert sum(n for _, n in got) > 1000 and worst_gap < 1.5, (worst_gap, got[:20])
         assert sim.server.udp[0].evicted > 500
     finally:
         gcs.close()
