@@ -1,10 +1,11 @@
 """The vehicle's own last line of defence, after ArduCopter's AC_Avoid ("simple avoidance"): GUIDED velocity
-targets and LOITER are limited so the vehicle can stop `AVOID_MARGIN` short of what its range finders see and of
+targets and LOITER are braked so the vehicle stops `AVOID_MARGIN` short of what its range finders see and of
 the neighbours it hears on ADS-B / Remote ID, whatever the ground station does. Batched over vehicles: one compiled
 kernel per control tick (`avoid_kernel`), run only while some vehicle has `AVOID_ENABLE` on, so with it off the
 cascade flies exactly what it flew before.
 
-What ArduCopter does (libraries/AC_Avoidance/AC_Avoid.cpp, `adjust_velocity`), and what is kept here:
+What ArduCopter does (libraries/AC_Avoidance/AC_Avoid.cpp, `adjust_velocity`); the back-away and the range-finder
+handling are kept here, the speed limit of the first point is replaced (below):
 
 * Per obstacle, the desired velocity's component toward it is held to `get_max_speed(kP, accel, distance)`: the
   speed from which the position controller's sqrt controller (gain kP = PSC_POSXY_P, deceleration accel) stops
@@ -20,15 +21,22 @@ What ArduCopter does (libraries/AC_Avoidance/AC_Avoid.cpp, `adjust_velocity`), a
   obstacle, and a horizontal ray that hits the ground (tilted) is ignored (as PRX_IGN_GND does). The deceleration
   is ArduCopter's: min(WPNAV_ACCEL, 1 m/s^2) (`AC_AVOID_ACCEL_CMSS_MAX`).
 
-Where we differ, and why:
+Where we differ, and why (a last-moment brake, not a limit on every command: a flight that keeps its separation
+should never be changed):
 
-* Neighbours from ADS-B / Remote ID are points, limited in 3D (distance less the margin, centre to centre), on the
-  closing speed (own desired velocity less the neighbour's reported one) instead of own speed toward a still
-  obstacle: a follower behind a leader that flies away at the same speed is not slowed, and one a neighbour flies
-  at moves off. Their deceleration is WPNAV_ACCEL, not 1 m/s^2: a pair closing shares the braking, and the
-  planner's own guard (rl_agents.runtime.safety) admits closing speeds that the gentle 1 m/s^2 would cut, so a
-  flight keeping its separation would be changed. ArduCopter puts ADS-B traffic through AP_Avoidance instead
-  (threat levels by time to closest approach, then a mode change or a perpendicular move).
+* A rule acts only once the vehicle could no longer stop short of the margin: `stop_distance` predicts how far it
+  flies along a direction if its command's component along it drops to zero now, from the shaper's speed and
+  acceleration (the jerk-limited stop, `shaper_stop`) and from how the vehicle trails the shaper (its measured
+  speed). Then the command's component toward the obstacle is zeroed (slide; stop zeroes all of it) and stays so
+  until the vehicle has stopped that way (`_brake`: a brake let go half way leaves the vehicle in states whose
+  stop the prediction does not cover). Range finders: the gap is the reading less the margin, the reading up to one
+  20 Hz period old. ArduCopter instead holds the command to AC_Avoid's stopping-speed curve from far out, which
+  changes guarded planner flights, and with a 0.2 m margin let a blind head-on pair touch (velocity trails a
+  falling command by ~0.3 m/s while braking).
+* Neighbours from ADS-B / Remote ID are points (centre to centre, extrapolated at their reported velocity). Each
+  vehicle keeps to its half of the gap (the neighbour, running the same rule, to the other half); a neighbour
+  moving away adds the least it flies on before it could stop. A neighbour that does not run the rule is not
+  stopped by our braking (ArduCopter's AP_Avoidance would move away from it; not modelled).
 * The limit runs at the control rate on the velocity the cascade flies (`FlightController.update`), not inside
   the mode: the GUIDED command itself (`Targets.vel`, what telemetry reports) is kept, so a new command is limited
   from its first tick.
@@ -49,9 +57,13 @@ from autopilot.control import _sqrt_controller
 from autopilot.params import ParamTable
 from frames import RANGE_DIRECTIONS_FLU
 
-RESPONSE_S = 0.3             # a vehicle told to slow keeps its speed this long, then brakes at WPNAV_ACCEL (measured:
-#                              rl_agents.runtime.safety's response_s, from 1 m/s a Crazyflie told to stop covers 0.55 m)
-BRAKE_FRACTION = 0.75         # of WPNAV_ACCEL, the braking the rule counts on: the rest is for the vehicle to follow
+JERK_FRACTION = 5.0 / 6.0    # of PSC_JERK_XY/Z: the braking builds up a little slower than the shaper's jerk limit,
+LAG_S = 0.15                 # the vehicle trails its shaper: this long at its measured speed ...
+CATCH_UP_S = 0.10            # ... and this long at what it still lacks of the shaper's speed. The three fitted on 160
+#                              stops of a Crazyflie from random steady, accelerating and braking states (and checked on
+#                              96 more): the prediction is at most 3.5 cm short of the distance flown (95 %: 1.5 cm)
+STOPPED_M_S = 0.05           # a brake ends once the vehicle flies toward the obstacle slower than this
+RANGE_STALE_S = 0.05         # a range reading is up to one 20 Hz period old
 VERTICAL_ACCEL = 1.0         # m/s^2: braking toward a ceiling (AC_AVOID_ACCEL_CMSS_MAX)
 BACKUP_DEADZONE_M = 0.10     # AVOID_BACKUP_DZ's default: back away only from breaches deeper than this ...
 BACKUP_DEADZONE_FRACTION = 0.25   # ... or than this fraction of the margin, if less (our margins are centimetres)
@@ -60,8 +72,8 @@ TRAFFIC_TIMEOUT_S = 5.0      # AP_ADSB's vehicle timeout: a neighbour not heard 
 TRAFFIC_EXTRAPOLATE_S = 1.0  # a neighbour's reported position is carried on at its velocity for at most this long
 
 # per-vehicle parameter columns (Avoidance.cfg)
-C_ENABLE, C_MARGIN, C_BEHAVE, C_BACKUP, C_KP_XY, C_KP_Z, C_ACC_XY, C_ACC_Z = range(8)
-N_CFG = 8
+C_ENABLE, C_MARGIN, C_BEHAVE, C_BACKUP, C_KP_XY, C_KP_Z, C_ACC_XY, C_ACC_Z, C_JERK_XY, C_JERK_Z = range(10)
+N_CFG = 10
 
 
 def config_row(p: ParamTable) -> np.ndarray:
@@ -76,6 +88,8 @@ def config_row(p: ParamTable) -> np.ndarray:
     row[C_KP_Z] = v["PSC_POSZ_P"]
     row[C_ACC_XY] = v["WPNAV_ACCEL"] / 100.0
     row[C_ACC_Z] = v["PSC_ACCZ_MAX"] / 100.0
+    row[C_JERK_XY] = v["PSC_JERK_XY"]
+    row[C_JERK_Z] = v["PSC_JERK_Z"]
     return row
 
 
@@ -99,6 +113,10 @@ class Avoidance:
         self.limited = np.zeros(n, dtype=np.bool_)  # changed this tick (ArduCopter's limits_active)
         self.limited_ticks = np.zeros(n, dtype=np.int64)
         self.backing_up = np.zeros(n, dtype=np.bool_)
+        # braking toward neighbour j (column j) or along range finder k (column n + k), until stopped that way
+        self.braking = np.zeros((n, n + 5), dtype=np.bool_)
+        self.triggers = np.zeros(n, dtype=np.int64)   # times a brake began
+        self.last_trigger = np.zeros((n, 4))        # then: distance, own stop, the other's stop, the margin
 
     def refresh(self, i: int, p: ParamTable) -> None:
         self.cfg[i] = config_row(p)
@@ -123,24 +141,35 @@ class Avoidance:
     def forget_traffic(self) -> None:
         self.traffic_time[:] = -np.inf
 
-    def step(self, dt: float, time_s: float, pos: np.ndarray, rot: np.ndarray, ranges: np.ndarray,
-             targets) -> np.ndarray:
+    def forget(self, rows: np.ndarray) -> None:
+        """Vehicles `rows` were moved (teleported by an env reset): what they heard and what was heard of them is
+        void, and so are their brakes."""
+        self.traffic_time[rows, :] = -np.inf
+        self.traffic_time[:, rows] = -np.inf
+        self.braking[rows, :] = False
+        self.braking[:, rows] = False
+
+    def step(self, dt: float, sample, pos: np.ndarray, rot: np.ndarray, targets, shaper) -> np.ndarray:
         """Limit this tick's velocity targets; returns `vel_in`, what the cascade should fly (ENU, (N, 3)). May move
-        a LOITER hold point (`targets.pos`) while it backs away."""
-        avoid_kernel(dt, time_s, pos, rot, ranges, self.range_max_m, targets.motor_state, targets.xy_mode,
-                     targets.z_mode, targets.vel, targets.pos, self.holding, self.cfg, self.traffic_pos,
-                     self.traffic_vel, self.traffic_time, RANGE_DIRECTIONS_FLU, self.vel_in, self.limited,
-                     self.backing_up)
+        a LOITER hold point (`targets.pos`) while it backs away. `sample`: the sensor sample (time, velocity, ranges);
+        `shaper`: the cascade's state (its shaped velocity and acceleration, what the vehicle is about to fly)."""
+        avoid_kernel(dt, sample.time_s, pos, sample.vel_m_s, shaper.vel_shaped, shaper.acc_shaped, rot,
+                     sample.ranges_m, self.range_max_m, targets.motor_state, targets.xy_mode, targets.z_mode,
+                     targets.vel, targets.pos, self.holding, self.cfg, self.traffic_pos, self.traffic_vel,
+                     self.traffic_time, RANGE_DIRECTIONS_FLU, self.vel_in, self.limited,
+                     self.backing_up, self.braking, self.triggers, self.last_trigger)
         self.limited_ticks += self.limited
         return self.vel_in
 
-    def warm(self, sample, rot: np.ndarray, targets) -> None:
+    def warm(self, sample, rot: np.ndarray, targets, shaper) -> None:
         """Load the compiled kernel now (from numba's cache), on copies: nothing here changes."""
-        avoid_kernel(0.01, sample.time_s, sample.pos_m.copy(), rot.copy(), sample.ranges_m.copy(),
-                     self.range_max_m.copy(), targets.motor_state.copy(), targets.xy_mode.copy(),
-                     targets.z_mode.copy(), targets.vel.copy(), targets.pos.copy(), self.holding.copy(),
-                     self.cfg.copy(), self.traffic_pos.copy(), self.traffic_vel.copy(), self.traffic_time.copy(),
-                     RANGE_DIRECTIONS_FLU, self.vel_in.copy(), self.limited.copy(), self.backing_up.copy())
+        avoid_kernel(0.01, sample.time_s, sample.pos_m.copy(), sample.vel_m_s.copy(), shaper.vel_shaped.copy(),
+                     shaper.acc_shaped.copy(), rot.copy(), sample.ranges_m.copy(), self.range_max_m.copy(),
+                     targets.motor_state.copy(), targets.xy_mode.copy(), targets.z_mode.copy(), targets.vel.copy(),
+                     targets.pos.copy(), self.holding.copy(), self.cfg.copy(), self.traffic_pos.copy(),
+                     self.traffic_vel.copy(), self.traffic_time.copy(), RANGE_DIRECTIONS_FLU,
+                     self.vel_in.copy(), self.limited.copy(), self.backing_up.copy(), self.braking.copy(),
+                     self.triggers.copy(), self.last_trigger.copy())
 
 
 @njit(cache=True)
@@ -157,24 +186,47 @@ def max_speed(kp: float, accel: float, distance: float, dt: float) -> float:
 
 
 @njit(cache=True)
-def approach_speed(distance: float, response_s: float, accel: float) -> float:
-    """The speed from which a vehicle that holds it for `response_s`, then brakes at `accel`, stops within
-    `distance` (0 at or inside it): AC_Avoid's stopping-distance rule with the response time in it."""
-    if distance <= 0.0:
-        return 0.0
-    return accel * (math.sqrt(response_s * response_s + 2.0 * distance / accel) - response_s)
+def shaper_stop(v: float, a: float, accel: float, jerk: float) -> float:
+    """How far a jerk-limited velocity shaper at speed `v` and acceleration `a` (both along one direction) goes
+    before it stops there: its acceleration turns to -`accel` at `jerk`, then it brakes at `accel`. 0 if it is not
+    coming that way."""
+    t1 = max((a + accel) / jerk, 0.0) if jerk > 0.0 else 0.0
+    v1 = v + a * t1 - 0.5 * jerk * t1 * t1
+    if v1 > 0.0:
+        x = v * t1 + 0.5 * a * t1 * t1 - jerk * t1 * t1 * t1 / 6.0 + v1 * v1 / (2.0 * accel)
+    else:                   # stops while the braking still builds up: where v(t) = v + a t - jerk t^2 / 2 is 0
+        ts = (a + math.sqrt(max(a * a + 2.0 * jerk * v, 0.0))) / jerk
+        x = v * ts + 0.5 * a * ts * ts - jerk * ts * ts * ts / 6.0
+    return max(x, 0.0)
 
 
 @njit(cache=True)
-def stopping_distance(kp: float, accel: float, speed: float) -> float:
-    """AC_Avoid::get_stopping_distance: how far the sqrt controller (kp, accel) takes to stop from `speed`."""
-    if accel <= 0.0 or speed <= 0.0:
-        return 0.0
-    if kp <= 0.0:
-        return 0.5 * speed * speed / accel
-    if speed < accel / kp:
-        return speed / kp
-    return accel / (2.0 * kp * kp) + speed * speed / (2.0 * accel)
+def stop_distance(v_meas: float, v_shaped: float, a_shaped: float, accel: float, jerk: float,
+                  stale_s: float = 0.0) -> float:
+    """How far along a direction a vehicle flies before it stops there if its command's component along it drops to
+    zero now: the shaper's stop from its speed `v_shaped` and acceleration `a_shaped` along it, plus the way the
+    vehicle trails the shaper (its measured speed `v_meas`), plus `stale_s` at that speed (an old reading)."""
+    v = max(v_meas, 0.0)
+    return max(shaper_stop(v_shaped, a_shaped, accel, jerk) + (LAG_S + stale_s) * v
+               + CATCH_UP_S * (v_shaped - v_meas), 0.0)
+
+
+@njit(cache=True)
+def _brake(braking: np.ndarray, i: int, col: int, s_own: float, s_other: float, d: float, margin: float, vm: float,
+           vs: float, triggers: np.ndarray, last: np.ndarray) -> bool:
+    """Whether vehicle i brakes toward what column `col` of `braking` tracks: once the two stops add up to the gap
+    (`d` less the margin), until it has stopped that way (a brake let go half way leaves the vehicle tilted back and
+    its shaper speeding up again, a state whose stop the prediction does not cover)."""
+    if braking[i, col]:
+        if vm <= STOPPED_M_S and vs <= STOPPED_M_S:
+            braking[i, col] = False
+        return braking[i, col]
+    if s_own + s_other >= d - margin:
+        braking[i, col] = True
+        triggers[i] += 1
+        last[i, 0], last[i, 1], last[i, 2], last[i, 3] = d, s_own, s_other, margin
+        return True
+    return False
 
 
 @njit(cache=True)
@@ -210,11 +262,12 @@ def _backup(quad: np.ndarray, bx: float, by: float) -> None:
 
 
 @njit(cache=True)
-def avoid_kernel(dt: float, now: float, pos: np.ndarray, rot: np.ndarray, ranges: np.ndarray, range_max: np.ndarray,
+def avoid_kernel(dt: float, now: float, pos: np.ndarray, vel: np.ndarray, vel_s: np.ndarray, acc_s: np.ndarray,
+                 rot: np.ndarray, ranges: np.ndarray, range_max: np.ndarray,
                  motor_state: np.ndarray, xy_mode: np.ndarray, z_mode: np.ndarray, vel_t: np.ndarray,
                  pos_t: np.ndarray, holding: np.ndarray, cfg: np.ndarray, tr_pos: np.ndarray, tr_vel: np.ndarray,
                  tr_time: np.ndarray, ray_dirs: np.ndarray, out: np.ndarray, limited: np.ndarray,
-                 backing: np.ndarray) -> None:
+                 backing: np.ndarray, braking: np.ndarray, triggers: np.ndarray, last: np.ndarray) -> None:
     n = pos.shape[0]
     v = np.empty(3)
     scale = np.empty(1)
@@ -225,14 +278,17 @@ def avoid_kernel(dt: float, now: float, pos: np.ndarray, rot: np.ndarray, ranges
         backing[i] = False
         c = cfg[i]
         if c[0] <= 0.0 or motor_state[i] != 2:
+            braking[i, :] = False
             continue
         guided_vel = xy_mode[i] == 1
         hold = holding[i] and xy_mode[i] == 0
         if not guided_vel and not hold:
+            braking[i, :] = False
             continue
         margin, stop, backup_max = c[1], c[2] >= 1.0, c[3]
         kp_xy, kp_z = c[4], c[5]
-        acc, acc_z, response = BRAKE_FRACTION * c[6], min(c[7], VERTICAL_ACCEL), RESPONSE_S
+        acc, acc_z = c[6], min(c[7], VERTICAL_ACCEL)
+        jerk, jerk_z = JERK_FRACTION * c[8], JERK_FRACTION * c[9]
         deadzone = min(BACKUP_DEADZONE_M, BACKUP_DEADZONE_FRACTION * margin)
         if guided_vel:
             v[0], v[1] = vel_t[i, 0], vel_t[i, 1]
@@ -249,12 +305,14 @@ def avoid_kernel(dt: float, now: float, pos: np.ndarray, rot: np.ndarray, ranges
         for k in range(5):
             r = ranges[i, k]
             if not r < range_max[i] or r <= 0.0:
+                braking[i, n + k] = False
                 continue
             dx, dy, dz = ray_dirs[k, 0], ray_dirs[k, 1], ray_dirs[k, 2]
             ux = rot[i, 0, 0] * dx + rot[i, 0, 1] * dy + rot[i, 0, 2] * dz
             uy = rot[i, 1, 0] * dx + rot[i, 1, 1] * dy + rot[i, 1, 2] * dz
             uz = rot[i, 2, 0] * dx + rot[i, 2, 1] * dy + rot[i, 2, 2] * dz
             if k < 4 and ground and uz * r <= -r_down + GROUND_TOLERANCE_M:
+                braking[i, n + k] = False
                 continue                                    # a tilted horizontal ray that hit the floor
             if k == 4:
                 ux, uy, uz = 0.0, 0.0, 1.0
@@ -265,9 +323,16 @@ def avoid_kernel(dt: float, now: float, pos: np.ndarray, rot: np.ndarray, ranges
                     back_dn = min(back_dn, -b)
                 else:
                     _backup(quad, -ux * b, -uy * b)
-            if moving:
-                allowed = approach_speed(r - margin, response, acc_z if k == 4 else acc)
-                _limit(v, ux, uy, uz, allowed, stop, scale)
+            if moving:      # too close to stop short of the margin if braking now: no more speed toward it
+                vm = vel[i, 0] * ux + vel[i, 1] * uy + vel[i, 2] * uz
+                vs = vel_s[i, 0] * ux + vel_s[i, 1] * uy + vel_s[i, 2] * uz
+                a_s = acc_s[i, 0] * ux + acc_s[i, 1] * uy + acc_s[i, 2] * uz
+                if k == 4:
+                    s_own = stop_distance(vm, vs, a_s, acc_z, jerk_z, RANGE_STALE_S)
+                else:
+                    s_own = stop_distance(vm, vs, a_s, acc, jerk, RANGE_STALE_S)
+                if _brake(braking, i, n + k, s_own, 0.0, r, margin, vm, vs, triggers, last):
+                    _limit(v, ux, uy, uz, 0.0, stop, scale)
         # ---- neighbours heard on ADS-B: points, limited on the closing speed --------------------------------
         for j in range(n):
             if j == i:
@@ -275,6 +340,7 @@ def avoid_kernel(dt: float, now: float, pos: np.ndarray, rot: np.ndarray, ranges
             t_j = tr_time[i, j]
             age = now - t_j
             if not age < TRAFFIC_TIMEOUT_S:
+                braking[i, j] = False
                 continue
             ahead = min(max(age, 0.0), TRAFFIC_EXTRAPOLATE_S)
             ox = tr_pos[i, j, 0] + tr_vel[i, j, 0] * ahead - pos[i, 0]
@@ -282,6 +348,7 @@ def avoid_kernel(dt: float, now: float, pos: np.ndarray, rot: np.ndarray, ranges
             oz = tr_pos[i, j, 2] + tr_vel[i, j, 2] * ahead - pos[i, 2]
             d2 = ox * ox + oy * oy + oz * oz
             if d2 > 400.0:                                    # 20 m: nothing a copter could close in time
+                braking[i, j] = False
                 continue
             d = math.sqrt(d2)
             if d <= 1e-6:
@@ -296,18 +363,19 @@ def avoid_kernel(dt: float, now: float, pos: np.ndarray, rot: np.ndarray, ranges
                 elif uz * b < 0.0:
                     back_up = max(back_up, -uz * b)
             if moving:
-                # AC_Avoid's rule toward a still obstacle; a neighbour moving away adds its speed (a follower is not
-                # slowed by the leader it follows). One coming at us: the pair's closing speed is held to what stops
-                # at the margin with both braking (twice the deceleration), of which we take at least half, and
-                # all of what the neighbour leaves (never more than toward a still one)
+                # our half of the gap to the margin: no more speed toward it once we could not stop inside it (the
+                # neighbour keeps to its half by the same rule). One moving away adds the least it flies on before
+                # it could stop (its shaper's stop, no lag: PSC_JERK_XY and WPNAV_ACCEL as ours)
+                vz_on = z_mode[i] == 1
+                uzz = uz if vz_on else 0.0
+                vm = vel[i, 0] * ux + vel[i, 1] * uy + (vel[i, 2] * uz if vz_on else 0.0)
+                vs = vel_s[i, 0] * ux + vel_s[i, 1] * uy + (vel_s[i, 2] * uz if vz_on else 0.0)
+                a_s = acc_s[i, 0] * ux + acc_s[i, 1] * uy + (acc_s[i, 2] * uz if vz_on else 0.0)
                 away = tr_vel[i, j, 0] * ux + tr_vel[i, j, 1] * uy + tr_vel[i, j, 2] * uz
-                alone = approach_speed(d - margin, response, acc)
-                if away >= 0.0:
-                    allowed = alone + away
-                else:
-                    pair = approach_speed(d - margin, response, 2.0 * acc)
-                    allowed = min(alone, max(0.5 * pair, pair + away))
-                _limit(v, ux, uy, uz if z_mode[i] == 1 else 0.0, allowed, stop, scale)
+                credit = shaper_stop(away, 0.0, acc, c[8]) if away > 0.0 else 0.0
+                s_own = stop_distance(vm, vs, a_s, acc, jerk)
+                if _brake(braking, i, j, 2.0 * s_own, -2.0 * credit, d, margin, vm, vs, triggers, last):
+                    _limit(v, ux, uy, uzz, 0.0, stop, scale)
         if scale[0] < 1.0:
             v[0] *= scale[0]
             v[1] *= scale[0]

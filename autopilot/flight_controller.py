@@ -145,7 +145,7 @@ class FlightController:
         self.ticks += 1
         vel_t = None
         if self.avoid.any_enabled:           # off (the default, the training envs): the cascade flies t.vel itself
-            vel_t = self.avoid.step(self.dt, sample.time_s, pos, self.rot, sample.ranges_m, self.targets)
+            vel_t = self.avoid.step(self.dt, sample, pos, self.rot, self.targets, self.state)
         cascade_step(*self._cascade_args(pos, sample.vel_m_s, sample.gyro_rad_s, vel_t))
         return self.motor_cmd
 
@@ -170,7 +170,7 @@ class FlightController:
         copies: tuple[Any, ...] = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
         cascade_step(*copies)
         if self.avoid.any_enabled:
-            self.avoid.warm(sample, rot, self.targets)
+            self.avoid.warm(sample, rot, self.targets, self.state)
 
     def _mode_tick(self, time_s: float, pos: np.ndarray, vel: np.ndarray, which: list[int] | None = None) -> None:
         """The mode logic of the vehicles `which` (all if None), but for those suspended."""

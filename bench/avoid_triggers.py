@@ -10,6 +10,7 @@ vehicles it changed, success and closest approach.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import time
@@ -50,13 +51,27 @@ def run(task: str, checkpoint: str, agents: int, episodes: int, seed: int, avoid
             swarm.adsb.update(sample.time_s, sample.pos_m, sample.vel_m_s)
             return update(sample)
         fc.update = with_adsb
+        sim = env.core.sim
+        place, park = sim.place, sim.park
+
+        def placed(slot, *args, **kw):          # a reset teleports: traffic heard before it is void (no swarm sim
+            place(slot, *args, **kw)            # vehicle ever jumps)
+            swarm.adsb.forget(sim.rows(slot))
+
+        def parked(slot, agents, *args, **kw):
+            park(slot, agents, *args, **kw)
+            swarm.adsb.forget(sim.rows(slot)[np.atleast_1d(agents)])
+        sim.place, sim.park = placed, parked
     quota = [episodes // num_envs + (1 if e < episodes % num_envs else 0) for e in range(num_envs)]
     per_slot: list[list[dict[str, Any]]] = [[] for _ in range(num_envs)]
     t0 = time.perf_counter()
+    trajectory = hashlib.sha256()           # every vehicle's position and velocity after every step, bit for bit
     obs, _, _ = env.reset(seed)
     try:
         while any(len(per_slot[e]) < quota[e] for e in range(num_envs)):
             obs, _, _, dones, _, _, infos = env.step(policy.act(obs))
+            trajectory.update(swarm.world.state.pos_m.tobytes())
+            trajectory.update(swarm.world.state.vel_m_s.tobytes())
             for e in np.flatnonzero(dones):
                 if len(per_slot[e]) < quota[e]:
                     per_slot[e].append(infos[e]["episode"])
@@ -69,7 +84,8 @@ def run(task: str, checkpoint: str, agents: int, episodes: int, seed: int, avoid
             "success_rate": s["success_rate"], "min_separation_m": s["min_separation_m"],
             "time_to_goal_s": s["time_to_goal_s"], "collisions": s["collisions"],
             "limited_ticks": int(limited.sum()), "vehicles_limited": int((limited > 0).sum()),
-            "wall_s": time.perf_counter() - t0}
+            "adsb_reports_heard": swarm.adsb.heard, "trajectory_sha256": trajectory.hexdigest()[:16],
+            "wall_s": round(time.perf_counter() - t0, 1)}
 
 
 def main() -> None:
@@ -84,10 +100,16 @@ def main() -> None:
     a = ap.parse_args()
     rows = []
     for n in a.agents:
+        pair = []
         for avoid in (False, True):
             r = run(a.task, a.checkpoint, n, a.episodes, a.seed, avoid, a.margin)
-            rows.append(r)
+            pair.append(r)
             print(json.dumps(r), flush=True)
+        same = pair[0]["trajectory_sha256"] == pair[1]["trajectory_sha256"]
+        pair[1]["trajectory_identical"] = same
+        print(f"{a.task} N={n}: avoidance changed {pair[1]['limited_ticks']} ticks on {pair[1]['vehicles_limited']} "
+              f"vehicles; trajectories {'bit-identical' if same else 'DIFFERENT'}", flush=True)
+        rows.extend(pair)
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=2) + "\n")
 

@@ -77,6 +77,12 @@ class AdsbBroadcast:
         if self.pending:
             self._deliver(time_s)
 
+    def forget(self, rows: np.ndarray) -> None:
+        """Vehicles `rows` were moved (an env reset teleports them): broadcasts in flight from them are dropped."""
+        for b in self.pending:
+            b.heard[:, np.isin(b.tx, rows)] = False
+        self.avoid.forget(rows)
+
     def _send(self, time_s: float, pos: np.ndarray, vel: np.ndarray) -> None:
         due = self.next_tx <= time_s + EPS_S
         rows = np.flatnonzero(due)

@@ -25,10 +25,10 @@ def airframe_from_model(model: VehicleModel) -> Airframe:
 
 
 # What `swarm sim` is meant to turn on over the parameter defaults (the in-process envs keep them: avoidance off):
-# the onboard avoidance with a margin (centre to centre; Crazyflie hulls touch at 0.13 m) under the planner guard's
-# 0.35 m. Not applied yet: at 0.2 m it still changes some planner flights and does not stop a head-on pair short of
-# contact (docs/avoidance.md, "Open"; bench/avoid_triggers.py measures it).
-SWARM_SIM_PARAMS: dict[str, float] = {"AVOID_ENABLE": 1, "AVOID_MARGIN": 0.2}
+# the onboard avoidance with a margin centre to centre (Crazyflie hulls touch at 0.13 m). Not applied yet: it stops a
+# blind head-on pair (closest 0.29 m at 0.15 m) but still brakes some guarded planner flights, at any margin down to
+# 0.05 m (docs/avoidance.md, "Open"; bench/avoid_triggers.py measures it).
+SWARM_SIM_PARAMS: dict[str, float] = {"AVOID_ENABLE": 1, "AVOID_MARGIN": 0.15}
 
 
 def swarm_sim_params(table: ParamTable) -> ParamTable:

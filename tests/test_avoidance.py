@@ -43,10 +43,12 @@ def _head_on(enable: int, margin: float) -> tuple[float, list]:
 
 
 def test_head_on_pair_without_a_ground_station_stops_short_of_contact() -> None:
-    closest, contacts = _head_on(0, 0.4)
+    closest, contacts = _head_on(0, 0.15)
     assert contacts, "without avoidance the pair collides (the test can fail)"
-    closest, contacts = _head_on(1, 0.4)
-    assert not contacts and closest > 0.2, closest     # measured 0.24: the response lag eats into the margin
+    # margin 0.15 m centre to centre (hulls touch at 0.13 m): each brakes once its predicted stop reaches half the
+    # gap; measured closest 0.294 m (the rule that held the command to a stopping-speed curve: 0.10 m at 0.2 m)
+    closest, contacts = _head_on(1, 0.15)
+    assert not contacts and 0.2 < closest < 0.45, closest
 
 
 def test_a_pass_3_m_apart_is_never_changed() -> None:
@@ -76,3 +78,31 @@ def test_guid_timeout_drops_a_position_targets_velocity_feed_forward() -> None:
         s.run_for(4.0)
         assert ap.guided_kind is GuidedKind.POSITION and not s.fc.targets.vel[0].any()
         assert np.linalg.norm(s.world.state.pos_m[0, :2]) < 0.1      # back on the position, no offset
+
+
+def test_stop_prediction_covers_the_distance_flown() -> None:
+    """autopilot.avoidance.stop_distance, from the vehicle's measured and shaped velocity and shaped acceleration,
+    against the distance a Crazyflie flies once its command drops to zero: from steady, accelerating and braking
+    states it is never more than 3.5 cm short (the fit's worst) nor 20 cm long."""
+    from autopilot.avoidance import JERK_FRACTION, stop_distance
+    with _swarm(1) as s:
+        _airborne(s, [[0.0, 0.0, 1.0]])
+        ap, st = s.vehicles[0], s.fc.state
+        acc, jerk = ap.params.values["WPNAV_ACCEL"] / 100.0, JERK_FRACTION * ap.params.values["PSC_JERK_XY"]
+        errors = []
+        for v1, t1, v2, t2 in ((1.0, 2.0, 1.0, 0.0), (0.5, 2.0, 0.5, 0.0), (1.0, 0.3, 1.0, 0.0),
+                               (1.0, 2.0, 0.0, 0.2), (0.3, 1.0, 1.0, 0.3)):
+            ap.guided_position([0.0, 0.0, 1.0])
+            s.run_for(3.0)
+            ap.guided_velocity([v1, 0.0, 0.0])
+            s.run_for(t1)
+            ap.guided_velocity([v2, 0.0, 0.0])
+            s.run_for(t2)
+            predicted = stop_distance(s.world.state.vel_m_s[0, 0], st.vel_shaped[0, 0], st.acc_shaped[0, 0], acc, jerk)
+            x0 = x_max = s.world.state.pos_m[0, 0]
+            ap.guided_velocity([0.0, 0.0, 0.0])
+            for _ in range(2 * 240):
+                s.step()
+                x_max = max(x_max, s.world.state.pos_m[0, 0])
+            errors.append(predicted - (x_max - x0))
+        assert min(errors) > -0.035 and max(errors) < 0.2, errors
