@@ -636,9 +636,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\ngcs_scale: load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     ours128 = [r for r in results if r["client"] == "ours" and r["n"] == 128]
     if ours128:
-        c = ours128[0]["cpu_pct"]
+        o = ours128[0]
+        c, speed = o["cpu_pct"], o["sim_speed"]
+        at_1x = o["cpu_us_per_msg"] * 128 * expected_per_vehicle_hz() / 1e4     # % of a core at the 1x rate
+        held = math.isfinite(speed) and speed >= 0.95
+        verdict = ("MET" if c <= GOAL_CPU_PCT_128 else "NOT MET") if held else \
+            f"not judged: the sim ran at {speed:.2f}x, not 1x"
         print(f"goal: 128 vehicles with the planner's streams, GCS CPU <= {GOAL_CPU_PCT_128:g} % of one core: "
-              f"{c:.1f} % {'MET' if c <= GOAL_CPU_PCT_128 else 'NOT MET'}")
+              f"{c:.1f} % measured, {verdict}; at the 1x message rate ({o['cpu_us_per_msg']:.0f} us per message x "
+              f"{128 * expected_per_vehicle_hz():.0f} messages/s) that is {at_1x:.0f} %")
     if args.json:
         Path(args.json).write_text(json.dumps({"args": {k: v for k, v in vars(args).items() if k != "client"},
                                                "load_average": os.getloadavg(), "results": results}, indent=1))
