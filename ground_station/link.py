@@ -47,9 +47,12 @@ class LinkError(Exception):
 
 class VehicleLink:
     def __init__(self, url: str, sysid: int, recorder: Recorder | None = None,
-                 on_status: StatusListener | None = None, receiver: Receiver | None = None) -> None:
-        """`receiver`: the swarm's shared receive thread (a GroundStation's); None starts one for this link."""
+                 on_status: StatusListener | None = None, receiver: Receiver | None = None,
+                 on_first_heartbeat: Callable[[VehicleLink], None] | None = None) -> None:
+        """`receiver`: the swarm's shared receive thread (a GroundStation's); None starts one for this link.
+        `on_first_heartbeat(link)` runs in the receive thread when the vehicle's first HEARTBEAT arrives."""
         self.url, self.sysid, self.recorder, self.on_status = url, sysid, recorder, on_status
+        self.on_first_heartbeat = on_first_heartbeat
         try:
             self.conn = mavutil.mavlink_connection(url, source_system=GCS_SYSID, source_component=GCS_COMPID,
                                                    autoreconnect=False)
@@ -196,11 +199,17 @@ class VehicleLink:
         self.rx_count += 1
         if self.lost_reason is not None:
             self._mark_restored()
+        first_heartbeat = self.state.heartbeat_wall_s == 0.0
         with self.cond:
             update_state(self.state, msg, now)
             for listener in list(self.listeners):
                 listener(msg)
             self.cond.notify_all()
+        if first_heartbeat and self.state.heartbeat_wall_s and self.on_first_heartbeat is not None:
+            try:
+                self.on_first_heartbeat(self)
+            except Exception:
+                log.exception("vehicle %d: first-heartbeat hook failed", self.sysid)
         if self.recorder is not None:         # after the update: derived records see the state at arrival
             try:
                 self.recorder(self.sysid, "in", frame.raw, msg, time.time())

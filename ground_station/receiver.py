@@ -23,6 +23,7 @@ from typing import Protocol
 log = logging.getLogger("swarm.gcs")
 MAX_READS_PER_SOCKET = 64
 SILENCE_CHECK_S = 0.2
+DRAIN_WAIT_S = 0.02
 UDP_MAX = 65535
 
 
@@ -95,14 +96,21 @@ class Receiver:
                         except Exception:
                             log.exception("link silence check failed")
 
-    def drain(self) -> None:
-        """Read everything already waiting in every socket, in the calling thread."""
-        with self._lock:
+    def drain(self, wait_s: float = DRAIN_WAIT_S) -> bool:
+        """Read everything already waiting in every socket, in the calling thread. If the receive thread is reading
+        right now, wait at most `wait_s` for it (it is taking in the same frames) and return False rather than
+        queue behind it: a lock is not fair, and under a flood the thread could hold it round after round."""
+        if not self._lock.acquire(timeout=wait_s):
+            return False
+        try:
             try:
                 events = self._sel.select(0)
             except (OSError, ValueError):
-                return
+                return False
             self._read(events)
+            return True
+        finally:
+            self._lock.release()
 
     def _read(self, events: list) -> None:
         self.rounds += 1

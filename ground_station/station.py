@@ -49,6 +49,12 @@ DERIVED_BACKLOG = 20_000
 # and the planner's 20 Hz LOCAL_POSITION_NED would otherwise spend most of the recorder on them
 POSE_RATE_HZ = 10.0
 POSE_PERIOD_NS = int(1e9 / POSE_RATE_HZ)
+# a message type's decoded JSON topic (/vehicleN/<message>) at most this often per vehicle (sim time); its raw
+# frames all go to /vehicleN/mavlink/in (`swarm log export-tlog` gives every one)
+DECODED_RATE_HZ = 10.0
+DECODED_PERIOD_NS = int(1e9 / DECODED_RATE_HZ)
+RATE_LIMITED_DECODE = frozenset((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                                 mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR))     # the streams a planner raises
 LOG_QUEUE_MAX = 1_000_000
 PROGRESS_EVERY_S = 2.0
 _STOP_RECORDING = object()
@@ -65,13 +71,25 @@ def request_streams(vehicle: Vehicle, rates_hz: Mapping[int, float] | None = Non
     vehicle.request_intervals(STREAM_RATES_HZ if rates_hz is None else rates_hz)
 
 
+def _quiet_streams(link: VehicleLink) -> None:
+    """At a vehicle's first heartbeat, at once and unacknowledged: its default streams off and the ground
+    station's on, as MAVProxy asks for its stream rates on connect. A swarm's default streams (about 340 messages
+    per vehicle per sim second) would otherwise flood the receive path until `request_streams` gets to that
+    vehicle; `request_streams` then asks again, acknowledged."""
+    mav = link.mav
+    mav.request_data_stream_send(link.sysid, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)
+    for msg_id, rate in STREAM_RATES_HZ.items():
+        mav.command_long_send(link.sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / rate,
+                              0, 0, 0, 0, 0)
+
+
 def sitl_urls(n_vehicles: int, udp_base: int = 14550, sysid_base: int = 1) -> dict[int, str]:
     """The `swarm sim` / ArduPilot SITL layout: vehicle i pushes to UDP udp_base + 10 i."""
     return {sysid_base + i: f"udpin:127.0.0.1:{udp_base + 10 * i}" for i in range(n_vehicles)}
 
 
 def _sim_ns(sim_s: float) -> int:
-    return int(sim_s * 1e9) if sim_s > 0 and math.isfinite(sim_s) else 0
+    return round(sim_s * 1e9) if sim_s > 0 and math.isfinite(sim_s) else 0
 
 
 class GroundStation:
@@ -100,16 +118,19 @@ class GroundStation:
         self._queue: SimpleQueue = SimpleQueue()
         self._held: list[tuple] = []          # records waiting for the log to open (open_log_on_first_frame)
         self._pose_due_ns: dict[int, int] = {}   # sysid -> sim time its next pose and state record is due
+        self._decoded_due_ns: dict[tuple[int, str, int], int] = {}   # (sysid, direction, msg id) -> the same
         self._closing = False
         self._recorder: threading.Thread | None = None
         if self.recording:
             self._recorder = threading.Thread(target=self._recorder_loop, name="gcs-recorder", daemon=True)
             self._recorder.start()
         self.receiver = Receiver()
+        self.request_streams = request_streams
         try:
             for sysid, url in urls.items():
                 v = Vehicle(VehicleLink(url, sysid, self._record if self.recording else None,
-                                        on_status=self._link_status, receiver=self.receiver))
+                                        on_status=self._link_status, receiver=self.receiver,
+                                        on_first_heartbeat=_quiet_streams if request_streams else None))
                 self.vehicles.append(v)
                 self.by_sysid[sysid] = v
         except LinkError:
@@ -118,7 +139,6 @@ class GroundStation:
         self._stop = threading.Event()
         self._heartbeat = threading.Thread(target=self._heartbeat_loop, name="gcs-heartbeat", daemon=True)
         self._heartbeat.start()
-        self.request_streams = request_streams
 
     # ---- clocks -----------------------------------------------------------------------------
     def sim_now(self) -> float:
@@ -162,17 +182,30 @@ class GroundStation:
         state = v.state if v is not None else None
         sim_ns = _sim_ns(state.sim_time_s) if state is not None else 0
         derived: list[tuple[str, tuple]] | None = None
-        if direction == "in" and msg is not None and state is not None:
-            if backlog >= DERIVED_BACKLOG:
-                self.log_dropped_derived += 1
-                self._say_once("derived", "flight log: the writer is %d records behind; dropping derived topics "
-                               "(poses, states, decoded messages) before raw frames (counted)", backlog)
-            else:
-                derived = self._derived(sysid, msg, state, sim_ns)
-        elif direction == "out" and backlog >= DERIVED_BACKLOG:
+        decoded = False
+        if backlog >= DERIVED_BACKLOG:
             self.log_dropped_derived += 1
-        self._put(("frame", sysid, direction, frame, msg, sim_ns, wall_ns, derived is not None or
-                   (direction == "out" and backlog < DERIVED_BACKLOG), derived or ()))
+            self._say_once("derived", "flight log: the writer is %d records behind; dropping derived topics "
+                           "(poses, states, decoded messages) before raw frames (counted)", backlog)
+        else:
+            decoded = self._decoded_due(sysid, direction, frame, sim_ns)
+            if direction == "in" and msg is not None and state is not None:
+                derived = self._derived(sysid, msg, state, sim_ns)
+        self._put(("frame", sysid, direction, frame, msg, sim_ns, wall_ns, decoded, derived or ()))
+
+    def _decoded_due(self, sysid: int, direction: str, frame: bytes, sim_ns: int) -> bool:
+        """Whether this frame's decoded JSON record is due (DECODED_RATE_HZ per vehicle, direction and type)."""
+        if len(frame) < 10:
+            return True
+        msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16) if frame[0] == 0xFD else frame[5]
+        if msg_id not in RATE_LIMITED_DECODE:
+            return True
+        key = (sysid, direction, msg_id)
+        due = self._decoded_due_ns.get(key, 0)
+        if sim_ns < due:
+            return False
+        self._decoded_due_ns[key] = max(due + DECODED_PERIOD_NS, sim_ns - DECODED_PERIOD_NS)
+        return True
 
     def _derived(self, sysid: int, msg, state, sim_ns: int) -> list[tuple[str, tuple]]:
         kind = msg.get_type()

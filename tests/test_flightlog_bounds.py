@@ -223,7 +223,7 @@ def test_info_counts_from_the_summary_without_reading_unneeded_chunks(tmp_path: 
     path.write_bytes(bytes(data))
     d = info(path)
     assert d["channels"] == {"/vehicle1/mavlink/in": 3000, "/vehicle1/pose": 100, "/vehicle2/pose": 100}
-    assert d["mavlink_types"] == {"(undecoded)": 3000}
+    assert d["mavlink_types"] == {"(raw only)": 3000}
     assert d["separation"]["min_3d_m"] == pytest.approx(1.0) and d["separation"]["source"] == "pose"
     assert d["duration_s"] == pytest.approx(9.9)
     with pytest.raises(LogError, match=r"chunk at byte \d+"):     # reading that chunk is a one-line error

@@ -208,8 +208,9 @@ class _LogData:
         self._pending = {}
 
     def _mavlink_types(self) -> Counter[str]:
-        """Frames per MAVLink message name, from the decoded topics' counts (the writer decodes every frame it
-        can); frames that did not decode are counted as ``(undecoded)``."""
+        """Frames per MAVLink message name, from the decoded topics' counts; raw frames without a decoded record
+        (a ground station decodes its fast streams at most 10 Hz in the log, and frames that did not decode) are
+        counted as ``(raw only)``."""
         types: Counter[str] = Counter()
         raw = decoded = 0
         for topic, n in self.channels.items():
@@ -222,7 +223,7 @@ class _LogData:
                 types[ch.schema_name[len("mavlink."):]] += n
                 decoded += n
         if raw > decoded:
-            types["(undecoded)"] = raw - decoded
+            types["(raw only)"] = raw - decoded
         return types
 
     def _lpn_clock_vehicle(self) -> int | None:
