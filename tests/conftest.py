@@ -56,6 +56,42 @@ def compiled_stream_kernel() -> None:
     warm_planner()
 
 
+# ---- the fast subset (`make test-fast`, `pytest -m fast`) ----------------------------------------------------
+FAST_LIST = Path(__file__).with_name("fast_tests.txt")
+
+
+def _fast_ids() -> tuple[set[str], tuple[str, ...]]:
+    """tests/fast_tests.txt: node ids relative to tests/ (`test_frames.py::test_x`, parametrized ids included), or a
+    whole file (`test_frames.py`) or class (`test_x.py::TestY`) ending in a `::` or with no `::` at all."""
+    exact: set[str] = set()
+    prefixes: list[str] = []
+    for raw in FAST_LIST.read_text().splitlines() if FAST_LIST.is_file() else []:
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        if "::" not in line or line.endswith("::"):
+            prefixes.append(line.rstrip(":") + "::")
+        else:
+            exact.add(line)
+    return exact, tuple(prefixes)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark `fast` the tests listed in tests/fast_tests.txt (chosen by their measured durations), so the list is
+    kept in one place; a test may also carry `@pytest.mark.fast` itself."""
+    exact, prefixes = _fast_ids()
+    tests_dir = Path(__file__).parent
+    for item in items:
+        try:
+            rel = Path(item.path).relative_to(tests_dir).as_posix()
+        except ValueError:                      # examples/: never fast
+            continue
+        node = rel + "::" + item.nodeid.split("::", 1)[1] if "::" in item.nodeid else rel
+        base = node.split("[", 1)[0]
+        if node in exact or base in exact or node.startswith(prefixes):
+            item.add_marker(pytest.mark.fast)
+
+
 # ---- waiting ------------------------------------------------------------------------------------
 def wait_until(cond: Callable[[], Any], timeout: float, step: float = 0.02) -> Any:
     deadline = time.monotonic() + timeout
