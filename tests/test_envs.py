@@ -207,14 +207,15 @@ def test_swap_potential_field_baseline_swaps_without_collisions() -> None:
 
 # --------------------------------------------------------------------------- names and options
 def test_bad_task_name_lists_the_valid_ones() -> None:
-    valid = "unknown task 'swpa'; valid tasks: hover .*goto .*swap \\(swarm/Swap-v0\\)"
+    valid = "unknown task 'swpa' \\(did you mean 'swap'\\?\\); valid tasks: hover .*goto .*swap \\(swarm/Swap-v0\\)"
     with pytest.raises(UnknownTaskError, match=valid):
         resolve_task("swpa")
     assert resolve_task("swarm/SourceSeek-v0").name == "source_seek" and resolve_task("Swap").name == "swap"
 
 
 def test_bad_option_lists_the_valid_ones() -> None:
-    with pytest.raises(ValueError, match="unknown option 'radius' for task 'swap'; valid options: .*radius_m"):
+    valid = "unknown option 'radius' \\(did you mean 'radius_m'\\?\\) for task 'swap'; valid options: .*radius_m"
+    with pytest.raises(ValueError, match=valid):
         make_options("swap", radius=2.0)
     assert "radius_m" in option_names("swap") and "action_level" in option_names("swap")
     with pytest.raises(ValueError, match="action_level must be one of velocity"):
