@@ -41,7 +41,8 @@ class CompileReporter:
         self.every_s = every_s
         self.started = 0                 # compiles started
         self.done = 0                    # compiles finished
-        self.first_start: float | None = None
+        self.first_start: float | None = None      # of the compiles not reported yet
+        self._reported = 0
         self.last_activity = time.monotonic()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -94,17 +95,26 @@ class CompileReporter:
         self._thread.start()
         return self
 
+    def report_done(self) -> None:
+        """Say how many kernels were compiled so far and in how long, once (start-up is over: `swarm sim` says it
+        before its ready line); later compiles are reported again."""
+        with self._lock:
+            done, first = self.done - self._reported, self.first_start
+            self._reported = self.done
+        if done and first is not None:
+            self._say(f"compiled {done} numba kernel{'s' if done != 1 else ''} in {time.monotonic() - first:.1f} s")
+            with self._lock:
+                self.first_start = None if not self.compiling else self.first_start
+
     def finish(self) -> None:
-        """Stop listening; say how many kernels were compiled, if any (safe to call twice)."""
+        """Stop listening; say how many kernels were compiled since the last report, if any (safe to call twice)."""
         if self._listener is None:
             return
         from numba.core import event
         event.unregister("numba:compile", self._listener)
         self._listener = None
         self._stop.set()
-        if self.done and self.first_start is not None:
-            self._say(f"compiled {self.done} numba kernel{'s' if self.done != 1 else ''} in "
-                      f"{time.monotonic() - self.first_start:.1f} s")
+        self.report_done()
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:

@@ -102,9 +102,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     # numba compiles (a cold cache: the first run after an install or an edit) are said as they happen, so that
     # whoever waits for this sim sees it is alive (swarm_cli.processes); `make` warms the cache beforehand
-    with CompileReporter(print_line), live_view(args.foxglove, host=args.bind, max_rate_hz=None) as view:
+    with CompileReporter(print_line) as compiles, live_view(args.foxglove, host=args.bind, max_rate_hz=None) as view:
         # the view first (a taken port fails before the world loads); the sim bounds its rate (sitl_runner.live_feed)
         server = SwarmServer(cfg)
+        compiles.report_done()
         try:
             if view is not None:
                 server.attach_live_view(view)

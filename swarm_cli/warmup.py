@@ -2,9 +2,9 @@
 
 `make` runs it after installing (the Makefile's warm-up step). Every kernel is `@njit(cache=True)`: numba writes
 its machine code to `__pycache__/*.nbi` and `*.nbc` next to the kernel's source file (in an editable install, in
-the checkout; NUMBA_CACHE_DIR moves it), keyed on the file's modification time, so a later process loads it in a
-fraction of a second, and an edit of a kernel's file makes the next run compile that file's kernels again (the
-sim then says so: sitl_runner.startup).
+the checkout; NUMBA_CACHE_DIR moves it), keyed on that source file (numba 0.68 hashes its contents), so a later
+process loads it in a fraction of a second, and an edit of a kernel's file makes the next run compile that file's
+kernels again (the sim then says so: sitl_runner.startup).
 
 It runs, briefly and in this process, what compiles them: `swarm sim`'s loop as fast as possible and paced, its
 vehicles armed and flying over MAVLink, the planner's guard and observation features, and the training envs.
