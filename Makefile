@@ -29,12 +29,15 @@ $(WARM): $(STAMP) $(KERNELS)
 demo: $(WARM)
 	$(BIN)/swarm demo
 
+# the whole suite, serially; PYTEST_ARGS adds options, e.g. `make test PYTEST_ARGS="-n 2"` (pytest-xdist: 7.75 min
+# for 726 tests at load 3, where the serial suite takes 8-10 min quiet; not the default, as the planner's tests
+# count late ticks and two workers on a busy 2-core machine make more of them)
 test: $(WARM)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 # the quick unit tests (the `fast` marker, tests/fast_tests.txt): at most 2 min on a quiet machine
 test-fast: $(WARM)
-	$(BIN)/python -m pytest -m fast
+	$(BIN)/python -m pytest -m fast $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
