@@ -67,7 +67,9 @@ class VehicleLink:
         self.conn.mav.set_send_callback(self._on_send)
         self.state = VehicleState(sysid)
         self.cond = threading.Condition()
-        self.listeners: list[Callable[[object], None]] = []
+        # called with every message in the receive thread; one that returns True has what it waited for, and the
+        # threads waiting on `cond` are woken (only then: 128 links' waiters woken on every frame swamped the GIL)
+        self.listeners: list[Callable[[object], bool | None]] = []
         self.rx_count = 0
         self.foreign_frames = 0                  # frames of another sysid on this link's port (ignored)
         self.lost_reason: str | None = None      # why the link is lost; None while it is up
@@ -202,9 +204,11 @@ class VehicleLink:
         first_heartbeat = self.state.heartbeat_wall_s == 0.0
         with self.cond:
             update_state(self.state, msg, now)
+            wake = False
             for listener in list(self.listeners):
-                listener(msg)
-            self.cond.notify_all()
+                wake = bool(listener(msg)) or wake
+            if wake or (first_heartbeat and self.state.heartbeat_wall_s):
+                self.cond.notify_all()
         if first_heartbeat and self.state.heartbeat_wall_s and self.on_first_heartbeat is not None:
             try:
                 self.on_first_heartbeat(self)
@@ -242,9 +246,11 @@ class Waiter:
         with link.cond:
             link.listeners.append(self._listen)
 
-    def _listen(self, msg) -> None:
+    def _listen(self, msg) -> bool:
         if self.msg is None and self.predicate(msg):
             self.msg = msg
+            return True
+        return False
 
     def wait(self, timeout_s: float):
         """The matching message, or None after `timeout_s` wall seconds. Keeps watching afterwards."""

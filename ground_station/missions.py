@@ -124,6 +124,8 @@ def upload_mission(vehicle: Vehicle, items: list[WireItem], mission_type: int = 
                 getattr(msg, "target_system", GCS_SYSID) in (0, GCS_SYSID) and \
                 getattr(msg, "target_component", GCS_COMPID) in (0, GCS_COMPID):
             pending.append(msg)
+            return True
+        return False
     link = vehicle.link
     with link.cond:
         link.listeners.append(listener)

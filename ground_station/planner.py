@@ -135,6 +135,7 @@ class Planner:
         self._age_all = np.zeros(len(self._pos_all))    # sim seconds since each vehicle's position sample
         self._next_goal_event = -np.inf
         self._guard_latency_s = self.safety.latency_s     # grows after a late tick, back to latency_s after
+        self._tick_now: float | None = None
         self.vehicle_ticks = 0
         warm_guard()                  # the guard's kernel compiled / loaded now, not at the first tick of a flight
 
@@ -149,14 +150,18 @@ class Planner:
         s = self.safety
         return s.latency_s if s.stale_after_s is None else s.stale_after_s
 
+    def _now(self) -> float:
+        """This tick's sim time (taken once per tick, after the drain), or the newest sim time between ticks."""
+        return self.sim_now() if self._tick_now is None else self._tick_now
+
     def _count(self, kind: str, sysid: int, detail: dict) -> None:
         self.overrides[kind] += 1
-        self.gs.event("planner/override", {"kind": kind, "sysid": sysid, **detail})
+        self.gs.event("planner/override", {"kind": kind, "sysid": sysid, **detail}, sim_time_s=self._tick_now)
 
     def observe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(obs (A, D), pos, vel, fresh) of the flown vehicles from the latest telemetry; the others (not flown)
         are in every observation as neighbours."""
-        now = self.sim_now()
+        now = self._now()
         n = len(self.vehicles)
         seen = self.vehicles + self.others
         pos = np.array([v.state.pos_enu_m for v in seen])
@@ -199,7 +204,7 @@ class Planner:
         rpy = np.where(np.isfinite(rpy), rpy, 0.0)
         rot = quat_to_matrix(euler_to_quat(rpy[:, 0], rpy[:, 1], rpy[:, 2]))
         return StepContext(pos=pos[None], vel=vel[None], rot=rot[None], rates=np.zeros((1, n, 3)),
-                           alive=alive[None], t=np.array([self.sim_now()]), dt=1.0 / self.policy.policy_hz,
+                           alive=alive[None], t=np.array([self._now()]), dt=1.0 / self.policy.policy_hz,
                            actions=np.zeros((1, n, self.policy.act_dim)),
                            ranges=np.zeros((1, n, 6)) if ranges is None else ranges[None])
 
@@ -229,7 +234,7 @@ class Planner:
 
     def update_goals(self) -> None:
         """This tick's goals and goal velocities from the goal source (logged at 2 Hz when they move)."""
-        now = self.sim_now()
+        now = self._now()
         goals, goal_vel = self.source.update(now)
         self.goals, self.goal_vel = np.asarray(goals, dtype=float), np.asarray(goal_vel, dtype=float)
         if self.source.moving and now >= self._next_goal_event:
@@ -262,7 +267,7 @@ class Planner:
                 self._count("bad_action", v.sysid, {"action": [float(a) for a in actions[i]]})
             self.vehicle_ticks += 1
             if not fresh[i]:            # too old to fly on: brake (ArduCopter's GUIDED brakes on a zero velocity)
-                self._count("stale_hold", v.sysid, {"age_s": self.sim_now() - v.state.position_sim_s,
+                self._count("stale_hold", v.sysid, {"age_s": self._now() - v.state.position_sim_s,
                                                     "budget_s": self.stale_after_s})
                 v.send_velocity([0.0, 0.0, 0.0])
                 continue
@@ -278,7 +283,8 @@ class Planner:
                 v.send_velocity(safe[i], heading)
             self.gs.event("planner/setpoint", {"sysid": v.sysid, "vx": float(safe[i, 0]), "vy": float(safe[i, 1]),
                                                "vz": float(safe[i, 2]), **({} if heading is None else
-                                                                           {"yaw": heading})})
+                                                                           {"yaw": heading})},
+                          sim_time_s=self._tick_now)
 
     # ---- the loop -------------------------------------------------------------------------------
     def at_goal(self) -> bool:
@@ -292,7 +298,7 @@ class Planner:
         return True
 
     def _check_links(self) -> None:
-        now = self.sim_now()
+        now = self._now()
         for v in self.vehicles:
             if v.sysid in self.failed:
                 continue
@@ -355,7 +361,7 @@ class Planner:
                     self._check_links()
                 continue
             self.gs.drain()                 # act on what is already in the sockets, not on what was read last
-            now = self.sim_now()
+            now = self._tick_now = self.sim_now()
             next_tick = max(next_tick + period, now - period)
             if last_tick is not None:
                 gap = now - last_tick
@@ -390,6 +396,7 @@ class Planner:
             if now - start >= duration_sim_s:
                 break
         self.source.stop()
+        self._tick_now = None
         for v in self.vehicles:
             if v.sysid not in self.failed and v.state.has_position:
                 v.send_position(v.state.pos_enu_m)          # hold where it is

@@ -23,7 +23,7 @@ from typing import Protocol
 log = logging.getLogger("swarm.gcs")
 MAX_READS_PER_SOCKET = 64
 SILENCE_CHECK_S = 0.2
-DRAIN_WAIT_S = 0.02
+DRAIN_WAIT_S = 0.0        # by default drain() skips the read while the receive thread is reading
 UDP_MAX = 65535
 
 
@@ -100,7 +100,8 @@ class Receiver:
         """Read everything already waiting in every socket, in the calling thread. If the receive thread is reading
         right now, wait at most `wait_s` for it (it is taking in the same frames) and return False rather than
         queue behind it: a lock is not fair, and under a flood the thread could hold it round after round."""
-        if not self._lock.acquire(timeout=wait_s):
+        got = self._lock.acquire(timeout=wait_s) if wait_s > 0 else self._lock.acquire(blocking=False)
+        if not got:
             return False
         try:
             try:

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from queue import SimpleQueue
+from queue import Empty, SimpleQueue
 from typing import Any
 
 import numpy as np
@@ -51,12 +52,19 @@ POSE_RATE_HZ = 10.0
 POSE_PERIOD_NS = int(1e9 / POSE_RATE_HZ)
 # a message type's decoded JSON topic (/vehicleN/<message>) at most this often per vehicle (sim time); its raw
 # frames all go to /vehicleN/mavlink/in (`swarm log export-tlog` gives every one)
-DECODED_RATE_HZ = 10.0
+DECODED_RATE_HZ = 5.0
 DECODED_PERIOD_NS = int(1e9 / DECODED_RATE_HZ)
+# the streams a planner raises, and its setpoints (which /planner/setpoint has in full, in ENU)
 RATE_LIMITED_DECODE = frozenset((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
-                                 mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR))     # the streams a planner raises
+                                 mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+                                 mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED))
 LOG_QUEUE_MAX = 1_000_000
 PROGRESS_EVERY_S = 2.0
+# The GIL's switch interval in a ground-station process (Python's default: 5 ms). Every socket send releases the GIL,
+# and getting it back waits for the thread holding it (the recorder, the receiver) to reach the interval: 128
+# setpoints a tick cost 0.6 ms each at 5 ms (measured, 128 vehicles at 1x).
+GIL_SWITCH_S = 0.0005
+IDLE_FLUSH_S = 1.0
 _STOP_RECORDING = object()
 
 
@@ -98,6 +106,8 @@ class GroundStation:
                  live: RecordSink | None = None, open_log_on_first_frame: bool = False) -> None:
         """`open_log_on_first_frame`: create the log file only when the first frame from a vehicle arrives (what
         came before waits in the recorder's queue), so a mission whose vehicles never answer writes no file."""
+        if sys.getswitchinterval() > GIL_SWITCH_S:
+            sys.setswitchinterval(GIL_SWITCH_S)
         meta = {k: str(v) for k, v in (metadata or {}).items()}
         meta.setdefault("clock", "sim")       # log times are sim time; publish times are wall time
         self._log_meta = meta
@@ -227,7 +237,16 @@ class GroundStation:
 
     def _recorder_loop(self) -> None:
         while True:
-            item = self._queue.get()
+            try:
+                item = self._queue.get(timeout=IDLE_FLUSH_S)
+            except Empty:           # nothing for a while: put what is written on disk (the writer flushes by
+                w = self.writer     # itself every second while records come)
+                if w is not None and not w.closed:
+                    try:
+                        w.flush()
+                    except Exception:
+                        log.exception("flushing the flight log failed")
+                continue
             if item is _STOP_RECORDING:
                 return
             if isinstance(item, _Flushed):
@@ -332,11 +351,6 @@ class GroundStation:
                                               mavlink.MAV_STATE_ACTIVE)
                 except OSError:
                     pass       # nobody listening yet (udpout) or the socket is closing
-            if self.writer is not None and not self.writer.closed:
-                try:
-                    self.writer.flush()
-                except Exception:
-                    log.exception("flushing the flight log failed")
             self._stop.wait(1.0)
 
     def wait_connected(self, timeout_wall_s: float = 15.0) -> None:

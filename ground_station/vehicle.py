@@ -70,8 +70,9 @@ class Vehicle:
                             + (f" (link lost: {lost})" if lost else ""))
 
     def wait_until(self, predicate: Callable[[VehicleState], bool], timeout_sim_s: float, what: str,
-                   poll_s: float = 0.02) -> None:
-        """Wait until `predicate(state)`, for at most `timeout_sim_s` of the vehicle's sim time."""
+                   poll_s: float = 0.05) -> None:
+        """Wait until `predicate(state)`, for at most `timeout_sim_s` of the vehicle's sim time (looked at every
+        `poll_s` wall seconds: a step of 128 vehicles waits in 128 threads)."""
         start_sim = self.state.sim_time_s
         start_wall = time.monotonic()
         while not predicate(self.state):
@@ -83,13 +84,16 @@ class Vehicle:
             time.sleep(poll_s)
 
     def wait_heartbeat(self, timeout_wall_s: float = 10.0) -> None:
+        """Wait (on the link's condition, woken by the first heartbeat) for the vehicle's first HEARTBEAT."""
         deadline = time.monotonic() + timeout_wall_s
         while self.state.heartbeat_wall_s == 0.0:
-            if time.monotonic() > deadline:
+            with self.link.cond:
+                if self.state.heartbeat_wall_s == 0.0:
+                    self.link.cond.wait(max(0.0, min(0.5, deadline - time.monotonic())))
+            if self.state.heartbeat_wall_s == 0.0 and time.monotonic() > deadline:
                 hint = " (is `swarm sim` running, and pushing to this port?)" if self.link.rx_count == 0 else ""
                 raise LinkError(f"vehicle {self.sysid} at {self.link.url}: no heartbeat within {timeout_wall_s:g} s"
                                 + hint)
-            time.sleep(0.02)
 
     def wait_ready(self, timeout_sim_s: float = 30.0) -> None:
         """Heartbeat, a position, home and the pre-arm check bit: ready to arm."""

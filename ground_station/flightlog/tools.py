@@ -209,7 +209,7 @@ class _LogData:
 
     def _mavlink_types(self) -> Counter[str]:
         """Frames per MAVLink message name, from the decoded topics' counts; raw frames without a decoded record
-        (a ground station decodes its fast streams at most 10 Hz in the log, and frames that did not decode) are
+        (a ground station decodes its fast streams at most 5 Hz in the log, and frames that did not decode) are
         counted as ``(raw only)``."""
         types: Counter[str] = Counter()
         raw = decoded = 0
