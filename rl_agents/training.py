@@ -5,12 +5,15 @@ builds the vec envs (`rl_agents.registry.vec_env_factory`) on the run's rollout 
 in-process for one worker, the default: on the shared 2-core machine in-process was faster, 6.6k vs 5.4k
 agent-steps/s for swap-4; ``workers`` > 1 subprocesses; or Ray), a `MAPPOConfig` from the task's preset
 (`Task.preset`) plus ``--option`` overrides, and trains. Every iteration prints one progress line to stderr and
-appends a row to ``<out>/metrics.csv``; TensorBoard event files go to ``<out>/tb`` when
-``torch.utils.tensorboard`` works (else ``<out>/tensorboard_unavailable.txt`` says why);
-``<out>/learning_curve.png`` is redrawn at every checkpoint. Checkpoints (``<out>/checkpoint.pt``, then
-``<out>/final.pt``) carry the MAPPO config, the metrics and the policy's `PolicyMeta` (observation and action
-spec, task options, ``train_command``, ``seed``, ``wall_time_s``, ``agent_steps``). ``resume`` continues a
-checkpoint towards the same ``steps`` target with its own config and task options.
+appends a row to ``<out>/metrics.csv``; TensorBoard event files go to ``<out>/tb`` when the optional
+``tensorboard`` package is installed (nothing is written without it; a ``<out>/tensorboard_unavailable.txt``
+only when it is installed and fails); ``<out>/learning_curve.png`` (the iterations in which episodes ended) is
+redrawn at every checkpoint. An iteration in which no episode ended prints ``succ -`` (its metrics.csv
+row has empty success and return); the rate and ETA count PPO's own steps and time, not the imitation phase.
+Checkpoints (``<out>/checkpoint.pt``, then ``<out>/final.pt``) carry the MAPPO config, the metrics and the
+policy's `PolicyMeta` (observation and action spec, task options, ``train_command``, ``seed``, ``wall_time_s``,
+``agent_steps``). ``resume`` continues a checkpoint towards the same ``steps`` target with its own config and task
+options.
 
 With ``imitation_steps`` > 0 a fresh run first warm-starts the actor by DAgger from the task's scripted baseline
 (`rl_agents.imitation`; its figures go into the checkpoint's ``imitation`` entry, its wall time into
@@ -84,14 +87,18 @@ def default_envs_per_worker(task: str, n_agents: int) -> int:
 
 # ---- outputs ------------------------------------------------------------------------------------------------
 class _TensorBoard:
-    """SummaryWriter when tensorboard imports, else a no-op that leaves a note in the output dir."""
+    """SummaryWriter when the optional tensorboard package is installed, else a silent no-op; if it is installed
+    but fails, a note in the output dir says why."""
 
     def __init__(self, out: Path) -> None:
+        import importlib.util
         self.writer: Any = None
+        if importlib.util.find_spec("tensorboard") is None:   # not installed: not asked for
+            return
         try:
             from torch.utils.tensorboard import SummaryWriter
             self.writer = SummaryWriter(str(out / "tb"))
-        except Exception as exc:  # tensorboard is optional
+        except Exception as exc:  # installed but broken: say so
             (out / "tensorboard_unavailable.txt").write_text(
                 f"TensorBoard event files were not written: {exc.__class__.__name__}: {exc}\n"
                 "pip install tensorboard to get them; metrics.csv has the same figures.\n")
@@ -110,17 +117,17 @@ class _TensorBoard:
 
 
 def plot_learning_curve(rows: list[dict[str, Any]], path: Path, title: str) -> None:
-    """PNG: success rate and mean return against agent steps (matplotlib, Agg)."""
+    """PNG: success rate and mean return against agent steps (matplotlib, Agg), over the iterations that have
+    them (those in which episodes ended; the others are skipped, not drawn as gaps)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    x = [float(r["agent_steps"]) for r in rows]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
     for ax, key, label in ((a1, "success_rate", "success rate (training episodes)"),
                            (a2, "mean_return", "mean episode return")):
-        y = [float(r.get(key, math.nan)) for r in rows]
-        ax.plot(x, y, lw=1.2)
+        x, y = curve_points(rows, key)
+        ax.plot(x, y, lw=1.2, marker="." if len(x) <= 50 else None)
         ax.set_xlabel("agent steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -130,6 +137,13 @@ def plot_learning_curve(rows: list[dict[str, Any]], path: Path, title: str) -> N
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def curve_points(rows: list[dict[str, Any]], key: str) -> tuple[list[float], list[float]]:
+    """(agent steps, value) of the rows whose ``key`` is a finite number."""
+    pts = [(float(r["agent_steps"]), float(r[key])) for r in rows
+           if isinstance(r.get(key), (int, float)) and math.isfinite(float(r[key]))]
+    return [p[0] for p in pts], [p[1] for p in pts]
 
 
 def _fmt(v: Any) -> str:
@@ -272,15 +286,20 @@ class SuccessWindow:
         return n_eps >= TARGET_WINDOW_EPISODES and sum(s for _, s in self.window) / n_eps >= self.target
 
 
-def progress_line(trainer: Any, m: dict[str, Any], steps: int, steps_start: int, t_start: float,
+def progress_line(agent_steps: int, m: dict[str, Any], steps: int, ppo_steps: int, ppo_s: float,
                   wall: float) -> str:
-    done = trainer.agent_steps - steps_start
-    rate = done / max(time.perf_counter() - t_start, 1e-9)
-    eta = (steps - trainer.agent_steps) / max(rate, 1e-9)
-    frac = min(trainer.agent_steps / max(steps, 1), 1.0)
+    """One iteration's line. The rate and ETA are PPO's own: ``ppo_steps`` agent steps in ``ppo_s`` seconds of
+    this run (the imitation phase left out); ``wall`` is the run's wall time in all. An iteration in which no
+    episode ended has no success rate or return: ``succ -``, ``ret -``."""
+    rate = ppo_steps / max(ppo_s, 1e-9)
+    eta = max(steps - agent_steps, 0) / max(rate, 1e-9)
+    frac = min(agent_steps / max(steps, 1), 1.0)
     bar = "#" * int(frac * 20)
-    return (f"[{bar:<20}] {trainer.agent_steps:>9}/{steps} it {m['iteration']:>4} "
-            f"succ {m['success_rate']:.3f} ret {m['mean_return']:+.2f} ep {m['episodes']:>4} "
+    if m["episodes"] and math.isfinite(m["success_rate"]) and math.isfinite(m["mean_return"]):
+        figures = f"succ {m['success_rate']:.3f} ret {m['mean_return']:+7.2f}"
+    else:
+        figures = f"succ {'-':<5} ret {'-':<7}"
+    return (f"[{bar:<20}] {agent_steps:>9}/{steps} it {m['iteration']:>4} {figures} ep {m['episodes']:>4} "
             f"{rate:,.0f} ag-st/s {wall:6.0f}s eta {eta:5.0f}s")
 
 
@@ -311,7 +330,9 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> TrainResult:
         wall = wall_before + time.perf_counter() - t_start
         metrics.add({**m, "wall_time_s": wall})
         if log is not None:
-            print(progress_line(trainer, m, cfg.steps, steps_start, t_start, wall), file=log, flush=True)
+            line = progress_line(trainer.agent_steps, m, cfg.steps, trainer.agent_steps - steps_start,
+                                 time.perf_counter() - t_ppo, wall)
+            print(line, file=log, flush=True)
         if cfg.checkpoint_every and m["iteration"] % cfg.checkpoint_every == 0:
             trainer.save(plan.out_dir / "checkpoint.pt", extra=meta_now())
             plot_learning_curve(metrics.rows, plan.out_dir / "learning_curve.png", title)
@@ -320,19 +341,21 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> TrainResult:
 
     if plan.config.imitation_steps > 0 and cfg.resume is None:
         meta = meta.replace(imitation=_imitate(trainer, plan.factory, plan.config, cfg.seed, log))
+    t_ppo = time.perf_counter()   # PPO's rate and ETA are measured from here
     try:
         trainer.train(int(cfg.steps), callback=on_iteration)
     finally:
         metrics.close()
         trainer.close()
-    wall = wall_before + time.perf_counter() - t_start
+    t_end = time.perf_counter()
+    wall = wall_before + t_end - t_start
     final = plan.out_dir / "final.pt"
     trainer.save(final, extra=meta_now())
     trainer.save(plan.out_dir / "checkpoint.pt", extra=meta_now())
     plot_learning_curve(metrics.rows, plan.out_dir / "learning_curve.png", title)
     done = trainer.agent_steps - steps_start
     last = [r["success_rate"] for r in metrics.rows[-5:] if r.get("episodes")]
-    return TrainResult(plan.out_dir, final, trainer.agent_steps, wall, done / max(time.perf_counter() - t_start, 1e-9),
+    return TrainResult(plan.out_dir, final, trainer.agent_steps, wall, done / max(t_end - t_ppo, 1e-9),
                        float(sum(last) / len(last)) if last else math.nan, metrics.rows, meta.imitation)
 
 

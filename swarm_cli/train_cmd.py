@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
               f"last round ({last['driver']} flew) success {last['success_rate']:.3f}, fit mse {last['mse']:.5f}")
     success = f"; training success {res.final_success_rate:.3f}" if res.metrics else ""
     print(f"trained {res.agent_steps} PPO agent steps in {res.wall_time_s:.1f} s wall in all "
-          f"({res.agent_steps_per_s:,.0f} agent-steps/s this run){success}")
+          f"({res.agent_steps_per_s:,.0f} PPO agent-steps/s this run){success}")
     print(f"checkpoint {res.checkpoint}; metrics {res.out_dir / 'metrics.csv'}; "
           f"curve {res.out_dir / 'learning_curve.png'}")
     return 0

@@ -50,7 +50,6 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_train_writes_checkpoint_csv_png(tiny_run: Path) -> None:
     for name in ("final.pt", "checkpoint.pt", "metrics.csv", "learning_curve.png"):
         assert (tiny_run / name).is_file(), name
-    assert (tiny_run / "tb").is_dir() or (tiny_run / "tensorboard_unavailable.txt").is_file()
     rows = list(csv.DictReader((tiny_run / "metrics.csv").open()))
     assert len(rows) == 2 and int(rows[-1]["agent_steps"]) == 256
     ckpt = load_checkpoint(tiny_run / "final.pt")
@@ -194,3 +193,71 @@ def test_train_cli_reports_an_imitation_only_run(tmp_path: Path, capsys: pytest.
     assert "imitation: 2,000 agent steps of DAgger" in text and "expert flew" in text
     assert "training success" not in text                  # no PPO episode was played
     assert load_checkpoint(out / "final.pt")["extra"]["agent_steps"] == 0
+
+
+# ---- issue 33.3: progress and curve on iterations with no finished episode; the PPO rate; TensorBoard ----------
+def _blue_pixels(png: Path) -> int:
+    """Pixels of matplotlib's first line colour (C0, #1f77b4) in a PNG: the curves' own ink."""
+    import matplotlib.image
+    import numpy as np
+    img = matplotlib.image.imread(str(png))[..., :3]
+    return int((np.abs(img - np.array([0x1F, 0x77, 0xB4]) / 255.0).max(axis=-1) < 0.08).sum())
+
+
+def test_iterations_without_episodes_print_no_nan_and_the_curve_plots_the_others(tmp_path: Path) -> None:
+    import io
+    import math
+
+    from rl_agents.training import train_task
+    log = io.StringIO()
+    # episodes of 3 s and rollouts of 16 steps: some iterations end no episode
+    result = train_task("swap", agents=2, steps=8 * 2 * 16 * 6, seed=4, envs=8, out=tmp_path / "s", log=log,
+                        options={"rollout_steps": 16, "physics_hz": 120, "episode_s": 3.0}, checkpoint_every=0)
+    episodes = [int(r["episodes"]) for r in result.metrics]
+    assert 0 in episodes and any(episodes)                  # both kinds of iteration happened
+    lines = log.getvalue().splitlines()
+    progress = [ln for ln in lines if " it " in ln]
+    assert len(progress) == len(episodes)
+    for line, n in zip(progress, episodes, strict=True):
+        assert "nan" not in line, line
+        assert ("succ -" in line) == (n == 0), line
+    assert math.isfinite(result.final_success_rate)
+    assert _blue_pixels(tmp_path / "s" / "learning_curve.png") > 50   # the iterations with episodes are drawn
+
+
+def test_the_curve_draws_points_between_iterations_without_episodes(tmp_path: Path) -> None:
+    from rl_agents.training import plot_learning_curve
+    nan = float("nan")
+    rows = [{"agent_steps": 100 * i, "episodes": i % 2, "success_rate": 0.5 if i % 2 else nan,
+             "mean_return": 1.0 * i if i % 2 else nan} for i in range(1, 9)]
+    plot_learning_curve(rows, tmp_path / "c.png", "t")
+    assert _blue_pixels(tmp_path / "c.png") > 50
+    empty = [{"agent_steps": 100, "episodes": 0, "success_rate": nan, "mean_return": nan}]
+    plot_learning_curve(empty, tmp_path / "e.png", "t")      # nothing to draw: a PNG all the same, no error
+    assert (tmp_path / "e.png").is_file()
+
+
+def test_ppo_rate_and_eta_leave_out_the_imitation_phase(tmp_path: Path) -> None:
+    import io
+    import re
+
+    from rl_agents.training import train_task
+    log = io.StringIO()
+    options = {"rollout_steps": 16, "physics_hz": 120, "imitation_steps": 2_000, "imitation_rounds": 1}
+    result = train_task("goto", steps=256, seed=2, envs=8, out=tmp_path / "bc", log=log, options=options,
+                        checkpoint_every=0)
+    im_s = float(result.imitation["wall_time_s"])
+    assert im_s > 0.2
+    ppo_s = result.agent_steps / result.agent_steps_per_s       # the time the rate is measured over
+    assert ppo_s <= result.wall_time_s - im_s + 1e-6, (ppo_s, result.wall_time_s, im_s)
+    first = next(ln for ln in log.getvalue().splitlines() if " it " in ln)
+    rate = float(re.search(r"([\d,]+) ag-st/s", first).group(1).replace(",", ""))
+    # iteration 1: 128 agent steps; counted over the imitation's time too, the rate would be below 128 / im_s
+    assert rate > 128 / im_s, first
+
+
+def test_no_tensorboard_note_unless_tensorboard_is_installed(tiny_run: Path) -> None:
+    import importlib.util
+    installed = importlib.util.find_spec("tensorboard") is not None
+    assert (tiny_run / "tb").is_dir() == installed
+    assert not (tiny_run / "tensorboard_unavailable.txt").exists()
