@@ -4,10 +4,16 @@ All ``n_envs`` environments are slots of one PyBullet world (`rl_agents.envs.sim
 `rl_agents.registry.make_vec_env`), stepped together in this process as ``swarm train`` steps them, instead of
 one world per env behind a ``DummyVecEnv`` / ``SubprocVecEnv``::
 
+    import torch
     from stable_baselines3 import PPO
-    from rl_agents.sb3 import make_vec_env
-    env = make_vec_env("goto", n_envs=64, seed=0, physics_hz=120.0)
-    PPO("MlpPolicy", env, n_steps=64, batch_size=1024).learn(300_000)
+    from rl_agents.sb3 import env_kwargs, make_vec_env, ppo_kwargs
+    torch.set_num_threads(1)                    # one thread is fastest for these small nets
+    env = make_vec_env("goto", seed=0, **env_kwargs("goto"))
+    PPO("MlpPolicy", env, seed=0, **ppo_kwargs("goto")).learn(300_000)
+
+``ppo_kwargs(task)`` and ``env_kwargs(task)`` are the tuned settings (`PRESETS`) that `bench/sb3_goto.py`
+measures; SB3's defaults (gamma 0.99, log std 0, 10 epochs of 2,048-step rollouts) do not learn ``goto`` in
+300 k steps.
 
 SB3's VecEnv contract, as ``DummyVecEnv`` over ``gymnasium.make("swarm/Goto-v0")`` implements it:
 
@@ -195,6 +201,68 @@ class SwarmSB3VecEnv(VecEnv):
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         raise NotImplementedError("the packed world is headless: no images (see render)")
+
+
+# Tuned settings per SB3-side task: PPO's keyword arguments (``policy_kwargs`` as plain data) and the env's.
+# goto: the `swarm train goto` preset's settings where SB3 has them (64 envs x 32 steps a rollout, 4 minibatches,
+# 5 epochs, lr 1e-3 annealed linearly to 0, gamma 0.98, no entropy bonus, 64-64 tanh MLP, log std -0.7), physics
+# at 120 Hz; measured by bench/sb3_goto.py (docs/benchmarks.md).
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "goto": {
+        "ppo": {"n_steps": 32, "batch_size": 512, "n_epochs": 5, "learning_rate": 1e-3, "anneal_lr": True,
+                "gamma": 0.98, "gae_lambda": 0.95, "ent_coef": 0.0, "device": "cpu",
+                "policy_kwargs": {"net_arch": [64, 64], "activation_fn": "tanh", "log_std_init": -0.7}},
+        "env": {"n_envs": 64, "physics_hz": 120.0},
+    },
+}
+
+
+def _preset(task: str) -> dict[str, dict[str, Any]]:
+    key = str(task).strip().lower().replace("-", "_")
+    if key not in PRESETS:
+        raise ValueError(f"no tuned SB3 preset for task {task!r}; presets exist for: {', '.join(sorted(PRESETS))}")
+    return PRESETS[key]
+
+
+def ppo_kwargs(task: str = "goto") -> dict[str, Any]:
+    """Keyword arguments for ``stable_baselines3.PPO("MlpPolicy", env, **ppo_kwargs(task))``: the tuned settings.
+
+    A fresh dict each call (edit it freely): the learning rate as SB3's schedule (annealed linearly to 0 over
+    ``learn``'s steps) and ``policy_kwargs`` with the torch activation class. Use it with
+    ``make_vec_env(task, **env_kwargs(task))``: ``batch_size`` assumes that env count.
+    """
+    import torch
+    ppo = dict(_preset(task)["ppo"])
+    lr, anneal = float(ppo.pop("learning_rate")), bool(ppo.pop("anneal_lr"))
+    ppo["learning_rate"] = _LinearSchedule(lr) if anneal else lr
+    pk = dict(ppo["policy_kwargs"])
+    pk["net_arch"] = list(pk["net_arch"])
+    pk["activation_fn"] = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pk["activation_fn"]]
+    ppo["policy_kwargs"] = pk
+    return ppo
+
+
+def env_kwargs(task: str = "goto") -> dict[str, Any]:
+    """Keyword arguments for ``make_vec_env(task, seed=..., **env_kwargs(task))``: ``n_envs`` and task options."""
+    return dict(_preset(task)["env"])
+
+
+def task_options(task: str = "goto") -> dict[str, Any]:
+    """The preset's task options alone (``env_kwargs`` without ``n_envs``), e.g. for `evaluate`."""
+    return {k: v for k, v in env_kwargs(task).items() if k != "n_envs"}
+
+
+class _LinearSchedule:
+    """SB3 learning-rate schedule ``lr * progress_remaining`` (picklable, unlike a lambda, so models save)."""
+
+    def __init__(self, lr: float) -> None:
+        self.lr = float(lr)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.lr * float(progress_remaining)
+
+    def __repr__(self) -> str:
+        return f"linear({self.lr:g} -> 0)"
 
 
 def make_vec_env(task: str = "goto", n_envs: int = 64, seed: int = 0, **options: Any) -> SwarmSB3VecEnv:

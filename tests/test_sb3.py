@@ -236,3 +236,50 @@ def test_discrete_heading_actions_turn_the_vehicle_and_dqn_runs():
         assert model.num_timesteps == 128
     finally:
         env.close()
+
+
+# ---- issue 33.12: the tuned preset, and the README's snippet that uses it ----------------------------------------
+def test_ppo_kwargs_is_the_tuned_goto_preset_and_fresh_each_call():
+    import torch
+
+    from rl_agents.sb3 import env_kwargs, ppo_kwargs, task_options
+    kw = ppo_kwargs("goto")
+    assert kw["gamma"] == 0.98 and kw["n_steps"] == 32 and kw["n_epochs"] == 5 and kw["ent_coef"] == 0.0
+    pk = kw["policy_kwargs"]
+    assert pk["net_arch"] == [64, 64] and pk["activation_fn"] is torch.nn.Tanh and pk["log_std_init"] == -0.7
+    assert kw["learning_rate"](1.0) == pytest.approx(1e-3) and kw["learning_rate"](0.0) == 0.0   # annealed
+    env = env_kwargs("goto")
+    assert env == {"n_envs": 64, "physics_hz": 120.0} and task_options("goto") == {"physics_hz": 120.0}
+    assert (kw["n_steps"] * env["n_envs"]) % kw["batch_size"] == 0                   # whole minibatches
+    kw["policy_kwargs"]["net_arch"].append(8)
+    env["n_envs"] = 1
+    assert ppo_kwargs("goto")["policy_kwargs"]["net_arch"] == [64, 64] and env_kwargs("goto")["n_envs"] == 64
+    with pytest.raises(ValueError, match="no tuned SB3 preset for task 'swap'.*goto"):
+        ppo_kwargs("swap")
+
+
+def test_bench_sb3_goto_uses_the_same_preset():
+    from pathlib import Path
+    text = (Path(__file__).resolve().parents[1] / "bench" / "sb3_goto.py").read_text()
+    assert 'ppo_kwargs("goto")' in text and 'env_kwargs("goto")' in text and "gamma=" not in text
+
+
+def test_readme_sb3_snippet_runs_as_written_with_fewer_steps(capsys: pytest.CaptureFixture[str]):
+    import re
+    from pathlib import Path
+
+    import torch
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("Stable-Baselines3 (`pip"):]
+    block = re.search(r"```python\n(.*?)```", section, re.S)
+    assert block, "README: no ```python block after 'Stable-Baselines3 (`pip'"
+    code = block.group(1)
+    assert "ppo_kwargs(\"goto\")" in code and "env_kwargs(\"goto\")" in code and ".learn(300_000)" in code
+    code = code.replace(".learn(300_000)", ".learn(2_048)").replace("episodes=100", "episodes=4")
+    threads = torch.get_num_threads()
+    try:
+        exec(compile(code, "README.md (SB3 snippet)", "exec"), {})
+    finally:
+        torch.set_num_threads(threads)
+    printed = capsys.readouterr().out.strip().splitlines()[-1]
+    assert 0.0 <= float(printed) <= 1.0, printed
