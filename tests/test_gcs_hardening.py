@@ -212,17 +212,22 @@ def test_full_disk_during_a_flight_keeps_the_flight_and_its_summary(threaded_sim
     assert info(tmp_path / "recovered.mcap")["vehicles"] == [1]
 
 
+def _silent_udp_port() -> tuple[socket.socket, int]:
+    """A UDP socket bound on loopback that never answers (a 'vehicle' that is not running), and its port; keep the
+    socket open while the port is in use."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    return sock, sock.getsockname()[1]
+
+
 def test_no_sim_running_fails_on_the_steps_timeout_with_a_hint_and_lands_nothing(tmp_path) -> None:
     """Friction 2 of issue 33: with nothing listening, wait_ready waits its own timeout for the first heartbeat,
     says that no sim may be running, and sends no LAND to vehicles it never heard from."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))                 # a free port nobody pushes to
-    port = sock.getsockname()[1]
-    sock.close()
+    silent, port = _silent_udp_port()
     mission = tmp_path / "nosim.yaml"
     mission.write_text(textwrap.dedent(f"""
         name: nosim
-        urls: {{1: "udpin:127.0.0.1:{port}"}}
+        urls: {{1: "udpout:127.0.0.1:{port}"}}
         on_failure: abort_all
         steps:
           - wait_ready: {{timeout: 3}}
@@ -233,6 +238,7 @@ def test_no_sim_running_fails_on_the_steps_timeout_with_a_hint_and_lands_nothing
     assert proc.returncode == 1, (proc.returncode, proc.stdout, proc.stderr[-2000:])
     assert "no heartbeat within 3 s (is `swarm sim` running" in proc.stdout, proc.stdout
     assert "LAND" not in proc.stdout + proc.stderr and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    silent.close()
 
 
 def test_a_missions_log_field_never_overwrites_a_file_that_is_not_our_log(tmp_path) -> None:
@@ -240,14 +246,11 @@ def test_a_missions_log_field_never_overwrites_a_file_that_is_not_our_log(tmp_pa
     --force overrides; a mission whose vehicles never answer writes no log file at all."""
     victim = tmp_path / "notes.txt"
     victim.write_text("precious")
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    port = sock.getsockname()[1]
-    sock.close()
+    silent, port = _silent_udp_port()
     mission = tmp_path / "overwrite.yaml"
     mission.write_text(textwrap.dedent(f"""
         name: overwrite
-        urls: {{1: "udpin:127.0.0.1:{port}"}}
+        urls: {{1: "udpout:127.0.0.1:{port}"}}
         log: {victim}
         steps:
           - wait_ready: {{timeout: 1}}
@@ -260,3 +263,4 @@ def test_a_missions_log_field_never_overwrites_a_file_that_is_not_our_log(tmp_pa
     assert proc.returncode == 1, (proc.stdout, proc.stderr[-2000:])
     assert victim.read_text() == "precious"         # no vehicle answered: the log was never opened
     assert "log: none written" in proc.stdout
+    silent.close()
