@@ -23,10 +23,7 @@ import json
 import multiprocessing as mp
 import os
 import socket
-import subprocess
 import sys
-import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -35,6 +32,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from pymavlink import mavutil  # noqa: E402
+
+from swarm_cli.processes import StartError, start_sim  # noqa: E402
 
 
 class Control:
@@ -79,21 +78,13 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=5.0, help="wall seconds watched per phase")
     ap.add_argument("--run-for", type=int, default=20_000, help="one-tick run_for requests in the last phase")
     args = ap.parse_args()
-    ports_file = Path(tempfile.mkdtemp()) / "ports.json"
-    proc = subprocess.Popen([sys.executable, "-m", "swarm_cli.main", "sim", "--vehicles", "1", "--speedup", "1",
-                             "--control", "--udp-base", "0", "--tcp-base", "0", "--param-dir", "",
-                             "--ports-file", str(ports_file)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert proc.stdout is not None
-    ready = None
-    for line in proc.stdout:
-        if line.startswith("swarm sim: ready "):
-            ready = json.loads(line[len("swarm sim: ready "):])
-            break
-    if ready is None:
-        print("swarm sim did not start", file=sys.stderr)
+    try:     # its output is read in the background from here on
+        proc, _out, ready = start_sim(["--vehicles", "1", "--speedup", "1", "--control", "--udp-base", "0",
+                                       "--tcp-base", "0", "--param-dir", ""], cwd=ROOT,
+                                      env={**os.environ, "PYTHONPATH": str(ROOT)}, progress=print)
+    except StartError as exc:
+        print(f"swarm sim did not start: {exc}", file=sys.stderr)
         return 1
-    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()   # type: ignore[union-attr]
     stop = mp.Event()
     times_in, times_out = mp.Pipe(duplex=False)
     watcher = mp.Process(target=watch_attitude, args=(f"tcp:127.0.0.1:{ready['vehicles'][0]['tcp']}", stop,

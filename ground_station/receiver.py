@@ -43,7 +43,6 @@ class Receiver:
         self._links: dict[int, tuple[socket.socket, ReceivingLink, bool]] = {}
         self._stop = threading.Event()
         self._next_silence_check = 0.0
-        self.rounds = 0
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
@@ -57,23 +56,13 @@ class Receiver:
 
     def remove(self, sock: socket.socket) -> None:
         with self._lock:
-            try:
-                fd = sock.fileno()
-            except OSError:
-                fd = -1
-            entry = self._links.pop(fd, None) if fd >= 0 else None
-            if entry is None:            # closed already: find it by object
-                for k, (s, _, _) in list(self._links.items()):
-                    if s is sock:
-                        entry = self._links.pop(k)
+            for fd, (s, _, _) in list(self._links.items()):    # by object: a closed socket has no fileno
+                if s is sock:
+                    del self._links[fd]
             try:
                 self._sel.unregister(sock)
             except (KeyError, ValueError, OSError):
                 pass
-
-    @property
-    def links(self) -> int:
-        return len(self._links)
 
     # ---- reading ----------------------------------------------------------------------------
     def _loop(self) -> None:
@@ -114,7 +103,6 @@ class Receiver:
             self._lock.release()
 
     def _read(self, events: list) -> None:
-        self.rounds += 1
         for key, _ in events:
             entry = self._links.get(key.fd)
             if entry is None:

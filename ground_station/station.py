@@ -75,7 +75,7 @@ class _Flushed(threading.Event):
 def request_streams(vehicle: Vehicle, rates_hz: Mapping[int, float] | None = None) -> None:
     """Switch off `vehicle`'s default streams (REQUEST_DATA_STREAM, all groups) and ask for the messages the
     ground station reads at their rates (STREAM_RATES_HZ, or `rates_hz`)."""
-    vehicle.link.mav.request_data_stream_send(vehicle.sysid, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)
+    _streams_off(vehicle.link)
     vehicle.request_intervals(STREAM_RATES_HZ if rates_hz is None else rates_hz)
 
 
@@ -84,16 +84,30 @@ def _quiet_streams(link: VehicleLink) -> None:
     station's on, as MAVProxy asks for its stream rates on connect. A swarm's default streams (about 340 messages
     per vehicle per sim second) would otherwise flood the receive path until `request_streams` gets to that
     vehicle; `request_streams` then asks again, acknowledged."""
-    mav = link.mav
-    mav.request_data_stream_send(link.sysid, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)
+    _streams_off(link)
     for msg_id, rate in STREAM_RATES_HZ.items():
-        mav.command_long_send(link.sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / rate,
+        link.mav.command_long_send(link.sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / rate,
                               0, 0, 0, 0, 0)
 
 
 def sitl_urls(n_vehicles: int, udp_base: int = 14550, sysid_base: int = 1) -> dict[int, str]:
     """The `swarm sim` / ArduPilot SITL layout: vehicle i pushes to UDP udp_base + 10 i."""
     return {sysid_base + i: f"udpin:127.0.0.1:{udp_base + 10 * i}" for i in range(n_vehicles)}
+
+
+def _gate_open(due_ns: dict, key: object, t_ns: int, period_ns: int) -> bool:
+    """Whether a record rate-limited to one per `period_ns` of sim time is due at `t_ns` for `key`; if so, the next
+    is due a period later (or a period after `t_ns`, after a gap: no burst to catch up)."""
+    due = due_ns.get(key, 0)
+    if t_ns < due:
+        return False
+    due_ns[key] = max(due + period_ns, t_ns - period_ns)
+    return True
+
+
+def _streams_off(link: VehicleLink) -> None:
+    """REQUEST_DATA_STREAM, all groups, stop: every default stream of the vehicle off (no answer comes)."""
+    link.mav.request_data_stream_send(link.sysid, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)
 
 
 def _sim_ns(sim_s: float) -> int:
@@ -123,7 +137,6 @@ class GroundStation:
         self.recording = self.writer is not None or self._log_pending or live is not None
         self.log_dropped_derived = 0        # derived records (poses, states, decoded JSON) not logged: backlog
         self.log_dropped_raw = 0            # raw frames not logged: the backlog was full
-        self.events_after_close = 0
         self._said: set[str] = set()
         self._queue: SimpleQueue = SimpleQueue()
         self._held: list[tuple] = []          # records waiting for the log to open (open_log_on_first_frame)
@@ -174,7 +187,7 @@ class GroundStation:
 
     @property
     def log_backlog(self) -> int:
-        """Records queued for the recorder thread and not yet written."""
+        """Records queued for the recorder thread and not yet written (bench/gcs_scale.py waits on it)."""
         return self._queue.qsize()
 
     def _record(self, sysid: int, direction: str, frame: bytes, msg, wall_s: float | None = None) -> None:
@@ -210,20 +223,13 @@ class GroundStation:
         msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16) if frame[0] == 0xFD else frame[5]
         if msg_id not in RATE_LIMITED_DECODE:
             return True
-        key = (sysid, direction, msg_id)
-        due = self._decoded_due_ns.get(key, 0)
-        if sim_ns < due:
-            return False
-        self._decoded_due_ns[key] = max(due + DECODED_PERIOD_NS, sim_ns - DECODED_PERIOD_NS)
-        return True
+        return _gate_open(self._decoded_due_ns, (sysid, direction, msg_id), sim_ns, DECODED_PERIOD_NS)
 
     def _derived(self, sysid: int, msg, state, sim_ns: int) -> list[tuple[str, tuple]]:
         kind = msg.get_type()
         if kind == "LOCAL_POSITION_NED":
-            due = self._pose_due_ns.get(sysid, 0)
-            if sim_ns < due:                  # at most POSE_RATE_HZ of sim time (the raw frames are all logged)
+            if not _gate_open(self._pose_due_ns, sysid, sim_ns, POSE_PERIOD_NS):   # (raw frames: all logged)
                 return []
-            self._pose_due_ns[sysid] = max(due + POSE_PERIOD_NS, sim_ns - POSE_PERIOD_NS)
             rpy = state.rpy_rad if np.all(np.isfinite(state.rpy_rad)) else np.zeros(3)
             quat = euler_to_quat(*rpy).tolist()
             return [("add_pose", (sysid, sim_ns, [msg.y, msg.x, -msg.z], quat)),
@@ -329,8 +335,7 @@ class GroundStation:
         is given), stamped `sim_time_s` (default: the swarm's newest sim time) with the wall time inside."""
         if not self.recording:
             return
-        if self._closing:
-            self.events_after_close += 1
+        if self._closing:           # (the links are closed: nothing can follow from it)
             return
         sim_ns = _sim_ns(self.sim_now() if sim_time_s is None else sim_time_s)
         self._put(("event", topic, dict(payload), level, sim_ns, time.time_ns()))
