@@ -1,8 +1,11 @@
 """`Receiver`: one thread that reads every vehicle link's socket, for the whole swarm.
 
-Links register their socket; the thread waits on all of them at once (`selectors`, epoll on Linux), reads what
-is ready without blocking (at most `MAX_READS_PER_SOCKET` datagrams or reads per socket per round, so one busy
-link cannot starve the others) and hands the bytes to the link, stamped with the wall time they were read.
+Links register their socket; the thread waits on all of them at once (`selectors`, epoll on Linux), reads one
+datagram (or one TCP read) from each socket that is ready, without blocking, and hands the bytes to the link,
+stamped with the wall time they were read. A socket with more waiting is ready again at the next round (epoll is
+level-triggered), so one busy link cannot starve the others, and no read is spent finding a socket empty: at 128
+vehicles nearly every ready socket holds one datagram, and reading on until EAGAIN doubled the receive syscalls,
+each one a release and re-take of the GIL.
 Every `SILENCE_CHECK_S` it asks each link whether it has gone silent. `drain()` lets another thread (the
 planner, just before a tick) read everything already waiting in the sockets itself, so it acts on the newest
 telemetry rather than on what the thread last got to.
@@ -21,10 +24,10 @@ import time
 from typing import Protocol
 
 log = logging.getLogger("swarm.gcs")
-MAX_READS_PER_SOCKET = 64
 SILENCE_CHECK_S = 0.2
 DRAIN_WAIT_S = 0.0        # by default drain() skips the read while the receive thread is reading
 UDP_MAX = 65535
+DRAIN_ROUNDS_MAX = 8      # drain() reads rounds until the sockets are empty, at most this many (a flood cannot hold it)
 
 
 class ReceivingLink(Protocol):
@@ -96,11 +99,14 @@ class Receiver:
         if not got:
             return False
         try:
-            try:
-                events = self._sel.select(0)
-            except (OSError, ValueError):
-                return False
-            self._read(events)
+            for _ in range(DRAIN_ROUNDS_MAX):
+                try:
+                    events = self._sel.select(0)
+                except (OSError, ValueError):
+                    return False
+                if not events:
+                    break
+                self._read(events)
             return True
         finally:
             self._lock.release()
@@ -120,34 +126,32 @@ class Receiver:
                 log.exception("receiving on a vehicle link failed")
 
     def _read_udp(self, sock: socket.socket, link: ReceivingLink) -> None:
-        for _ in range(MAX_READS_PER_SOCKET):
-            try:
-                data, addr = sock.recvfrom(UDP_MAX)
-            except (BlockingIOError, InterruptedError):
-                return
-            except ConnectionRefusedError:      # an earlier send got ICMP port unreachable (nobody listening yet)
-                continue
-            except OSError:
-                return
-            link.on_datagram(data, addr, time.monotonic())
+        try:
+            data, addr = sock.recvfrom(UDP_MAX)
+        except (BlockingIOError, InterruptedError):
+            return
+        except ConnectionRefusedError:      # an earlier send got ICMP port unreachable (nobody listening yet)
+            return
+        except OSError:
+            return
+        link.on_datagram(data, addr, time.monotonic())
 
     def _read_tcp(self, sock: socket.socket, link: ReceivingLink) -> None:
-        for _ in range(MAX_READS_PER_SOCKET):
-            try:
-                data = sock.recv(UDP_MAX)
-            except (BlockingIOError, InterruptedError):
-                return
-            except (ConnectionResetError, BrokenPipeError):
-                self.remove(sock)
-                link.on_closed("TCP connection reset by the vehicle")
-                return
-            except OSError:
-                return
-            if not data:
-                self.remove(sock)
-                link.on_closed("EOF on TCP socket: the vehicle closed the connection")
-                return
-            link.on_stream(data, time.monotonic())
+        try:
+            data = sock.recv(UDP_MAX)
+        except (BlockingIOError, InterruptedError):
+            return
+        except (ConnectionResetError, BrokenPipeError):
+            self.remove(sock)
+            link.on_closed("TCP connection reset by the vehicle")
+            return
+        except OSError:
+            return
+        if not data:
+            self.remove(sock)
+            link.on_closed("EOF on TCP socket: the vehicle closed the connection")
+            return
+        link.on_stream(data, time.monotonic())
 
     def close(self) -> None:
         self._stop.set()

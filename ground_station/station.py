@@ -19,9 +19,9 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from queue import Empty, SimpleQueue
 from typing import Any
 
 from pymavlink import mavutil
@@ -64,6 +64,11 @@ PROGRESS_EVERY_S = 2.0
 # setpoints a tick cost 0.6 ms each at 5 ms (measured, 128 vehicles at 1x).
 GIL_SWITCH_S = 0.0005
 IDLE_FLUSH_S = 1.0
+# The recorder thread takes what has queued up every RECORDER_PERIOD_S (wall) rather than being woken for each
+# record: at 128 vehicles a wake per frame was some 2,500 thread switches a second, each a GIL hand-over between
+# the receive thread and the recorder (measured at 128 vehicles: the recorder thread 22.5 -> 15.6 % of a core, the receive thread 25.9 -> 21.9 %). Flushes and
+# the stop wake it at once.
+RECORDER_PERIOD_S = 0.02
 _STOP_RECORDING = object()
 
 
@@ -137,7 +142,8 @@ class GroundStation:
         self.log_dropped_derived = 0        # derived records (poses, states, decoded JSON) not logged: backlog
         self.log_dropped_raw = 0            # raw frames not logged: the backlog was full
         self._said: set[str] = set()
-        self._queue: SimpleQueue = SimpleQueue()
+        self._queue: deque = deque()          # records for the recorder thread (append/popleft: thread-safe)
+        self._recorder_wake = threading.Event()   # set for a flush or the stop; otherwise it wakes by its period
         self._held: list[tuple] = []          # records waiting for the log to open (open_log_on_first_frame)
         self._pose_due_ns: dict[int, int] = {}   # sysid -> sim time its next pose and state record is due
         self._decoded_due_ns: dict[tuple[int, str, int], int] = {}   # (sysid, direction, msg id) -> the same
@@ -182,19 +188,24 @@ class GroundStation:
             log.warning(text, *args)
 
     def _put(self, item: Any) -> None:
-        self._queue.put(item)
+        self._queue.append(item)
+
+    def _put_now(self, item: Any) -> None:
+        """`_put`, and wake the recorder thread for it now (a flush, the stop)."""
+        self._queue.append(item)
+        self._recorder_wake.set()
 
     @property
     def log_backlog(self) -> int:
         """Records queued for the recorder thread and not yet written (bench/gcs_scale.py waits on it)."""
-        return self._queue.qsize()
+        return len(self._queue)
 
     def _record(self, sysid: int, direction: str, frame: bytes, msg, wall_s: float | None = None) -> None:
         """A frame sent or received (any thread) for the recorder thread, with its derived records built now
         from the frame and the vehicle's state as it stands at its arrival."""
         if self._closing:
             return
-        backlog = self._queue.qsize()
+        backlog = len(self._queue)
         if backlog >= LOG_QUEUE_MAX:
             self.log_dropped_raw += 1
             self._say_once("raw", "flight log: the writer is %d records behind; dropping frames (counted)", backlog)
@@ -242,26 +253,37 @@ class GroundStation:
         return []
 
     def _recorder_loop(self) -> None:
+        queue, wake = self._queue, self._recorder_wake
+        last_record = time.monotonic()
+        flushed = True
         while True:
-            try:
-                item = self._queue.get(timeout=IDLE_FLUSH_S)
-            except Empty:           # nothing for a while: put what is written on disk (the writer flushes by
-                w = self.writer     # itself every second while records come)
-                if w is not None and not w.closed:
-                    try:
-                        w.flush()
-                    except Exception:
-                        log.exception("flushing the flight log failed")
-                continue
-            if item is _STOP_RECORDING:
-                return
-            if isinstance(item, _Flushed):
-                item.set()
-                continue
-            try:
-                self._write_item(item)
-            except Exception:
-                log.exception("recorder failed on a %s record", item[0])
+            if not queue:
+                wake.wait(RECORDER_PERIOD_S)
+                wake.clear()
+                if not queue:
+                    # nothing for a while: put what is written on disk (the writer flushes by itself every second
+                    # while records come)
+                    w = self.writer
+                    if not flushed and time.monotonic() - last_record >= IDLE_FLUSH_S and w is not None \
+                            and not w.closed:
+                        flushed = True
+                        try:
+                            w.flush()
+                        except Exception:
+                            log.exception("flushing the flight log failed")
+                    continue
+            while queue:
+                item = queue.popleft()
+                if item is _STOP_RECORDING:
+                    return
+                if isinstance(item, _Flushed):
+                    item.set()
+                    continue
+                try:
+                    self._write_item(item)
+                except Exception:
+                    log.exception("recorder failed on a %s record", item[0])
+            last_record, flushed = time.monotonic(), False
 
     def _open_log(self) -> None:
         """The first frame from a vehicle came: create the log, then write what waited for it."""
@@ -402,13 +424,13 @@ class GroundStation:
             v.link.close()
         self.receiver.close()
         if self._recorder is not None:
-            self._put(_STOP_RECORDING)           # after every record queued: they are written first
+            self._put_now(_STOP_RECORDING)       # after every record queued: they are written first
             self._closing = True
             started = time.monotonic()
             while self._recorder.is_alive():
                 self._recorder.join(PROGRESS_EVERY_S)
                 if self._recorder.is_alive():
-                    log.info("flight log: writing %d queued records (%.0f s)", self._queue.qsize(),
+                    log.info("flight log: writing %d queued records (%.0f s)", len(self._queue),
                              time.monotonic() - started)
             self._recorder = None
         self._closing = True
@@ -423,7 +445,7 @@ class GroundStation:
         if self._recorder is None or not self._recorder.is_alive():
             return
         done = _Flushed()
-        self._put(done)
+        self._put_now(done)
         done.wait(timeout_s)
 
     def __enter__(self) -> GroundStation:
