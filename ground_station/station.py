@@ -66,8 +66,8 @@ GIL_SWITCH_S = 0.0005
 IDLE_FLUSH_S = 1.0
 # The recorder thread takes what has queued up every RECORDER_PERIOD_S (wall) rather than being woken for each
 # record: at 128 vehicles a wake per frame was some 2,500 thread switches a second, each a GIL hand-over between
-# the receive thread and the recorder (measured at 128 vehicles: the recorder thread 22.5 -> 15.6 % of a core, the receive thread 25.9 -> 21.9 %). Flushes and
-# the stop wake it at once.
+# the receive thread and the recorder (measured at 128 vehicles: the recorder thread 22.5 -> 15.6 % of a core,
+# the receive thread 25.9 -> 21.9 %). Flushes and the stop wake it at once.
 RECORDER_PERIOD_S = 0.02
 _STOP_RECORDING = object()
 
