@@ -16,6 +16,7 @@ no simulator.
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from collections.abc import Callable
@@ -53,7 +54,14 @@ class SafetyConfig:
     #                                     latency_s); an older one brakes that vehicle (a zero velocity)
     lost_after_s: float = 3.0           # sim seconds without a position sample: that vehicle has failed ...
     lost_after_wall_s: float = 1.0      # ... if none arrived in this many wall seconds either
-    latency_s: float = 0.2              # telemetry age + one planner tick (each position's measured age is added)
+    latency_s: float = 0.2              # the tick budget: a tick this much sim time after the previous one is late
+    #                                     (counted; more than 1 % of ticks late is not a SUCCESS)
+    # the guard's command-to-vehicle delay, as the env's one policy period: a command holds until the next tick
+    # replaces it, one period later, plus this much for the tick's jitter and the link (each position's measured
+    # age is added by the guard itself). After a tick that came later than that, the guard assumes the longer
+    # gap, and eases back as ticks are on time again. (It was the whole 0.2 s budget, with the positions' age
+    # on top: the demo's swap_4 took 1.13x as long over MAVLink as in process.)
+    guard_jitter_s: float = 0.05
     # separation, obstacle and geofence guard: the one the training env flies (`rl_agents.runtime.safety`);
     # the geofence is the user's, so no margin inside it
     guard: GuardConfig = field(default_factory=lambda: GuardConfig(fence_margin_m=0.0))
@@ -72,7 +80,7 @@ class PlannerResult:
     ticks: int
     overrides: dict[str, int] = field(default_factory=dict)
     failed: dict[int, str] = field(default_factory=dict)
-    late_ticks: int = 0                 # ticks that came more than the guard's latency_s after the previous one
+    late_ticks: int = 0                 # ticks more than SafetyConfig.latency_s (the budget) after the last
     max_tick_gap_s: float = 0.0         # the longest sim time between two ticks
     status: str = "FAILED"              # SUCCESS, DEGRADED (goals reached, but `degraded` says what was not met)
     degraded: list[str] = field(default_factory=list)   # or FAILED
@@ -138,7 +146,9 @@ class Planner:
         self._alive_all = np.ones(len(self._pos_all), dtype=bool)
         self._age_all = np.zeros(len(self._pos_all))    # sim seconds since each vehicle's position sample
         self._next_goal_event = -np.inf
-        self._guard_latency_s = self.safety.latency_s     # grows after a late tick, back to latency_s after
+        # the guard's delay (see SafetyConfig.guard_jitter_s): grows after a tick later than it, eases back after
+        self._guard_base_s = 1.0 / policy.policy_hz + self.safety.guard_jitter_s
+        self._guard_latency_s = self._guard_base_s
         self._tick_now: float | None = None
         self.vehicle_ticks = 0
         warm_guard()                  # the guard's kernel compiled / loaded now, not at the first tick of a flight
@@ -332,9 +342,15 @@ class Planner:
         thread (11 ms a tick for 4 vehicles on a busy 2-core machine)."""
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
+        # Every object alive now (the imports, torch, the policy: some 300,000 in `swarm fly`) leaves the garbage
+        # collector's view for the flight: a full collection over them held the GIL for 0.3-1.5 s every ~9 s at
+        # 128 vehicles, a late tick and a burst of stale holds each time. Objects made during the flight are
+        # collected as usual; all are handed back after it.
+        gc.freeze()
         try:
             return self._run(duration_sim_s, until_success)
         finally:
+            gc.unfreeze()
             torch.set_num_threads(threads)
 
     def _run(self, duration_sim_s: float, until_success: bool) -> PlannerResult:
@@ -373,17 +389,18 @@ class Planner:
                 gap = now - last_tick
                 max_gap = max(max_gap, gap)
                 base = self.safety.latency_s
-                if gap > base:     # the guard assumed each command replaced within latency_s: assume the gap now
+                if gap > base:
                     late += 1
                     if late == 1:
                         log.warning("planner tick %.3f s of sim time after the previous one, more than the %.3f s "
-                                    "the guard allows for: this process is falling behind the sim (counted; the "
-                                    "guard assumes the longer latency until ticks are on time again)", gap, base)
+                                    "budget: this process is falling behind the sim (counted; the guard assumes "
+                                    "the longer latency until ticks are on time again)", gap, base)
                     self.gs.event("planner/late", {"gap_s": gap, "latency_s": base}, level="warning",
                                   sim_time_s=now)
+                if gap > self._guard_base_s:    # the guard assumed each command replaced sooner: assume the gap now
                     self._guard_latency_s = max(self._guard_latency_s, gap)
                 else:
-                    self._guard_latency_s = max(base, 0.8 * self._guard_latency_s)
+                    self._guard_latency_s = max(self._guard_base_s, 0.8 * self._guard_latency_s)
             last_tick = now
             self._check_links()
             if self.failed and (self.on_failure == "land_all" or len(self.failed) == len(self.vehicles)):

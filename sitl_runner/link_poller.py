@@ -8,7 +8,12 @@ receive budget per tick as ArduPilot's GCS_MAVLINK::update_receive(max_time_us) 
   until a later tick, its data left in the kernel (TCP slows the sender down; UDP drops what overflows the
   socket buffer, and the vehicle counts it), so a flood slows only its own link;
 - all sockets together read at most RX_TICK_BYTES per tick, and once the loop is behind its deadline (a
-  `poll(0)`; always so at speedup 0) for at most RX_SHARE of the tick period (at least RX_LATE_MIN_S);
+  `poll(0)`; always so at speedup 0) for at most RX_LATE_SHARE of the tick period (at least RX_LATE_MIN_S). A
+  late loop still gives most of a tick to its links: what they carry is the ground station's commands, and a
+  sim that is behind already misses its schedule. (At RX_SHARE, a quarter of the tick, a 128-vehicle sim at 1x
+  on 2 cores, late on most ticks, read its GUIDED setpoints 0.3 s late: vehicles answered their commands 0.76 s
+  after they were sent instead of 0.44 s, beyond what the planner's guard allows for, and closed to 0.05-0.09 m.
+  At 0.6: 0.46 s, and the same flight's closest approach was 0.59 m.)
 - sockets that are ready at once share the time left in turn, the first of them rotating from tick to tick.
 Anything else registered on the selector with a callable as its data (a wake-up socket, say) is called, unbudgeted.
 """
@@ -25,6 +30,7 @@ from autopilot.mavlink.links import RX_LINK_BYTES, RX_LINK_S, OnData, RxBudget, 
 
 RX_SHARE = 0.25             # of the tick period: receive time per tick of one socket, and of all once the loop is late
 RX_LINK_MIN_S = 0.0001      # the least per socket per tick (speedup 0 has no tick period)
+RX_LATE_SHARE = 0.6         # of the tick period: receive time per tick of all sockets once the loop is late
 RX_LATE_MIN_S = 0.0002      # the least for all sockets together per tick once the loop is late
 RX_TICK_BYTES = 64 * 1024   # all sockets together per tick
 
@@ -106,7 +112,7 @@ class LinkPoller:
         sockets that rested or paused long enough."""
         if period_s != self._period_s:
             self._period_s = period_s
-            self.late_s = max(RX_SHARE * period_s, RX_LATE_MIN_S)
+            self.late_s = max(RX_LATE_SHARE * period_s, RX_LATE_MIN_S)
             self.link_s = min(self.max_link_s, max(RX_SHARE * period_s, RX_LINK_MIN_S))
             for reader in self._readers.values():
                 if reader.budget is not None:
