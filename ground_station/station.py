@@ -69,6 +69,8 @@ IDLE_FLUSH_S = 1.0
 # the receive thread and the recorder (measured at 128 vehicles: the recorder thread 22.5 -> 15.6 % of a core,
 # the receive thread 25.9 -> 21.9 %). Flushes and the stop wake it at once.
 RECORDER_PERIOD_S = 0.02
+HEARTBEAT_SIM_S = 1.0       # the GCS heartbeat's period, sim seconds (and at most this many wall seconds)
+HEARTBEAT_POLL_S = 0.05     # how often the heartbeat thread looks at the sim clock (wall s): up to 20x
 _STOP_RECORDING = object()
 
 
@@ -371,14 +373,22 @@ class GroundStation:
 
     # ---- link housekeeping ------------------------------------------------------------------
     def _heartbeat_loop(self) -> None:
+        """The GCS HEARTBEAT to every vehicle once a second of sim time, and at least once a wall second (before
+        the first telemetry, or a paused sim). MAVProxy sends one a wall second; against a sim at 5x that is 5 s of
+        sim time apart, the whole of ArduCopter's FS_GCS_TIMEOUT (5 s, on the vehicle's clock): with FS_GCS_ENABLE
+        on, every vehicle of a campaign at speedup 5 went into its GCS failsafe (RTL) mid-mission."""
+        last_sim, last_wall = -math.inf, -math.inf
         while not self._stop.is_set():
-            for v in self.vehicles:
-                try:
-                    v.link.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                              mavlink.MAV_STATE_ACTIVE)
-                except OSError:
-                    pass       # nobody listening yet (udpout) or the socket is closing
-            self._stop.wait(1.0)
+            sim, wall = self.sim_now(), time.monotonic()
+            if sim - last_sim >= HEARTBEAT_SIM_S or wall - last_wall >= HEARTBEAT_SIM_S or sim < last_sim:
+                last_sim, last_wall = sim, wall
+                for v in self.vehicles:
+                    try:
+                        v.link.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                  mavlink.MAV_STATE_ACTIVE)
+                    except OSError:
+                        pass       # nobody listening yet (udpout) or the socket is closing
+            self._stop.wait(HEARTBEAT_POLL_S)
 
     def wait_connected(self, timeout_wall_s: float = 15.0) -> None:
         """Every vehicle has sent a heartbeat; then ask for the streams the ground station uses."""

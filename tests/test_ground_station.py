@@ -42,13 +42,13 @@ def _poses(log: Path, sysid: int) -> np.ndarray:
     return np.array([[p["x"], p["y"], p["z"]] for p in out])
 
 
-def _raw_types(log: Path, sysid: int) -> list:
+def _raw_types(log: Path, sysid: int, direction: str = "in") -> list:
     from pymavlink.dialects.v20 import ardupilotmega as mav
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
     msgs = []
     with open(log, "rb") as f:
-        for _, _ch, m in make_reader(f).iter_messages(topics=[f"/vehicle{sysid}/mavlink/in"]):
+        for _, _ch, m in make_reader(f).iter_messages(topics=[f"/vehicle{sysid}/mavlink/{direction}"]):
             msgs.extend(parser.parse_buffer(m.data) or [])
     return msgs
 
@@ -108,6 +108,31 @@ steps:
     while conn.recv_match() is not None:
         parsed += 1
     assert parsed == raw
+
+
+def test_gcs_heartbeat_keeps_a_fast_sim_out_of_its_gcs_failsafe(sim_process, tmp_path: Path) -> None:
+    """At speedup 8 a heartbeat a wall second is 8 s of the vehicle's clock apart, past FS_GCS_TIMEOUT (5 s): the
+    ground station sends one a second of sim time, so a vehicle with FS_GCS_ENABLE on holds in GUIDED."""
+    sim = sim_process(1, speedup=8)
+    mission = _write_mission(tmp_path, f"""
+name: gcs-heartbeat-fast
+urls: {_urls(sim.urls("udp"))}
+steps:
+  - wait_ready: {{timeout: 30}}
+  - set_param: {{name: FS_GCS_ENABLE, value: 1}}
+  - arm: {{}}
+  - takeoff: {{alt: 1.0}}
+  - hold: {{seconds: 15}}
+  - land: {{}}
+""")
+    log = tmp_path / "flight.mcap"
+    assert swarm_main(["fly", str(mission), "--log", str(log)]) == 0
+    assert _events(log, "/mission/result")[-1]["success"]
+    texts = [m.text for m in _raw_types(log, 1) if m.get_type() == "STATUSTEXT"]
+    assert not any("GCS Failsafe" in t for t in texts), texts
+    out = [m for m in _raw_types(log, 1, direction="out") if m.get_type() == "HEARTBEAT"]
+    sim_s = info(log)["sim_duration_s"]
+    assert len(out) >= 0.8 * sim_s, (len(out), sim_s)      # about one a sim second (1/8 of that before)
 
 
 def test_killed_fly_process_log_recovers(sim_process, tmp_path: Path) -> None:
