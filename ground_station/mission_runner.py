@@ -20,7 +20,7 @@ from ground_station.station import GroundStation, request_streams
 from ground_station.vehicle import CommandError, Vehicle
 
 log = logging.getLogger("swarm.fly")
-VehicleStep = Callable[[Vehicle, Step, "MissionRunner"], None]
+VehicleStep = Callable[[Vehicle, Step, "MissionRunner"], object]   # (a return value is ignored)
 FAILURES = (LinkError, CommandError, TimeoutError)
 MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE = 3, 5       # MAVLink MISSION_STATE
 
@@ -301,6 +301,7 @@ def _fault(step: Step, runner: MissionRunner) -> None:
                 runner.gs.event("mission/fault", {"step": step.index, "sysid": v.sysid, "param": opts["param"],
                                                   "value": opts["value"], "applied": False}, level="warning")
                 return
+        sent_s = v.state.sim_time_s     # the vehicle acts on it as it arrives: maybe before the echo comes back
         try:
             v.set_param(opts["param"], opts["value"])
         except FAILURES as exc:
@@ -310,7 +311,7 @@ def _fault(step: Step, runner: MissionRunner) -> None:
         log.info("%s: vehicle %d %s = %g at sim %.2f s", step.where(), v.sysid, opts["param"], opts["value"],
                  v.state.sim_time_s)
         runner.gs.event("mission/fault", {"step": step.index, "sysid": v.sysid, "param": opts["param"],
-                                          "value": opts["value"], "applied": True,
+                                          "value": opts["value"], "applied": True, "sent_sim_time_s": sent_s,
                                           "sim_time_s": v.state.sim_time_s}, level="info")
     thread = threading.Thread(target=apply, name=f"fault-{step.index}", daemon=True)
     runner._faults.append(thread)

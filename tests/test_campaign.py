@@ -118,6 +118,27 @@ def test_fault_at_a_drawn_sim_time_is_a_fault_step(tmp_path: Path) -> None:
     assert f"- fault:\n    at: {a[0]}\n    sysid: 1\n" in bundles[camp.rows[1].id].mission_text
 
 
+def test_a_failsafe_answered_before_the_fault_echo_counts_from_the_send(tmp_path: Path) -> None:
+    """A critical battery lands the vehicle as the PARAM_SET arrives, before the echo that makes the fault's event
+    comes back: the failsafe is judged from when the fault was sent (the event says both times)."""
+    from ground_station.campaign.analyse import analyse_log, judge
+    from ground_station.flightlog import FlightLogWriter
+    path = tmp_path / "run.mcap"
+    w = FlightLogWriter(path, {"clock": "sim"})
+    for t_s, mode in ((15.0, "GUIDED"), (16.5, "GUIDED"), (16.612, "LAND"), (17.0, "LAND")):
+        w.add_state(2, int(t_s * 1e9), {"sysid": 2, "mode": mode, "armed": True})
+    w.add_event(int(16.629e9), "mission/fault", {"step": 5, "sysid": 2, "param": "SIM_BATT_VOLTAGE", "value": 3.2,
+                                                 "applied": True, "sent_sim_time_s": 16.600, "sim_time_s": 16.629})
+    w.add_event(int(17.5e9), "mission/result", {"status": "FAILED", "success": False})
+    w.close()
+    fault = {"param": "SIM_BATT_VOLTAGE", "sysid": 2, "at": 7.0}
+    facts = analyse_log(path, fault)
+    assert facts["modes"] and facts["modes"][0]["mode"] == "LAND"
+    assert facts["fault_time_s"] < facts["modes"][0]["t_s"]              # the send came before the LAND
+    passed, why = judge({"mode": "LAND", "within_s": 10}, "FAILED", facts, fault)
+    assert passed, why
+
+
 def test_store_keeps_one_record_per_row_and_lost_is_not_done(tmp_path: Path) -> None:
     store = Store(tmp_path)
     store.add({"id": "a", "outcome": "LOST"})

@@ -3,6 +3,7 @@ the fault's sim time; and the run's outcome judged against its expectation."""
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from pathlib import Path
@@ -43,7 +44,9 @@ def analyse_log(path: Path, fault: dict[str, Any] | None) -> dict[str, Any]:
                 out["time_to_goal_s"] = round(e["sim_s"], 3)
         elif (e["kind"] == "event" and e["topic"] == "/mission/fault" and out["fault_time_s"] is None
               and '"applied":true' in e["text"]):
-            out["fault_time_s"] = e["sim_s"]
+            # from when the PARAM_SET was sent: the vehicle can answer it (a critical battery's LAND) before the
+            # echo that makes the event comes back
+            out["fault_time_s"] = _sent_time(e["text"], e["sim_s"])
         elif (e["kind"] == "event" and e["topic"] == "/mission/step" and fault is not None
               and fault.get("after_step") is not None and out["fault_time_s"] is None
               and f'"index":{fault["after_step"]},' in e["text"] and '"kind":"set_param"' in e["text"]):
@@ -90,6 +93,19 @@ def outcome_of(facts: dict[str, Any], timed_out: bool, error: str | None) -> str
     if status in ("SUCCESS", "DEGRADED"):
         return str(status)
     return "FAILED"
+
+
+def _sent_time(text: str, logged_s: float | None) -> float | None:
+    """When the fault's PARAM_SET was sent, on the event's clock (`logged_s`, when its echo came): the event says
+    both in the vehicle's sim time (`sent_sim_time_s`, `sim_time_s`). Older logs: the event's own time."""
+    try:
+        d = json.loads(text)
+        back = float(d["sim_time_s"]) - float(d["sent_sim_time_s"])
+    except (ValueError, TypeError, KeyError, AttributeError):
+        return logged_s
+    if logged_s is None or not math.isfinite(back) or not 0.0 <= back < 60.0:
+        return logged_s
+    return round(logged_s - back, 3)
 
 
 def judge(expect: Any, outcome: str, facts: dict[str, Any], fault: dict[str, Any] | None) -> tuple[bool, str]:
