@@ -10,6 +10,7 @@ import numpy as np
 from ground_station.mission_file import assign_targets
 from ground_station.planner import Planner, PlannerResult, SafetyConfig
 from ground_station.station import GroundStation
+from ground_station.vehicle import Vehicle
 from rl_agents.runtime.policy import Policy
 from rl_agents.runtime.tasks import start_layout
 
@@ -51,7 +52,11 @@ def fly_swap(gs: GroundStation, policy: Policy, seed: int = 0, timeout_sim_s: fl
     gs.each(lambda v: v.set_mode("GUIDED"))
     # arm and take off per vehicle, with no barrier between: a vehicle left armed on the ground while
     # the others' lost ACKs are retried would disarm itself after DISARM_DELAY (as ArduCopter does)
-    gs.each(lambda v: (v.arm(), v.takeoff(float(starts[0, 2]))))
+    def arm_and_take_off(v: Vehicle) -> None:
+        v.arm()
+        v.takeoff(float(starts[0, 2]))
+
+    gs.each(arm_and_take_off)
     order = assign_targets([v.state.pos_enu_m.tolist() for v in gs.vehicles], starts.tolist())
     starts, goals = starts[order], goals[order]
     gs.add_scene([], goals.tolist())

@@ -67,7 +67,8 @@ class StaticGoals:
 class LeaderPath:
     """A polyline from `start` through `points`, flown at `speed_m_s`: where the leader should be at time t."""
 
-    def __init__(self, start: Sequence[float], points: Sequence[Sequence[float]], speed_m_s: float) -> None:
+    def __init__(self, start: Sequence[float] | np.ndarray, points: Sequence[Sequence[float]],
+                 speed_m_s: float) -> None:
         if speed_m_s <= 0:
             raise ValueError(f"speed must be > 0, got {speed_m_s}")
         self.points = np.vstack([np.asarray(start, dtype=float)[None], np.asarray(points, dtype=float)])

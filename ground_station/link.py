@@ -20,6 +20,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -222,7 +223,7 @@ class VehicleLink:
             except Exception:
                 log.exception("recorder failed on an incoming %s", msg.get_type())
 
-    def expect(self, predicate: Callable[[object], bool]) -> Waiter:
+    def expect(self, predicate: Callable[[Any], bool]) -> Waiter:
         """Start watching for a message before sending the request it answers."""
         return Waiter(self, predicate)
 
@@ -243,7 +244,7 @@ class VehicleLink:
 class Waiter:
     """Collects the first received message matching a predicate (register, send, then `wait`)."""
 
-    def __init__(self, link: VehicleLink, predicate: Callable[[object], bool]) -> None:
+    def __init__(self, link: VehicleLink, predicate: Callable[[Any], bool]) -> None:
         self.link, self.predicate, self.msg = link, predicate, None
         with link.cond:
             link.listeners.append(self._listen)

@@ -128,7 +128,7 @@ class _FastType:
 
     __slots__ = ("cls", "unpacker", "size", "names", "arrays", "template")
 
-    def __init__(self, cls: type, template: dict[str, Any]) -> None:
+    def __init__(self, cls: type[Any], template: dict[str, Any]) -> None:
         self.cls, self.unpacker = cls, cls.unpacker
         self.size = cls.unpacker.size
         self.names = tuple(cls.ordered_fieldnames)
@@ -187,7 +187,7 @@ class FrameDecoder:
         d["_msgbuf"] = bytearray(raw)
         d["_payload"] = d["_msgbuf"][6:start + frame.payload_len]     # (what pymavlink keeps there)
         d["_crc"] = raw[start + frame.payload_len] | (raw[start + frame.payload_len + 1] << 8)
-        msg = object.__new__(fast.cls)
+        msg: Any = object.__new__(fast.cls)
         msg.__dict__ = d
         return msg
 

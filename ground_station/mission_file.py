@@ -416,7 +416,7 @@ def formation_positions(kind: str, n: int, spacing_m: float, center: list[float]
         r = max(r, spacing_m / 2 if n > 1 else 0.0)
         return [[cx + r * math.cos(2 * math.pi * i / n), cy + r * math.sin(2 * math.pi * i / n), cz]
                 for i in range(n)]
-    out = []
+    out: list[list[float]] = []
     sizes = grid_row_sizes(n)
     for row, size in enumerate(sizes):          # rows along x, spaced along y; each row centred on `center`
         y = cy + (row - (len(sizes) - 1) / 2) * spacing_m

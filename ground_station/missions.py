@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, cast
 
 from pymavlink import mavutil
 
@@ -115,7 +117,7 @@ def upload_mission(vehicle: Vehicle, items: list[WireItem], mission_type: int = 
     kinds = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
     pending: list = []
 
-    def listener(msg) -> None:      # only what is addressed to us: a vehicle denies another GCS's upload too
+    def listener(msg) -> bool:      # only what is addressed to us: a vehicle denies another GCS's upload too
         if msg.get_type() in kinds and getattr(msg, "mission_type", 0) == mission_type and \
                 getattr(msg, "target_system", GCS_SYSID) in (0, GCS_SYSID) and \
                 getattr(msg, "target_component", GCS_COMPID) in (0, GCS_COMPID):
@@ -195,7 +197,9 @@ def download_mission(vehicle: Vehicle, mission_type: int = 0, timeout_s: float =
             raise CommandError(f"vehicle {sysid}: no MISSION_COUNT")
     items: list[WireItem] = []
     for seq in range(count_msg.count):
-        with link.expect(lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s) as w:
+        # (cast: mypy cannot infer a lambda with a default argument)
+        with link.expect(cast(Callable[[Any], bool],
+                              lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s)) as w:
             for _ in range(retries + 1):
                 mav.mission_request_int_send(sysid, 1, seq, mission_type)
                 msg = w.wait(timeout_s)

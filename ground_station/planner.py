@@ -276,6 +276,7 @@ class Planner:
             d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(idx)) * 1e9
             self.min_sep = min(self.min_sep, float(d.min()))
         flying = np.zeros(len(self.vehicles), dtype=bool)
+        i: int | np.integer         # (an int here, a numpy index in the loop over np.flatnonzero below)
         for i, v in enumerate(self.vehicles):
             if v.sysid in self.failed:
                 continue

@@ -174,7 +174,7 @@ class Vehicle:
             self.wait_until(lambda s: not s.armed, timeout_sim_s, "returned, landed and disarmed")
 
     # ---- setpoints --------------------------------------------------------------------------
-    def send_position(self, pos_enu_m: Sequence[float], yaw_enu_rad: float | None = None) -> None:
+    def send_position(self, pos_enu_m: Sequence[float] | np.ndarray, yaw_enu_rad: float | None = None) -> None:
         """A GUIDED position target in the local frame (SET_POSITION_TARGET_LOCAL_NED)."""
         n, e, d = enu_to_ned_one(*pos_enu_m)
         mask = 0x0DF8 if yaw_enu_rad is not None else 0x0DF8 | 0x0400
@@ -183,7 +183,7 @@ class Vehicle:
                                                          n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0)
         self.setpoints_sent += 1
 
-    def send_velocity(self, vel_enu_m_s: Sequence[float], yaw_enu_rad: float | None = None) -> None:
+    def send_velocity(self, vel_enu_m_s: Sequence[float] | np.ndarray, yaw_enu_rad: float | None = None) -> None:
         """One GUIDED velocity setpoint, with a heading if given (renew it within GUID_TIMEOUT, or use a
         velocity stream)."""
         vn, ve, vd = enu_to_ned_one(*vel_enu_m_s)
@@ -193,7 +193,8 @@ class Vehicle:
                                                          mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, 0)
         self.setpoints_sent += 1
 
-    def send_position_velocity(self, pos_enu_m: Sequence[float], vel_enu_m_s: Sequence[float]) -> None:
+    def send_position_velocity(self, pos_enu_m: Sequence[float] | np.ndarray,
+                               vel_enu_m_s: Sequence[float] | np.ndarray) -> None:
         """A GUIDED position target with a velocity feed-forward (a moving setpoint, as a path follower sends)."""
         n, e, d = enu_to_ned_one(*pos_enu_m)
         vn, ve, vd = enu_to_ned_one(*vel_enu_m_s)

@@ -49,7 +49,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -282,7 +282,7 @@ class DiscreteHeadingActions(VecEnvWrapper):
 
     def __init__(self, venv: VecEnv, turn_deg: float = 30.0, speed_frac: float = 1.0,
                  creep_frac: float = 0.2) -> None:
-        base = venv.unwrapped
+        base: Any = venv.unwrapped       # (a SwarmSB3VecEnv if it has an obs_spec)
         names = getattr(base, "obs_spec", None) and base.obs_spec.config.extra_names
         if venv.action_space.shape != (2,) or not names or "heading_sin" not in names:
             raise ValueError("DiscreteHeadingActions needs source_seek with yaw_to_travel=True (2-D velocity "
@@ -297,7 +297,7 @@ class DiscreteHeadingActions(VecEnvWrapper):
         self.heading = np.arctan2(obs[:, self._i_sin], obs[:, self._i_sin + 1])
 
     def reset(self) -> np.ndarray:
-        obs = self.venv.reset()
+        obs = cast(np.ndarray, self.venv.reset())       # (a Box observation space: one array)
         self._read_heading(obs)
         return obs
 
@@ -311,7 +311,7 @@ class DiscreteHeadingActions(VecEnvWrapper):
 
     def step_wait(self) -> VecEnvStepReturn:
         obs, rew, dones, infos = self.venv.step_wait()
-        self._read_heading(obs)
+        self._read_heading(cast(np.ndarray, obs))
         return obs, rew, dones, infos
 
 

@@ -34,6 +34,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -224,7 +225,9 @@ class SwarmServer:
                 self.poller.add_udp(udp, fault.on_data)
                 # a new TCP client gets a HEARTBEAT at the next endpoint update instead of up to 1 s later, so
                 # a client connecting sees the vehicle at once (tests, MAVSDK discovery)
-                self.poller.add_tcp(tcp, fault.on_data, on_client=lambda _c, e=ep: e.queue_message(HEARTBEAT_ID))
+                # (cast: mypy cannot infer a lambda with a default argument)
+                self.poller.add_tcp(tcp, fault.on_data, on_client=cast(Callable[[socket.socket], None],
+                                                                       lambda _c, e=ep: e.queue_message(HEARTBEAT_ID)))
                 self.endpoints.append(ep)
             self._wake_r, self._wake_w = socket.socketpair()
             self._wake_r.setblocking(False)
@@ -306,7 +309,7 @@ class SwarmServer:
 
     def ports_report(self, **extra: object) -> dict:
         """The machine-readable port table (`swarm sim --ports-file`, its `ready` line)."""
-        control = self.control.port if getattr(self, "control", None) is not None else None
+        control = cast(ControlServer, self.control).port if getattr(self, "control", None) is not None else None
         return {"version": 1, "pid": os.getpid(), "bind": self.cfg.bind, "pace": self.cfg.pace,
                 "speedup": self.cfg.speedup, "control": control, "vehicles": [p.as_dict() for p in self.ports()],
                 **extra}
@@ -480,6 +483,7 @@ class SwarmServer:
                 if slots:
                     sending.append((ep, i, slots))
             if plain:
+                assert snapshot is not None     # (taken for the first vehicle with anything due)
                 columns, starts = self.stream_table.due_rows(plain, now_s, self.look_ahead_s)
                 for j, i in enumerate(plain):
                     ep = self.endpoints[i]
@@ -674,9 +678,10 @@ class SwarmServer:
     def _close_links(self) -> None:
         if self.sender is not None:
             self.sender.close()                # what is queued goes out before the sockets close
-        for link in [*self.udp, *self.tcp]:
+        for link in cast(list[UdpLink | TcpServerLink], [*self.udp, *self.tcp]):
             link.close()
         if getattr(self, "control", None) is not None:
+            assert self.control is not None
             self.control.close()
         for sock in (getattr(self, "_wake_r", None), getattr(self, "_wake_w", None)):
             if sock is not None:

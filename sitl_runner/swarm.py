@@ -11,6 +11,7 @@ from autopilot.battery import Battery
 from autopilot.flight_controller import FlightController
 from autopilot.params import ParamTable
 from sitl.physics import Effects
+from sitl.scenario import Scenario
 from sitl.sensors import SensorSpec
 from sitl.vehicle_model import ROTOR_SPIN, VehicleModel
 from sitl.world import World
@@ -47,7 +48,8 @@ def default_params(model: VehicleModel, sysid: int) -> ParamTable:
 class SimSwarm:
     """N simulated quadrotors with their autopilots; `step()` advances one physics tick."""
 
-    def __init__(self, n_vehicles: int = 1, scenario: str | Path = "empty", model: str | Path = "crazyflie2x",
+    def __init__(self, n_vehicles: int = 1, scenario: Scenario | str | Path = "empty",
+                 model: VehicleModel | str | Path = "crazyflie2x",
                  seed: int = 0, physics_hz: float = 240.0, effects: Effects | None = None,
                  sensor_preset: str | SensorSpec | None = None, params: list[ParamTable] | None = None,
                  sysid_base: int = 1, mode_hz: float = 50.0, gui: bool = False) -> None:

@@ -54,6 +54,6 @@ def test_swarm_sim_never_imports_torch(tmp_path: Path) -> None:
 
 
 def test_type_checker_passes_on_the_typed_layers() -> None:
-    """mypy over frames, sitl and autopilot (configured in pyproject.toml's [tool.mypy])."""
+    """mypy over every package (configured in pyproject.toml's [tool.mypy])."""
     res = subprocess.run([sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-2000:]

@@ -7,7 +7,7 @@ from __future__ import annotations
 import html
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from .spec import Campaign
 from .store import Store
@@ -50,15 +50,15 @@ def _matrix(rows: list[dict[str, Any]]) -> str:
         any_row = next(iter(cells.values()))
         tds = []
         for c in cols:
-            r = cells.get(c)
-            if r is None:
+            cell = cells.get(c)
+            if cell is None:
                 tds.append("<td></td>")
                 continue
-            title = _esc(f"{r['id']}: {r['outcome']} ({r.get('why') or ''})")
-            label = _short(r["outcome"])
-            if r.get("log"):
-                label = f'<a href="{_esc(r["log"])}" style="color:#fff">{label}</a>'
-            tds.append(f'<td class="c" style="background:{_color(r)}" title="{title}">{label}</td>')
+            title = _esc(f"{cell['id']}: {cell['outcome']} ({cell.get('why') or ''})")
+            label = _short(cell["outcome"])
+            if cell.get("log"):
+                label = f'<a href="{_esc(cell["log"])}" style="color:#fff">{label}</a>'
+            tds.append(f'<td class="c" style="background:{_color(cell)}" title="{title}">{label}</td>')
         out.append(f'<tr><th class="r">{_esc(key[0])}</th><th class="r">{key[1]}</th><th class="r">{_esc(key[2])}'
                    f'</th><th class="r">{_esc(key[3])}</th><th class="r">{_esc(any_row["expect"])}</th>'
                    f'{"".join(tds)}</tr>')
@@ -81,7 +81,7 @@ def _bars(title: str, groups: list[tuple[str, int, int, int]], xlabel: str) -> s
     scale = (h - bottom - 28) / top
     for i, (label, p, f, lo) in enumerate(groups):
         x = left + i * bw + bw * 0.15
-        y = h - bottom
+        y: float = h - bottom
         for n, color in ((p, PASS), (f, FAIL), (lo, LOST)):
             if n:
                 parts.append(f'<rect x="{x:.1f}" y="{y - n * scale:.1f}" width="{bw * 0.7:.1f}" '
@@ -99,7 +99,8 @@ def _by(rows: list[dict[str, Any]], key: str) -> list[tuple[str, int, int, int]]
         if r["outcome"] == "PENDING":
             continue
         acc[r[key]][0 if r["passed"] else 2 if r["outcome"] == "LOST" else 1] += 1
-    return [(f"{k:g}" if isinstance(k, float) else str(k), *v) for k, v in sorted(acc.items())]
+    return cast(list[tuple[str, int, int, int]],   # (each v is a list of 3 counts)
+                [(f"{k:g}" if isinstance(k, float) else str(k), *v) for k, v in sorted(acc.items())])
 
 
 def _histogram(rows: list[dict[str, Any]], bins: int = 12) -> str:

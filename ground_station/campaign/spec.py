@@ -30,7 +30,7 @@ import math
 import random
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import yaml
 
@@ -168,7 +168,7 @@ def _number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _int(v: Any) -> bool:
+def _int(v: Any) -> TypeGuard[int]:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
@@ -227,7 +227,7 @@ def _expectation(errors: _Errors, where: str, raw: Any) -> Expectation | None:
         errors.add(f"{where}.mode", f"must be a flight mode ({', '.join(modes)}), got {short_repr(mode)}"
                    f"{did_you_mean(mode.upper() if isinstance(mode, str) else mode, modes)}")
         bad = True
-    within = raw.get("within_s")
+    within: Any = raw.get("within_s")
     if not _number(within) or within <= 0:
         errors.add(f"{where}.within_s", f"must be a number of sim seconds > 0, got {short_repr(within)}")
         bad = True
@@ -252,12 +252,12 @@ def _fault(errors: _Errors, where: str, raw: Any, params: set[str], default_at_o
         if k not in FAULT_FIELDS:
             errors.add(f"{where}.{k if isinstance(k, str) else short_repr(k)}",
                        f"unknown field{did_you_mean(k, FAULT_FIELDS)} (allowed: {', '.join(sorted(FAULT_FIELDS))})")
-    param = raw.get("param")
+    param: Any = raw.get("param")
     if not isinstance(param, str) or not param:
         errors.add(f"{where}.param", f"must be a parameter name, got {short_repr(param)}")
     elif param.upper() not in params:
         errors.add(f"{where}.param", f"unknown parameter {param!r}{did_you_mean(param.upper(), params)}")
-    value = raw.get("value")
+    value: Any = raw.get("value")
     if not _number(value):
         errors.add(f"{where}.value", f"must be a finite number, got {short_repr(value)}")
     name = raw.get("name", f"{param}={value}")
@@ -416,7 +416,7 @@ def _mission_defaults(path: Path) -> tuple[int, str]:
         return 1, "empty"            # bundle.check_missions reports the mission's own error
     if not isinstance(data, dict):
         return 1, "empty"
-    n = data.get("vehicles")
+    n: Any = data.get("vehicles")
     if "urls" in data and isinstance(data["urls"], dict):
         n = len(data["urls"])
     scen = data.get("scenario")

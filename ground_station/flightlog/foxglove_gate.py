@@ -22,6 +22,7 @@ import selectors
 import socket
 import threading
 import time
+from typing import cast
 
 log = logging.getLogger("swarm.foxglove")
 
@@ -96,7 +97,7 @@ class FoxgloveGate:
                     return
                 raise
             for key, mask in events:
-                sock = key.fileobj
+                sock = cast(socket.socket, key.fileobj)     # (only sockets are registered)
                 if sock is self._wake_r:
                     try:
                         self._wake_r.recv(64)
@@ -105,9 +106,9 @@ class FoxgloveGate:
                 elif sock is self.listener:
                     self._accept()
                 else:
-                    pair = self.pairs.get(sock)         # type: ignore[arg-type]
+                    pair = self.pairs.get(sock)
                     if pair is not None:
-                        self._serve(pair, sock, mask)  # type: ignore[arg-type]
+                        self._serve(pair, sock, mask)
             self._timers()
 
     def _timers(self) -> None:

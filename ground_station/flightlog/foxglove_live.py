@@ -26,7 +26,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 from . import schemas as S
 from .foxglove_gate import MAX_CLIENTS, FoxgloveGate
@@ -92,8 +92,10 @@ class FoxgloveLiveView(RecordSink):
         self.published = 0                 # messages handed to the SDK
         self.resends = 0                   # latched messages sent again for new subscribers
         try:
+            # (_Listener has only the callbacks it needs; the SDK's ServerListener Protocol lists all of them)
             self._server = foxglove.start_server(name=name, host="127.0.0.1", port=0, context=self._ctx,
-                                                 server_listener=_Listener(self), message_backlog_size=backlog)
+                                                 server_listener=_Listener(self),  # type: ignore[arg-type]
+                                                 message_backlog_size=backlog)
         except Exception as exc:           # the SDK raises its own error types for a bind failure
             raise LiveViewError(f"Foxglove live view: cannot start its server: {exc}") from None
         try:
@@ -133,7 +135,7 @@ class FoxgloveLiveView(RecordSink):
                 return False
             # keep the phase while on schedule (30 Hz from 50 Hz telemetry, not 25), start afresh after a gap
             on_time = due is not None and t_ns - due < self._period_ns
-            self._due_ns[topics[0]] = (due if on_time else t_ns) + self._period_ns
+            self._due_ns[topics[0]] = (cast(int, due) if on_time else t_ns) + self._period_ns
             return True
 
     def _emit(self, t_ns: int, records: Sequence[Record]) -> None:

@@ -41,10 +41,10 @@ class MessageAppender:
 
     def __init__(self, writer: Writer) -> None:
         self._writer = writer
-        chunk = getattr(writer, "_Writer__chunk_builder", None)
-        stats = getattr(writer, "_Writer__statistics", None)
-        size = getattr(writer, "_Writer__chunk_size", None)
-        finalize = getattr(writer, "_Writer__finalize_chunk", None)
+        chunk: Any = getattr(writer, "_Writer__chunk_builder", None)
+        stats: Any = getattr(writer, "_Writer__statistics", None)
+        size: Any = getattr(writer, "_Writer__chunk_size", None)
+        finalize: Any = getattr(writer, "_Writer__finalize_chunk", None)
         buffer = getattr(getattr(chunk, "record_writer", None), "_buffer", None)
         self.fast = None not in (chunk, stats, size, finalize, buffer)
         if self.fast:

@@ -710,6 +710,7 @@ class FlightLog:
         span: list[int | None] = [None, None]
 
         def units() -> Iterator[_Unit]:
+            assert self._summary is not None
             for ci in sorted(self._summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)):
                 # a chunk's message indexes name its channels; one without them may hold anything
                 if not counting and ci.message_index_offsets and not any(

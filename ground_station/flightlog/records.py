@@ -144,7 +144,7 @@ def obstacle_entity(t_ns: int, index: int, obstacle: Mapping[str, Any]) -> dict[
     eid = str(obstacle.get("id", f"obstacle_{index}"))
     meta = [{"key": "type", "value": kind}]
     if kind in ("box", "cube"):
-        prim = {"pose": _pose(pos), "size": _vec3(obstacle["size"], "size"), "color": color}
+        prim: dict[str, Any] = {"pose": _pose(pos), "size": _vec3(obstacle["size"], "size"), "color": color}
         return scene_entity(t_ns, eid, cubes=[prim], metadata=meta)
     if kind == "cylinder":
         d = 2.0 * float(obstacle["radius"])

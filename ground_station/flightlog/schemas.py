@@ -393,8 +393,9 @@ def mavlink_fields(msg_cls: type) -> list[tuple[str, str, int]]:
     ``fieldtypes`` follows ``fieldnames`` but ``array_lengths`` follows ``ordered_fieldnames``
     (wire order), so the lengths are matched by name.
     """
-    lengths = dict(zip(msg_cls.ordered_fieldnames, msg_cls.array_lengths, strict=True))
-    return [(n, t, lengths.get(n, 0)) for n, t in zip(msg_cls.fieldnames, msg_cls.fieldtypes, strict=True)]
+    cls: Any = msg_cls                  # (a pymavlink message class: its field tables are class attributes)
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    return [(n, t, lengths.get(n, 0)) for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)]
 
 
 def _scalar_schema(ctype: str) -> dict[str, Any]:
@@ -411,6 +412,7 @@ def mavlink_json_schema(msg_cls: type) -> dict[str, Any]:
     units = getattr(msg_cls, "fieldunits_by_name", {}) or {}
     enums = getattr(msg_cls, "fieldenums_by_name", {}) or {}
     props: dict[str, Any] = {}
+    cls: Any = msg_cls
     for name, ctype, n in mavlink_fields(msg_cls):
         if ctype == "char":
             spec: dict[str, Any] = {"type": "string"}
@@ -427,11 +429,11 @@ def mavlink_json_schema(msg_cls: type) -> dict[str, Any]:
         props[name] = spec
     props["_header"] = MAVLINK_HEADER
     return {
-        "title": f"mavlink.{msg_cls.msgname}",
-        "description": f"MAVLink message {msg_cls.msgname} (id {msg_cls.id}), decoded by pymavlink",
+        "title": f"mavlink.{cls.msgname}",
+        "description": f"MAVLink message {cls.msgname} (id {cls.id}), decoded by pymavlink",
         "type": "object",
         "properties": props,
-        "required": [*msg_cls.fieldnames, "_header"],
+        "required": [*cls.fieldnames, "_header"],
         "additionalProperties": False,
     }
 
@@ -460,7 +462,8 @@ def _scalar_plan(msg_cls: type) -> tuple[tuple[str, ...], tuple[str, ...]] | Non
 def _scalar_fields(msg: Any) -> dict[str, Any] | None:
     """The flight log's hot path: a message of only scalar fields as a dict of its attributes, non-finite floats
     as None; None for other classes (or an attribute that is not a number), which take the general path."""
-    plan = _scalar_plan(type(msg))
+    msg_cls: type = type(msg)       # (typed: to mypy a type[Any] is not the Hashable that lru_cache takes)
+    plan = _scalar_plan(msg_cls)
     if plan is None:
         return None
     names, floats = plan
@@ -481,7 +484,8 @@ def mavlink_to_json(msg: Any) -> dict[str, Any]:
     out = _scalar_fields(msg)
     if out is None:
         out = {}
-        for name, ctype, n in mavlink_fields(type(msg)):
+        msg_cls: type = type(msg)
+        for name, ctype, n in mavlink_fields(msg_cls):
             v = getattr(msg, name)
             if ctype == "char":
                 out[name] = _char_text(v)

@@ -176,9 +176,9 @@ class _LogData:
         self._stx = {s for s in self.vehicles if self.channels.get(f"/vehicle{s}/statustext")}
         self._sample_bin: int | None = None
         self._pending: dict[int, LogMessage] = {}
-        for m in self.log.messages(self._wanted):
-            if not self._sampled(m):
-                self._take(m)
+        for msg in self.log.messages(self._wanted):
+            if not self._sampled(msg):
+                self._take(msg)
         self._flush_samples()
 
     def _sampled(self, m: LogMessage) -> bool:
@@ -312,18 +312,22 @@ class _LogData:
         if _POSE_RE.match(topic):
             pos = _xyz(d.get("pose", {}).get("position"))
             if self.purpose == "plot":
+                assert sysid is not None        # (the topic is /vehicleN/...)
                 self.pos["pose"][sysid].add(t, pos)
         elif _STATE_RE.match(topic):
             pos = _xyz(d.get("pos"))
             if self.purpose == "plot":
+                assert sysid is not None
                 self.pos["state"][sysid].add(t, pos)
                 self.vel["state"][sysid].add(t, _xyz(d.get("vel")))
         elif _LPN_RE.match(topic):
             pos = _ned_to_enu(d.get("x"), d.get("y"), d.get("z"))
             if self.purpose == "plot":
+                assert sysid is not None
                 self.pos["lpn"][sysid].add(t, pos)
                 self.vel["lpn"][sysid].add(t, _ned_to_enu(d.get("vx"), d.get("vy"), d.get("vz")))
         elif _SPT_OUT_RE.match(topic):
+            assert sysid is not None
             self.setpoints["out"][sysid].add(t, _ned_to_enu(d.get("vx"), d.get("vy"), d.get("vz")))
         elif topic == "/planner/setpoint":
             if d.get("sysid") is not None:
@@ -353,7 +357,7 @@ class _LogData:
             clock.append(last)
         return clock
 
-    def time_axis(self) -> tuple[Callable[[np.ndarray], np.ndarray], str]:
+    def time_axis(self) -> tuple[Callable[[Any], np.ndarray], str]:
         """Log time (ns) -> seconds since the log start, for plots and every ``t=`` shown: sim time when the
         log has it (log times on the sim clock, or the vehicles' time_boot_ms in a wall-clock log), so
         `--speedup` flights show their true rates; else wall-clock seconds."""

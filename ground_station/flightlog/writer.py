@@ -129,6 +129,7 @@ class FlightLogWriter(RecordSink):
                 try:
                     self._writer.finish()
                     if self._fsync:
+                        assert self._file is not None       # (opened in __init__, which raises otherwise)
                         self._file.flush()
                         os.fsync(self._file.fileno())
                 except OSError as e:
@@ -160,6 +161,7 @@ class FlightLogWriter(RecordSink):
         try:
             self._writer.flush()
             if self._fsync:
+                assert self._file is not None
                 os.fsync(self._file.fileno())
         except OSError as e:
             self._fail(e, "flushing")

@@ -61,8 +61,8 @@ class SwarmParallelEnv(ParallelEnv):
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         act = np.zeros((1, self.core.A, self.core.act_dim))
-        for agent, a in actions.items():
-            act[0, self._index[agent]] = a
+        for agent, agent_action in actions.items():
+            act[0, self._index[agent]] = agent_action
         obs, state, rewards, terminated, truncated, alive, infos = self.core.step(act)
         self._state = state[0]
         acting = self.agents

@@ -32,7 +32,7 @@ class SwarmGymEnv(gym.Env):
         self.obs_spec = self.core.obs_spec
         self.observation_space = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (self.core.obs_dim,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.core.act_dim,), np.float32)
-        self._seed = seed
+        self._seed: int | None = seed
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:

@@ -40,6 +40,7 @@ def run(
     seed: int = 0,
 ) -> dict:
     """Train ``warmup + iterations`` iterations; agent-steps/s over the timed ones (collect + update)."""
+    env: SubprocVecMAEnv | SlowPointNavVecEnv
     if workers > 0:
         factory = functools.partial(SlowPointNavVecEnv, envs // workers, agents, seed, cost_us)
         env = SubprocVecMAEnv(factory, num_workers=workers)

@@ -8,11 +8,14 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from .vec_env import VecMAEnv
+
+if TYPE_CHECKING:
+    from multiprocessing.context import ForkServerContext, SpawnContext
 
 EnvFactory = Callable[[], VecMAEnv]
 _DIMS = ("num_envs", "num_agents", "obs_dim", "state_dim", "act_dim")
@@ -73,7 +76,7 @@ class SubprocVecMAEnv:
             raise ValueError("need at least one env factory")
         if context not in ("spawn", "forkserver"):
             raise ValueError("context must be 'spawn' or 'forkserver' (fork is unsafe with torch threads)")
-        ctx = mp.get_context(context)
+        ctx = cast("SpawnContext | ForkServerContext", mp.get_context(context))   # (checked just above)
         self._conns: list[Connection] = []
         self._procs: list[Any] = []
         self.closed = False

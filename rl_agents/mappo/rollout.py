@@ -63,6 +63,7 @@ class RolloutWorker:
         env = self.env
         buf = RolloutBuffer(steps, env.num_envs, env.num_agents, env.obs_dim, env.state_dim, env.act_dim)
         obs, state, alive = self._obs, self._state, self._alive
+        assert obs is not None and state is not None and alive is not None     # (set by reset())
         for _ in range(steps):
             actions_t, logp_t = self.actor.act(torch.from_numpy(obs), generator=self.generator)
             actions = actions_t.numpy()

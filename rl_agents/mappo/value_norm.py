@@ -13,6 +13,10 @@ class ValueNorm(nn.Module):
     With ``beta`` close to 1 (default 0.99999, per batch) this is nearly the mean over all batches seen.
     """
 
+    running_mean: torch.Tensor          # (buffers, registered in __init__)
+    running_mean_sq: torch.Tensor
+    debias: torch.Tensor
+
     def __init__(self, beta: float = 0.99999, epsilon: float = 1e-5, var_floor: float = 1e-2) -> None:
         super().__init__()
         self.beta, self.epsilon, self.var_floor = float(beta), float(epsilon), float(var_floor)
