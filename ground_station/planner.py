@@ -314,21 +314,35 @@ class Planner:
                 return False
         return True
 
+    def _lost(self, v: Vehicle, now: float) -> str | None:
+        """Why `v` is lost (its link failed, or no position for lost_after_s of sim time and none received for
+        lost_after_wall_s either: a vehicle whose positions keep arriving, only late, is behind in this process's
+        queue, and holds, stale), or None."""
+        try:
+            v.check_alive()
+        except LinkError as exc:
+            return str(exc)
+        if (now - v.state.position_sim_s > self.safety.lost_after_s
+                and time.monotonic() - v.state.position_wall_s > self.safety.lost_after_wall_s):
+            return f"vehicle {v.sysid} at {v.link.url}: no position for {now - v.state.position_sim_s:.1f} s"
+        return None
+
+    def _leader_lost(self) -> tuple[int, str] | None:
+        """(sysid, why) when the leader the goals follow is lost, or None (no leader, or it is heard). Followers of
+        a leader nobody hears would chase where it was last seen: ArduCopter's FOLLOW stops following a target it
+        has not heard from for FOLL_TIMEOUT; the planner ends the flight, and its vehicles hold."""
+        leader = getattr(self.source, "leader", None)
+        if leader is None:
+            return None
+        reason = self._lost(leader, self._now())
+        return None if reason is None else (leader.sysid, f"the leader is lost: {reason}")
+
     def _check_links(self) -> None:
         now = self._now()
         for v in self.vehicles:
             if v.sysid in self.failed:
                 continue
-            reason = None
-            try:
-                v.check_alive()
-            except LinkError as exc:
-                reason = str(exc)
-            # lost: no position for lost_after_s of sim time, and none received for lost_after_wall_s either (a
-            # vehicle whose positions keep arriving, only late, is behind in this process's queue: it holds, stale)
-            if (reason is None and now - v.state.position_sim_s > self.safety.lost_after_s
-                    and time.monotonic() - v.state.position_wall_s > self.safety.lost_after_wall_s):
-                reason = f"vehicle {v.sysid} at {v.link.url}: no position for {now - v.state.position_sim_s:.1f} s"
+            reason = self._lost(v, now)
             if reason is None and (not v.state.armed or v.state.mode != "GUIDED"):
                 reason = f"vehicle {v.sysid}: left GUIDED/armed (mode {v.state.mode}, armed {v.state.armed})"
             if reason is not None:
@@ -406,6 +420,12 @@ class Planner:
             self._check_links()
             if self.failed and (self.on_failure == "land_all" or len(self.failed) == len(self.vehicles)):
                 reason = "vehicle failure"
+                break
+            lost = self._leader_lost()
+            if lost is not None:
+                reason = lost[1]
+                self.gs.event("planner/failure", {"sysid": lost[0], "reason": reason}, level="error")
+                log.warning(reason)
                 break
             self.tick()
             ticks += 1

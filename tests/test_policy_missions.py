@@ -173,6 +173,33 @@ def test_followers_track_a_leader_flying_a_path(sim_process, tmp_path: Path) -> 
     assert info(log)["collisions"] == 0
 
 
+def test_followers_stop_when_their_leader_is_lost(sim_process, tmp_path: Path) -> None:
+    """The leader's link is cut (SIM_LINK_DROP 100) while the followers fly after it: the planner ends the flight
+    once the leader is lost (ArduCopter's FOLLOW gives up on a target it no longer hears), not at its timeout."""
+    sim = sim_process(2, speedup=4)
+    path = tmp_path / "lost-leader.yaml"
+    path.write_text(f"""name: lost-leader
+urls: {_urls(sim.urls("udp"))}
+on_failure: land_that_one
+steps:
+  - wait_ready: {{timeout: 30}}
+  - arm: {{}}
+  - takeoff: {{alt: 1.5}}
+  - fault: {{at: 3.0, sysid: 1, param: SIM_LINK_DROP, value: 100}}
+  - run_policy: {{task: swarm_goto, checkpoint: {CHECKPOINT}, timeout: 90,
+                  follow: {{leader: 1, offsets: {{2: [-1.0, 0.0, 0.0]}}, path: [[8.0, 0.0, 1.5]], speed: 0.3}}}}
+""")
+    log = tmp_path / "lost-leader.mcap"
+    code = swarm_main(["fly", str(path), "--log", str(log)])
+    result = _events(log, "/planner/result")[-1]
+    assert code != 0 and result["status"] == "FAILED", (code, result)
+    assert result["reason"].startswith("the leader is lost: vehicle 1"), result["reason"]
+    failures = [e for e in _events(log, "/planner/failure") if e["sysid"] == 1]
+    assert failures and failures[-1]["reason"] == result["reason"]
+    start = _events(log, "/planner/start")[-1]
+    assert start["others"] == [1] and result["ticks"] < 10 * 30      # ended within 30 s of sim, not at 90 s
+
+
 def test_followers_track_a_leader_flying_its_own_auto_mission(sim_process, tmp_path: Path) -> None:
     sim = sim_process(3, speedup=2)
     lat0, lon0 = 47.397742, 8.545594                  # the empty scenario's home
