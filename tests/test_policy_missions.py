@@ -357,7 +357,7 @@ def test_follow_offsets_spread_followers_around_the_offset() -> None:
 def test_fence_limits_the_speed_toward_it_to_what_stops_short_of_it() -> None:
     """The planner's geofence (floor 0.3 m, and the guard's 0.1 m more above floors) goes through the shared safety
     guard: far above it a descent is untouched, near it the descent is slowed to what stops at the floor after
-    latency + response, below it the vehicle climbs back."""
+    the guard's delay (a policy period + its jitter allowance) + response, below it the vehicle climbs back."""
     from types import SimpleNamespace
 
     from ground_station.planner import Planner
@@ -376,7 +376,8 @@ def test_fence_limits_the_speed_toward_it_to_what_stops_short_of_it() -> None:
         return float(planner.safe_velocities(down, flying)[0, 2])
     assert at(2.0) == -0.8
     floor_m = s.fence_lo_m[2] + s.guard.fence_margin_m + s.guard.floor_extra_m
-    assert at(0.7) == pytest.approx(-float(approach_speed(np.array(0.7 - floor_m), s.latency_s + s.guard.response_s,
+    delay_s = 1.0 / policy.policy_hz + s.guard_jitter_s + s.guard.response_s     # one period + jitter, + response
+    assert at(0.7) == pytest.approx(-float(approach_speed(np.array(0.7 - floor_m), delay_s,
                                                           s.guard.climb_brake_m_s2)))
     assert at(0.25) == pytest.approx(s.guard.ease_m_s)
     assert planner.overrides["fence"] == 2
