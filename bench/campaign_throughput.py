@@ -31,6 +31,7 @@ from ground_station.campaign.execute import run_campaign  # noqa: E402
 from ground_station.campaign.report import write_report  # noqa: E402
 from ground_station.campaign.spec import fault_step_available  # noqa: E402
 from ground_station.campaign.store import RECORDS, Store  # noqa: E402
+from swarm_cli.fly_cmd import scenario_obstacles  # noqa: E402
 
 
 def campaign_file(d: Path, runs: int, speedup: float, name: str) -> Path:
@@ -77,7 +78,7 @@ def main() -> int:
     print(machine(), flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="campaign-bench-"))
     camp = load_campaign(campaign_file(tmp, args.runs, args.speedup, "bench"))
-    bundles = check_missions(camp, fault_step_available())
+    bundles = check_missions(camp, fault_step_available(), scenario_obstacles)
     n = len(camp.rows)
     quiet = lambda s: None  # noqa: E731
 
@@ -112,7 +113,7 @@ def main() -> int:
     ray.init(address=cluster.address, log_to_driver=False, configure_logging=False)
     cluster.wait_for_nodes()
     camp2 = load_campaign(campaign_file(tmp, args.runs, args.speedup, "cluster"))
-    bundles2 = check_missions(camp2, fault_step_available())
+    bundles2 = check_missions(camp2, fault_step_available(), scenario_obstacles)
     done = threading.Event()
     killed: list[float] = []
     said: list[str] = []

@@ -32,9 +32,10 @@ def run(args: argparse.Namespace) -> int:
     from ground_station.campaign.report import write_report
     from ground_station.campaign.spec import fault_step_available, load_campaign, row_label
     from ground_station.campaign.store import RECORDS, Store
+    from swarm_cli.fly_cmd import scenario_obstacles
 
     camp = load_campaign(args.campaign)                        # refused here, before anything runs
-    bundles = check_missions(camp, fault_step_available())
+    bundles = check_missions(camp, fault_step_available(), scenario_obstacles)
     out = Path(args.out) if args.out else Path("campaigns") / camp.name
     if args.dry_run:
         for r in camp.rows:

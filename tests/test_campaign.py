@@ -19,6 +19,7 @@ from ground_station.campaign.bundle import build_bundle, check_missions
 from ground_station.campaign.execute import run_campaign
 from ground_station.campaign.spec import fault_step_available
 from ground_station.campaign.store import RECORDS, Store
+from swarm_cli.fly_cmd import scenario_obstacles
 
 REPO = Path(__file__).resolve().parents[1]
 MATRIX_BOTTOM_PX = 440     # the report's header, totals and 2-line matrix end above this at 1000 px wide (the plots
@@ -76,7 +77,7 @@ def test_bad_campaign_file_is_refused_naming_the_field(tmp_path: Path, edit: tup
     path = _write(tmp_path, CAMPAIGN.replace(*edit))
     with pytest.raises(CampaignError) as err:
         camp = load_campaign(path)
-        check_missions(camp, fault_step_available())
+        check_missions(camp, fault_step_available(), scenario_obstacles)
     text = str(err.value)
     assert text.startswith(f"{path}: {field}"), text
     assert reason in text, text
@@ -114,7 +115,7 @@ def test_fault_at_a_drawn_sim_time_is_a_fault_step(tmp_path: Path) -> None:
     assert all(2 <= t <= 5 for t in a) and a[0] != a[1]                  # one draw per row ...
     again = load_campaign(_write(tmp_path / "b", CAMPAIGN.replace("after_step: 3", "at: [2, 5]")))
     assert [r.fault_at for r in again.rows if not r.fault.none] == a     # ... the same every time
-    bundles = check_missions(camp, True)                                 # `swarm fly`'s loader accepts it
+    bundles = check_missions(camp, True, scenario_obstacles)             # `swarm fly`'s loader accepts it
     assert f"- fault:\n    at: {a[0]}\n    sysid: 1\n" in bundles[camp.rows[1].id].mission_text
 
 
@@ -208,7 +209,7 @@ def test_resume_runs_only_the_rows_not_done(campaign_run: tuple, tmp_path: Path)
     (copy / RECORDS).write_text("\n".join(lines[:-1]) + "\n")        # as if the driver died before the last row
     camp = load_campaign(path)
     said: list[str] = []
-    summary = run_campaign(camp, check_missions(camp, fault_step_available()), copy, serial=True,
+    summary = run_campaign(camp, check_missions(camp, fault_step_available(), scenario_obstacles), copy, serial=True,
                            progress=said.append)
     assert (summary.skipped, summary.ran) == (3, 1), said
     assert said[0] == "resuming: 3 of 4 rows already done, 1 to run" and f"] {dropped} " in said[1], said

@@ -3,7 +3,9 @@ checker over the layers it covers."""
 
 from __future__ import annotations
 
+import ast
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +32,49 @@ ALLOWED = {
     "swarm_testing.sim": {"swarm_testing", "sitl_runner", "sitl", "autopilot", "ground_station", "frames",
                           "pybullet"},
 }
+
+
+def _static_imports(package: str) -> set[str]:
+    """Our other packages that any module of `package` imports, read from the source (every import statement,
+    at the top or inside a function: a late import hides a layer crossing from `sys.modules`, not from this)."""
+    found: set[str] = set()
+    for path in (ROOT / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            else:
+                continue
+            found |= {n.split(".")[0] for n in names} & set(OURS)
+    return found - {package}
+
+
+def _architecture_table() -> dict[str, set[str]]:
+    """docs/architecture.md's "Packages and who imports whom": package -> our packages its imports cell names (in
+    backticks; "everything" for all)."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    table = text.split("## Packages and who imports whom", 1)[1].split("\n## ", 1)[0]
+    out: dict[str, set[str]] = {}
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and re.fullmatch(r"`\w+`", cells[0]):
+            names = set(re.findall(r"`(\w+)`", cells[2])) & set(OURS)
+            out[cells[0].strip("`")] = set(OURS) if cells[2] == "everything" else names
+    return out
+
+
+def test_architecture_table_is_the_import_graph() -> None:
+    """Every package's imports of our others, read statically, are exactly what docs/architecture.md's table
+    says (so the table is true, and a new crossing is either in it or a failure here)."""
+    table = _architecture_table()
+    assert sorted(table) == sorted(OURS), sorted(table)
+    for package in OURS:
+        real = _static_imports(package)
+        if table[package] == set(OURS):               # "everything" (swarm_cli)
+            continue
+        assert real == table[package], (f"{package} imports {sorted(real)}; docs/architecture.md says "
+                                        f"{sorted(table[package])}")
 
 
 def _loaded(code: str) -> set[str]:

@@ -10,13 +10,16 @@ import copy
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
 from frames.safe_input import parse_yaml
 
 from .spec import Campaign, CampaignError, Row
+
+if TYPE_CHECKING:
+    from ground_station.policy_step import ScenarioLoader
 
 MISSION_NAME = "mission.yaml"
 PATH_OPTIONS = ("file", "checkpoint")     # step options that name a file (auto_mission, run_policy)
@@ -114,12 +117,14 @@ def build_bundle(row: Row, camp: Campaign, use_fault_step: bool) -> Bundle:
     return Bundle(yaml.safe_dump(data, sort_keys=False), scenario, files.files)
 
 
-def check_missions(camp: Campaign, use_fault_step: bool) -> dict[str, Bundle]:
+def check_missions(camp: Campaign, use_fault_step: bool,
+                   scenario_loader: ScenarioLoader | None = None) -> dict[str, Bundle]:
     """Every row's bundle, each distinct one validated by `swarm fly`'s own loader (in a scratch directory, as a
-    worker would see it). CampaignError names the campaign, the mission and the mission's own error."""
+    worker would see it), with the scenario reader `swarm fly` gives it (`swarm_cli.fly_cmd.scenario_obstacles`:
+    the ground station reads no scenario itself; without one, a mission that needs a scenario is refused).
+    CampaignError names the campaign, the mission and the mission's own error."""
     from ground_station.mission_file import load_mission_file
     from ground_station.missions import MissionFileError
-    from swarm_cli.fly_cmd import scenario_obstacles
 
     bundles: dict[str, Bundle] = {}
     checked: dict[str, str | None] = {}        # mission text -> error
@@ -131,7 +136,7 @@ def check_missions(camp: Campaign, use_fault_step: bool) -> dict[str, Bundle]:
         else:
             with tempfile.TemporaryDirectory(prefix="campaign-check-") as tmp:
                 try:
-                    load_mission_file(b.write(Path(tmp)), scenario_obstacles)
+                    load_mission_file(b.write(Path(tmp)), scenario_loader)
                     err = None
                 except MissionFileError as exc:
                     err = str(exc).replace(str(Path(tmp) / MISSION_NAME), "mission").splitlines()[0]
