@@ -128,11 +128,7 @@ class Receiver:
     def _read_udp(self, sock: socket.socket, link: ReceivingLink) -> None:
         try:
             data, addr = sock.recvfrom(UDP_MAX)
-        except (BlockingIOError, InterruptedError):
-            return
-        except ConnectionRefusedError:      # an earlier send got ICMP port unreachable (nobody listening yet)
-            return
-        except OSError:
+        except OSError:     # nothing waiting, or an earlier send's ICMP port unreachable (nobody listening yet)
             return
         link.on_datagram(data, addr, time.monotonic())
 
